@@ -1,0 +1,30 @@
+//! Our reading of CARLA's Town01 and Town02 against CARLA 0.9.16's own.
+
+mod common;
+
+use indrive_world::map::agreement::compare;
+use indrive_world::map::reading::Reading;
+use indrive_world::RoadMap;
+
+fn check_town(name: &str) {
+    let Some(shared) = common::shared_dir() else { return };
+    let maps = shared.join("maps");
+    let map = RoadMap::load(&maps.join(format!("{name}.xodr"))).expect("loads");
+    let text = std::fs::read_to_string(maps.join(format!("{name}.carla-waypoints.json"))).unwrap();
+    let reading: Reading = serde_json::from_str(&text).unwrap();
+    let a = compare(&map, &reading);
+    eprintln!("{name}: {}", a.summary());
+    assert!(a.passes(), "{name} disagrees with CARLA:\n{}", a.summary());
+    assert_eq!(a.missing_ours + a.extra_ours, 0, "waypoint sets differ");
+    assert!(a.waypoints > 1000 && a.edges_theirs > 50 && a.projections == 500);
+}
+
+#[test]
+fn town01_agrees_with_carla() {
+    check_town("Town01");
+}
+
+#[test]
+fn town02_agrees_with_carla() {
+    check_town("Town02");
+}

@@ -1,0 +1,24 @@
+//! Finding `../shared` (the CARLA maps and their readings) from the tests.
+#![allow(dead_code)]
+
+use std::path::PathBuf;
+
+/// The shared folder beside the clone, or `INDRIVE_SHARED`. Where it is absent the test
+/// says so and is skipped, except under CI (CI=true), where its absence is a failure.
+pub fn shared_dir() -> Option<PathBuf> {
+    let dir = std::env::var_os("INDRIVE_SHARED")
+        .map(PathBuf::from)
+        .unwrap_or_else(|| PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../../shared"));
+    if dir.join("maps").is_dir() {
+        return Some(dir);
+    }
+    if std::env::var("CI").is_ok_and(|v| v == "true") {
+        panic!("../shared is absent under CI: {}", dir.display());
+    }
+    eprintln!("skipped: {} is absent (set INDRIVE_SHARED to run this test)", dir.display());
+    None
+}
+
+pub fn data_dir() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("tests/data")
+}
