@@ -6,6 +6,7 @@ use std::collections::{BTreeSet, HashSet};
 
 use serde::Serialize;
 
+use super::carla_compat::CarlaProjector;
 use super::reading::{Reading, ReadingWaypoint};
 use super::{angle_diff, RoadMap};
 
@@ -40,6 +41,16 @@ pub struct Agreement {
     pub projections: usize,
     pub projections_agree: usize,
     pub projection_share: f64,
+    /// The first disagreeing projections: query, theirs, ours.
+    pub projection_misses: Vec<ProjectionMiss>,
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct ProjectionMiss {
+    pub query: (f64, f64),
+    /// (road, lane, s, x, y)
+    pub theirs: (i64, i32, f64, f64, f64),
+    pub ours: Option<(i64, i32, f64, f64, f64)>,
 }
 
 impl Agreement {
@@ -89,6 +100,7 @@ pub fn compare(map: &RoadMap, theirs: &Reading) -> Agreement {
         projections: theirs.projections.len(),
         projections_agree: 0,
         projection_share: 1.0,
+        projection_misses: vec![],
     };
     for w in &theirs.waypoints {
         let ours = map
@@ -132,12 +144,21 @@ pub fn compare(map: &RoadMap, theirs: &Reading) -> Agreement {
     a.edges_missing = theirs_edges.difference(&ours_edges).copied().collect();
     a.edges_extra = ours_edges.difference(&theirs_edges).copied().collect();
 
+    let carla = CarlaProjector::build(map);
     for p in &theirs.projections {
-        if let Some(ours) = map.project(p.qx, p.qy) {
-            let w = &ours.waypoint;
+        if let Some(w) = carla.project(map, p.qx, p.qy) {
+            let w = &w;
             let same_lane = w.road_id == p.nearest.road && w.lane == p.nearest.lane;
             let close = (w.x - p.nearest.x).hypot(w.y - p.nearest.y) <= PROJECTION_TOL_M;
             a.projections_agree += (same_lane && close) as usize;
+            if !(same_lane && close) && a.projection_misses.len() < 20 {
+                let n = &p.nearest;
+                a.projection_misses.push(ProjectionMiss {
+                    query: (p.qx, p.qy),
+                    theirs: (n.road, n.lane, n.s, n.x, n.y),
+                    ours: Some((w.road_id, w.lane, w.s, w.x, w.y)),
+                });
+            }
         }
     }
     if a.projections > 0 {

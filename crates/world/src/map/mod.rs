@@ -5,6 +5,7 @@
 //! for `get_waypoint(project_to_road=True)`, `topology`, `left_lane` / `right_lane`).
 
 pub mod agreement;
+pub mod carla_compat;
 pub mod error;
 pub mod generate;
 pub mod geometry;
@@ -24,6 +25,9 @@ pub use graph::{lane_pose, GraphLane, LaneGraph, LanePose};
 pub use road::{Junction, LaneType, MarkType, Road, Signal};
 
 use geometry::wrap_angle;
+
+/// CARLA's `EPSILON` (10 machine epsilons), the tolerance of its s loops.
+const CARLA_EPSILON: f64 = 10.0 * f64::EPSILON;
 use index::SpatialIndex;
 
 /// A loaded map: roads, junctions, lane graph and spatial index.
@@ -195,19 +199,17 @@ impl RoadMap {
         assert!(spacing > 0.0, "spacing must be positive");
         let mut out = Vec::new();
         for (ri, road) in self.roads.iter().enumerate() {
-            let mut k = 0u64;
-            loop {
-                let s = k as f64 * spacing;
-                if s >= road.length - 1e-9 {
-                    break;
-                }
+            // s accumulates and stops a hair before the end, exactly as CARLA's loop does,
+            // so both give the same waypoints for the same spacing.
+            let mut s = 0.0;
+            while s < road.length - CARLA_EPSILON {
                 let si = road.section_index(s);
                 for lane in road.sections[si].lanes.iter().rev() {
                     if let Some(li) = self.graph.lane(ri, si, lane.id) {
                         out.push(self.waypoint_on(li, s));
                     }
                 }
-                k += 1;
+                s += spacing;
             }
         }
         out
