@@ -51,6 +51,12 @@ enum MapCommand {
         #[arg(long)]
         json: bool,
     },
+    /// Writes a map (a built-in town, say) as an OpenDRIVE file
+    Xodr {
+        map: String,
+        #[arg(short, long)]
+        output: PathBuf,
+    },
     /// Renders a map to PNG: lanes, markings, sidewalks, junctions, traffic lights
     Render {
         map: String,
@@ -168,6 +174,16 @@ pub fn run(args: MapArgs) -> Result<()> {
                 println!("agreement: {}", if a.passes() { "PASS" } else { "FAIL" });
             }
         }
+        MapCommand::Xodr { map, output } => {
+            let text = match towns::xodr(&map) {
+                Some(text) => text,
+                None => std::fs::read_to_string(&map).with_context(|| format!("reading {map}"))?,
+            };
+            // Check it reads before writing it anywhere.
+            RoadMap::from_xodr(&text, &map)?;
+            indrive_world::atomic_write(&output, text.as_bytes()).with_context(|| format!("writing {}", output.display()))?;
+            eprintln!("wrote {}", output.display());
+        }
         MapCommand::Render { map, output, scale } => {
             let m = load_map(&map)?;
             indrive_world::render::render_map_png(&m, scale, &output)
@@ -194,7 +210,7 @@ pub fn run(args: MapArgs) -> Result<()> {
             let text = indrive_world::map::generate::generate_xodr(&params, &format!("generated-{seed}"));
             // Read it back before writing: a town we cannot load is never written.
             RoadMap::from_xodr(&text, &output.display().to_string()).context("the generated town does not load")?;
-            std::fs::write(&output, text).with_context(|| format!("writing {}", output.display()))?;
+            indrive_world::atomic_write(&output, text.as_bytes()).with_context(|| format!("writing {}", output.display()))?;
             eprintln!("wrote {}", output.display());
         }
     }
