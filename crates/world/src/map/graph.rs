@@ -78,15 +78,16 @@ pub struct LaneGraph {
 /// Spacing of centre line samples, in metres.
 pub const SAMPLE_SPACING: f64 = 0.5;
 
-/// Centre pose of a lane at s. Heading is the tangent of the centre line itself, so it
-/// follows a changing lane offset or width, turned to the direction of travel.
+/// Centre pose of a lane at s, heading in the direction of travel. The heading is the
+/// reference line's plus the slope dt/ds of the lane centre's offset, as CARLA computes it
+/// (the exact tangent, atan2(dt/ds, 1 - k t), differs from it by under a degree where
+/// widths change on curves; agreeing with CARLA matters more here).
 pub fn lane_pose(road: &Road, section: usize, lane: i32, s: f64) -> Option<LanePose> {
     let (t, dt) = road.lane_centre_t(section, lane, s)?;
     let sec = &road.sections[section];
     let (width, _) = sec.width(sec.lane(lane)?, s);
     let p = road.point_at(s, t);
-    let k = road.reference_curvature(s);
-    let mut heading = p.heading + dt.atan2(1.0 - k * t);
+    let mut heading = p.heading + dt;
     if lane > 0 {
         heading += std::f64::consts::PI;
     }

@@ -216,10 +216,16 @@ impl RoadMap {
     }
 
     /// Lane-graph edges: from the start of each driving lane to the start of each lane
-    /// that follows it, like CARLA's `get_topology`.
+    /// that follows it, like CARLA's `get_topology`. As CARLA 0.9.16 does (seen in its
+    /// readings of our test maps), a left lane (positive id) that leads nowhere gives one
+    /// edge from its own start to its own end, and a right lane that leads nowhere none.
     pub fn topology(&self) -> Vec<(Waypoint, Waypoint)> {
         let mut out = Vec::new();
         for (li, gl) in self.graph.lanes.iter().enumerate() {
+            if gl.successors.is_empty() && gl.lane > 0 {
+                let exit = if gl.lane < 0 { gl.s_end } else { gl.s_start };
+                out.push((self.waypoint_on(li, gl.entry_s()), self.waypoint_on(li, exit)));
+            }
             for &next in &gl.successors {
                 let to = &self.graph.lanes[next];
                 out.push((self.waypoint_on(li, gl.entry_s()), self.waypoint_on(next, to.entry_s())));
