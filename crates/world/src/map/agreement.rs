@@ -31,6 +31,8 @@ pub struct Agreement {
     pub max_heading_err_deg: f64,
     pub max_width_err_m: f64,
     pub junction_mismatches: usize,
+    /// Waypoints whose left or right lane marking type differs.
+    pub marking_mismatches: usize,
     pub position_failures: usize,
     pub heading_failures: usize,
     pub width_failures: usize,
@@ -60,6 +62,7 @@ impl Agreement {
             && self.heading_failures == 0
             && self.width_failures == 0
             && self.junction_mismatches == 0
+            && self.marking_mismatches == 0
             && self.edges_missing.is_empty()
             && self.edges_extra.is_empty()
             && (self.projections == 0 || self.projection_share >= PROJECTION_SHARE)
@@ -90,6 +93,7 @@ pub fn compare(map: &RoadMap, theirs: &Reading) -> Agreement {
         max_heading_err_deg: 0.0,
         max_width_err_m: 0.0,
         junction_mismatches: 0,
+        marking_mismatches: 0,
         position_failures: 0,
         heading_failures: 0,
         width_failures: 0,
@@ -123,6 +127,8 @@ pub fn compare(map: &RoadMap, theirs: &Reading) -> Agreement {
         a.heading_failures += (hdg > HEADING_TOL_DEG) as usize;
         a.width_failures += (wid > WIDTH_TOL_M) as usize;
         a.junction_mismatches += (o.junction.is_some() != w.junction) as usize;
+        let marks_differ = o.left_marking.carla_name() != w.left_marking || o.right_marking.carla_name() != w.right_marking;
+        a.marking_mismatches += marks_differ as usize;
     }
     let theirs_keys: HashSet<_> = theirs.waypoints.iter().map(key).collect();
     let ours_keys: HashSet<_> = map

@@ -4,8 +4,10 @@
 use super::graph::LaneGraph;
 
 /// Side of a grid cell, in metres. Lanes are 3-4 m wide; 8 m cells hold a handful of
-/// segments each and one ring of cells covers the lane a car stands in.
+/// segments each and one ring of cells covers the lane a car stands in. Maps wider than
+/// MAX_CELLS_PER_SIDE cells get larger cells, so memory stays bounded.
 const CELL: f64 = 8.0;
+const MAX_CELLS_PER_SIDE: f64 = 2048.0;
 
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Segment {
@@ -18,6 +20,7 @@ pub struct Segment {
 pub struct SpatialIndex {
     x0: f64,
     y0: f64,
+    cell: f64,
     nx: usize,
     ny: usize,
     /// Cell c's segments are items[starts[c]..starts[c + 1]].
@@ -61,10 +64,11 @@ impl SpatialIndex {
         if x0 > x1 {
             return SpatialIndex::default();
         }
-        let nx = ((x1 - x0) / CELL).floor() as usize + 1;
-        let ny = ((y1 - y0) / CELL).floor() as usize + 1;
+        let cell = CELL.max((x1 - x0).max(y1 - y0) / MAX_CELLS_PER_SIDE);
+        let nx = ((x1 - x0) / cell).floor() as usize + 1;
+        let ny = ((y1 - y0) / cell).floor() as usize + 1;
         let mut cells: Vec<Vec<Segment>> = vec![Vec::new(); nx * ny];
-        let cell_of = |v: f64, o: f64, n: usize| (((v - o) / CELL).floor().max(0.0) as usize).min(n - 1);
+        let cell_of = |v: f64, o: f64, n: usize| (((v - o) / cell).floor().max(0.0) as usize).min(n - 1);
         for (li, l) in graph.lanes.iter().enumerate() {
             for (i, w) in l.samples.windows(2).enumerate() {
                 let (cx0, cx1) = (cell_of(w[0].x.min(w[1].x), x0, nx), cell_of(w[0].x.max(w[1].x), x0, nx));
@@ -89,6 +93,7 @@ impl SpatialIndex {
         SpatialIndex {
             x0,
             y0,
+            cell,
             nx,
             ny,
             starts,
@@ -101,8 +106,11 @@ impl SpatialIndex {
         if self.nx == 0 {
             return None;
         }
-        let fx = ((x - self.x0) / CELL).floor();
-        let fy = ((y - self.y0) / CELL).floor();
+        if !(x.is_finite() && y.is_finite()) {
+            return None;
+        }
+        let fx = ((x - self.x0) / self.cell).floor();
+        let fy = ((y - self.y0) / self.cell).floor();
         // Distance from the query to the grid's box, in cells, is where the rings start to matter.
         let cx = fx.clamp(0.0, (self.nx - 1) as f64) as i64;
         let cy = fy.clamp(0.0, (self.ny - 1) as f64) as i64;
@@ -111,7 +119,7 @@ impl SpatialIndex {
         let mut best: Option<Nearest> = None;
         for ring in 0..=max_ring {
             // Any segment in this ring or beyond is at least this far from the query.
-            let bound = (ring as f64 - 1.0).max(outside - 1.0).max(0.0) * CELL;
+            let bound = (ring as f64 - 1.0).max(outside - 1.0).max(0.0) * self.cell;
             if let Some(b) = best {
                 if b.distance <= bound {
                     break;

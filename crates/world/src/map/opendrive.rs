@@ -11,6 +11,12 @@ use super::road::{
     Road, RoadLink, RoadMark, Signal,
 };
 
+/// Longest road or geometry accepted: far beyond any town, short enough that a corrupt
+/// length cannot make the loader sample for hours.
+pub const MAX_LENGTH_M: f64 = 50_000.0;
+/// Largest coordinate accepted (the map frame is local; CARLA's towns stay within 1 km).
+pub const MAX_COORD_M: f64 = 1.0e6;
+
 /// An OpenDRIVE file as read: header facts, roads and junctions, checked for consistency.
 #[derive(Debug, Clone)]
 pub struct OpenDrive {
@@ -145,6 +151,9 @@ fn parse_road(rd: &Reader, node: Node) -> Result<Road, MapError> {
     if length <= 0.0 {
         return Err(rd.err(node, &el, format!("length must be positive, got {length}")));
     }
+    if length > MAX_LENGTH_M {
+        return Err(rd.err(node, &el, format!("length {length} m is beyond the {MAX_LENGTH_M} m this loader accepts")));
+    }
     let junction = match node.attribute("junction").map(str::trim) {
         None | Some("-1") | Some("") => None,
         Some(_) => Some(rd.int(node, "junction", &el)?),
@@ -258,6 +267,14 @@ fn parse_geometry(rd: &Reader, g: Node, road_el: &str) -> Result<Geometry, MapEr
     let length = rd.f64(g, "length", &el)?;
     if length <= 0.0 {
         return Err(rd.err(g, &el, format!("length must be positive, got {length}")));
+    }
+    if length > MAX_LENGTH_M {
+        return Err(rd.err(g, &el, format!("length {length} m is beyond the {MAX_LENGTH_M} m this loader accepts")));
+    }
+    for (name, v) in [("x", x), ("y", y)] {
+        if v.abs() > MAX_COORD_M {
+            return Err(rd.err(g, &el, format!("{name} = {v} is beyond +-{MAX_COORD_M} m")));
+        }
     }
     let shape = g
         .children()

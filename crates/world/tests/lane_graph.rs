@@ -1,0 +1,91 @@
+//! The lane graph's own queries: exact projection, neighbours, waypoints by (road, lane, s).
+
+mod common;
+
+use indrive_world::map::reading::Reading;
+use indrive_world::map::{angle_diff, LaneType};
+use indrive_world::RoadMap;
+
+fn town(name: &str) -> Option<(RoadMap, Reading)> {
+    let shared = common::shared_dir()?;
+    let maps = shared.join("maps");
+    let map = RoadMap::load(&maps.join(format!("{name}.xodr"))).unwrap();
+    let text = std::fs::read_to_string(maps.join(format!("{name}.carla-waypoints.json"))).unwrap();
+    Some((map, serde_json::from_str(&text).unwrap()))
+}
+
+/// A point 0.8 m left of every CARLA waypoint outside junctions projects back onto the same
+/// lane at the same s, 0.8 m off the centre: the projection is the true foot point.
+#[test]
+fn exact_projection_recovers_offset_points() {
+    for name in ["Town01", "Town02"] {
+        let Some((map, reading)) = town(name) else { return };
+        let mut checked = 0;
+        // At a lane's very ends the next lane is just as near, so both answers are right.
+        let inside = |w: &&indrive_world::map::reading::ReadingWaypoint| {
+            let len = map.road(w.road).unwrap().length;
+            !w.junction && w.s > 0.5 && w.s < len - 0.5
+        };
+        for w in reading.waypoints.iter().filter(inside) {
+            let off = 0.8;
+            let (qx, qy) = (w.x - off * w.heading.sin(), w.y + off * w.heading.cos());
+            let p = map.project(qx, qy).expect("a lane is near");
+            assert_eq!((p.waypoint.road_id, p.waypoint.lane), (w.road, w.lane), "{name} {w:?}");
+            assert!((p.waypoint.s - w.s).abs() < 0.01, "{name}: s {} vs {}", p.waypoint.s, w.s);
+            assert!((p.lateral - off).abs() < 0.01, "{name}: lateral {}", p.lateral);
+            assert!((p.distance - off).abs() < 0.01);
+            checked += 1;
+        }
+        assert!(checked > 1000);
+    }
+}
+
+#[test]
+fn waypoint_xodr_matches_carla() {
+    let Some((map, reading)) = town("Town01") else { return };
+    for w in reading.waypoints.iter().step_by(7) {
+        let ours = map.waypoint_xodr(w.road, w.lane, w.s).unwrap();
+        assert!((ours.x - w.x).hypot(ours.y - w.y) < 0.02);
+        assert!(angle_diff(ours.heading, w.heading) < 0.2f64.to_radians());
+    }
+    assert!(map.waypoint_xodr(10, -1, 1.0e4).is_none(), "s beyond the road");
+    assert!(map.waypoint_xodr(10, -7, 1.0).is_none(), "no such lane");
+    assert!(map.waypoint_xodr(123_456, -1, 1.0).is_none(), "no such road");
+}
+
+#[test]
+fn neighbours_of_a_two_way_road() {
+    let Some((map, _)) = town("Town01") else { return };
+    let wp = map.waypoint_xodr(10, -1, 20.0).unwrap();
+    let left = map.left_lane(&wp).unwrap();
+    assert_eq!((left.lane, left.kind, left.same_direction), (1, LaneType::Driving, false));
+    let lw = left.waypoint.unwrap();
+    // The opposite lane is 4 m to the left and runs the other way.
+    assert!(((lw.x - wp.x).hypot(lw.y - wp.y) - 4.0).abs() < 1e-6);
+    assert!((angle_diff(lw.heading, wp.heading) - std::f64::consts::PI).abs() < 1e-6);
+    let right = map.right_lane(&wp).unwrap();
+    assert_eq!((right.lane, right.kind), (-2, LaneType::Shoulder));
+    assert!(right.waypoint.is_none(), "a shoulder is not in the driving graph");
+}
+
+#[test]
+fn multi_lane_neighbours_run_the_same_way() {
+    let map = RoadMap::load(&common::data_dir().join("poly.xodr")).unwrap();
+    let wp = map.waypoint_xodr(1, -1, 10.0).unwrap();
+    let right = map.right_lane(&wp).unwrap();
+    assert_eq!((right.lane, right.same_direction), (-2, true));
+    let wp2 = map.waypoint_xodr(1, 2, 10.0).unwrap();
+    let left = map.left_lane(&wp2).unwrap();
+    assert_eq!((left.lane, left.same_direction), (1, true));
+}
+
+#[test]
+fn projection_far_from_any_road_still_answers() {
+    let map = RoadMap::load(&common::data_dir().join("loop.xodr")).unwrap();
+    // The ring has radius 30 around the origin: from the centre, every lane is far.
+    let p = map.project(0.0, 0.0).unwrap();
+    assert!(p.distance > 20.0);
+    let p = map.project(5000.0, -3000.0).unwrap();
+    assert!(p.distance > 5000.0);
+    assert!(map.project(f64::NAN, 0.0).is_none());
+}
