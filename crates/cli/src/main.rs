@@ -1,11 +1,16 @@
 //! The `indrive` command line: argument parsing, progress and output; glue only.
 
+mod bench_cmd;
 mod map_cmd;
 
 use clap::{Parser, Subcommand};
 
 #[derive(Parser)]
-#[command(name = "indrive", version, about = "Curiosity-driven driving: InDRiVE in Rust")]
+#[command(
+    name = "indrive",
+    version,
+    about = "Curiosity-driven driving: InDRiVE in Rust"
+)]
 struct Cli {
     #[command(subcommand)]
     command: Command,
@@ -15,12 +20,22 @@ struct Cli {
 enum Command {
     /// Maps: list the built-in towns, inspect, render, generate, read waypoints
     Map(map_cmd::MapArgs),
+    /// Speed figures, beside the peer's where one is installed
+    Bench(bench_cmd::BenchArgs),
 }
 
 fn main() {
+    // Output piped into `head` and closed early ends the program quietly, as other Unix
+    // tools do, instead of panicking inside println!.
+    #[cfg(unix)]
+    // SAFETY: restoring the default disposition of SIGPIPE before any thread starts.
+    unsafe {
+        libc::signal(libc::SIGPIPE, libc::SIG_DFL);
+    }
     let cli = Cli::parse();
     let result = match cli.command {
         Command::Map(args) => map_cmd::run(args),
+        Command::Bench(args) => bench_cmd::run(args),
     };
     if let Err(e) = result {
         eprintln!("error: {e:#}");

@@ -102,7 +102,24 @@ pub fn load_map(spec: &str) -> Result<RoadMap> {
     Ok(RoadMap::load(path)?)
 }
 
-fn json_line(v: &serde_json::Value) {
+/// The OpenDRIVE text of MAP, its name, and its path when it is a file.
+pub fn map_text(spec: &str) -> Result<(String, String, Option<PathBuf>)> {
+    if let Some(text) = towns::xodr(spec) {
+        return Ok((text, spec.to_string(), None));
+    }
+    let path = Path::new(spec);
+    if !path.exists() {
+        bail!(
+            "map '{spec}' is neither a file nor a built-in town (built-in: {})",
+            towns::NAMES.join(", ")
+        );
+    }
+    let text = std::fs::read_to_string(path).with_context(|| format!("reading {spec}"))?;
+    Ok((text, spec.to_string(), Some(path.to_path_buf())))
+}
+
+/// Prints one JSON object on one line: the last line of every command given `--json`.
+pub fn json_line(v: &serde_json::Value) {
     println!("{}", serde_json::to_string(v).expect("json"));
 }
 
@@ -135,7 +152,12 @@ pub fn run(args: MapArgs) -> Result<()> {
                 println!("traffic lights {}", info.traffic_lights);
                 println!(
                     "extent         x {:.1} .. {:.1}, y {:.1} .. {:.1} ({:.0} m x {:.0} m)",
-                    info.extent[0], info.extent[2], info.extent[1], info.extent[3], info.width_m, info.height_m
+                    info.extent[0],
+                    info.extent[2],
+                    info.extent[1],
+                    info.extent[3],
+                    info.width_m,
+                    info.height_m
                 );
                 println!("loaded in      {load_ms:.1} ms");
             }
@@ -157,15 +179,17 @@ pub fn run(args: MapArgs) -> Result<()> {
             let reading = Reading::of(&m, spacing, &queries);
             let text = serde_json::to_string_pretty(&reading)?;
             match output {
-                Some(path) => std::fs::write(&path, text).with_context(|| format!("writing {}", path.display()))?,
+                Some(path) => std::fs::write(&path, text)
+                    .with_context(|| format!("writing {}", path.display()))?,
                 None => println!("{text}"),
             }
         }
         MapCommand::Compare { map, reading, json } => {
             let m = load_map(&map)?;
-            let text = std::fs::read_to_string(&reading).with_context(|| format!("reading {}", reading.display()))?;
-            let theirs: Reading =
-                serde_json::from_str(&text).with_context(|| format!("{}: not a map reading", reading.display()))?;
+            let text = std::fs::read_to_string(&reading)
+                .with_context(|| format!("reading {}", reading.display()))?;
+            let theirs: Reading = serde_json::from_str(&text)
+                .with_context(|| format!("{}: not a map reading", reading.display()))?;
             let a = agreement::compare(&m, &theirs);
             if json {
                 json_line(&serde_json::to_value(&a)?);
@@ -181,7 +205,8 @@ pub fn run(args: MapArgs) -> Result<()> {
             };
             // Check it reads before writing it anywhere.
             RoadMap::from_xodr(&text, &map)?;
-            indrive_world::atomic_write(&output, text.as_bytes()).with_context(|| format!("writing {}", output.display()))?;
+            indrive_world::atomic_write(&output, text.as_bytes())
+                .with_context(|| format!("writing {}", output.display()))?;
             eprintln!("wrote {}", output.display());
         }
         MapCommand::Render { map, output, scale } => {
@@ -207,10 +232,13 @@ pub fn run(args: MapArgs) -> Result<()> {
                 ..Default::default()
             };
             params.check()?;
-            let text = indrive_world::map::generate::generate_xodr(&params, &format!("generated-{seed}"));
+            let text =
+                indrive_world::map::generate::generate_xodr(&params, &format!("generated-{seed}"));
             // Read it back before writing: a town we cannot load is never written.
-            RoadMap::from_xodr(&text, &output.display().to_string()).context("the generated town does not load")?;
-            indrive_world::atomic_write(&output, text.as_bytes()).with_context(|| format!("writing {}", output.display()))?;
+            RoadMap::from_xodr(&text, &output.display().to_string())
+                .context("the generated town does not load")?;
+            indrive_world::atomic_write(&output, text.as_bytes())
+                .with_context(|| format!("writing {}", output.display()))?;
             eprintln!("wrote {}", output.display());
         }
     }
@@ -224,8 +252,13 @@ struct Query {
 }
 
 fn read_queries(path: &Path) -> Result<Vec<(f64, f64)>> {
-    let text = std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
-    let q: Vec<Query> = serde_json::from_str(&text)
-        .with_context(|| format!("{}: expected a JSON list of {{\"qx\": x, \"qy\": y}}", path.display()))?;
+    let text =
+        std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+    let q: Vec<Query> = serde_json::from_str(&text).with_context(|| {
+        format!(
+            "{}: expected a JSON list of {{\"qx\": x, \"qy\": y}}",
+            path.display()
+        )
+    })?;
     Ok(q.into_iter().map(|q| (q.qx, q.qy)).collect())
 }

@@ -40,7 +40,10 @@ struct View {
 
 impl View {
     fn px(&self, x: f64, y: f64) -> (f32, f32) {
-        (((x - self.x0) * self.scale) as f32, ((self.y1 - y) * self.scale) as f32)
+        (
+            ((x - self.x0) * self.scale) as f32,
+            ((self.y1 - y) * self.scale) as f32,
+        )
     }
 }
 
@@ -55,10 +58,17 @@ pub fn render_map(map: &RoadMap, scale: f64) -> Pixmap {
     let (mut x0, mut y0, mut x1, mut y1) = (f64::MAX, f64::MAX, f64::MIN, f64::MIN);
     for road in &map.roads {
         for sec in &road.sections {
-            let outer: Vec<_> = sec.lanes.iter().filter(|l| l.id != 0).map(|l| l.id).collect();
+            let outer: Vec<_> = sec
+                .lanes
+                .iter()
+                .filter(|l| l.id != 0)
+                .map(|l| l.id)
+                .collect();
             for s in steps(sec.s, sec.end) {
                 for &id in &outer {
-                    if let Some((t, _)) = road.lane_t(road.section_index(s.min(sec.end - 1e-9)), id, s, 1.0) {
+                    if let Some((t, _)) =
+                        road.lane_t(road.section_index(s.min(sec.end - 1e-9)), id, s, 1.0)
+                    {
                         let p = road.point_at(s, t);
                         x0 = x0.min(p.x);
                         y0 = y0.min(p.y);
@@ -71,7 +81,10 @@ pub fn render_map(map: &RoadMap, scale: f64) -> Pixmap {
     }
     let (x0, y0, x1, y1) = (x0 - MARGIN_M, y0 - MARGIN_M, x1 + MARGIN_M, y1 + MARGIN_M);
     let scale = scale.min(MAX_SIDE / (x1 - x0).max(y1 - y0)).max(0.01);
-    let (w, h) = (((x1 - x0) * scale).ceil() as u32, ((y1 - y0) * scale).ceil() as u32);
+    let (w, h) = (
+        ((x1 - x0) * scale).ceil() as u32,
+        ((y1 - y0) * scale).ceil() as u32,
+    );
     let mut pix = Pixmap::new(w.max(1), h.max(1)).expect("picture size is bounded");
     pix.fill(Color::from_rgba8(52, 70, 52, 255));
     let view = View { x0, y1, scale };
@@ -120,7 +133,11 @@ pub fn render_map(map: &RoadMap, scale: f64) -> Pixmap {
                         continue;
                     }
                     let a = sec.s + mark.s_offset;
-                    let b = lane.marks.get(mi + 1).map_or(sec.end, |n| sec.s + n.s_offset).min(sec.end);
+                    let b = lane
+                        .marks
+                        .get(mi + 1)
+                        .map_or(sec.end, |n| sec.s + n.s_offset)
+                        .min(sec.end);
                     if b <= a {
                         continue;
                     }
@@ -136,12 +153,26 @@ pub fn render_map(map: &RoadMap, scale: f64) -> Pixmap {
                         }
                     }
                     let Some(path) = pb.finish() else { continue };
-                    let mut stroke = Stroke { width: (0.15 * scale).max(1.0) as f32, ..Default::default() };
+                    let mut stroke = Stroke {
+                        width: (0.15 * scale).max(1.0) as f32,
+                        ..Default::default()
+                    };
                     if mark.kind.is_broken() {
-                        stroke.dash = StrokeDash::new(vec![(3.0 * scale) as f32, (3.0 * scale) as f32], 0.0);
+                        stroke.dash =
+                            StrokeDash::new(vec![(3.0 * scale) as f32, (3.0 * scale) as f32], 0.0);
                     }
-                    let colour = if mark.color.eq_ignore_ascii_case("yellow") { (230, 200, 40) } else { (235, 235, 235) };
-                    pix.stroke_path(&path, &paint(colour.0, colour.1, colour.2), &stroke, id, None);
+                    let colour = if mark.color.eq_ignore_ascii_case("yellow") {
+                        (230, 200, 40)
+                    } else {
+                        (235, 235, 235)
+                    };
+                    pix.stroke_path(
+                        &path,
+                        &paint(colour.0, colour.1, colour.2),
+                        &stroke,
+                        id,
+                        None,
+                    );
                 }
             }
         }

@@ -58,7 +58,10 @@ fn not_xml() {
 #[test]
 fn wrong_root() {
     let e = err("<?xml version=\"1.0\"?>\n<svg></svg>");
-    assert!(e.contains("bad.xodr:2") && e.contains("expected <OpenDRIVE>"), "{e}");
+    assert!(
+        e.contains("bad.xodr:2") && e.contains("expected <OpenDRIVE>"),
+        "{e}"
+    );
 }
 
 #[test]
@@ -66,25 +69,37 @@ fn truncated_file_names_a_line() {
     let text = one_road("<line/>", "50");
     let cut = &text[..text.len() / 2];
     let e = err(cut);
-    assert!(e.starts_with("bad.xodr:") && e.contains("not well-formed XML"), "{e}");
+    assert!(
+        e.starts_with("bad.xodr:") && e.contains("not well-formed XML"),
+        "{e}"
+    );
 }
 
 #[test]
 fn unknown_geometry() {
     let e = err(&one_road("<clothoid2 a=\"1\"/>", "50"));
-    assert!(e.contains("bad.xodr:7: road 1 / planView / geometry: unknown geometry type <clothoid2>"), "{e}");
+    assert!(
+        e.contains("bad.xodr:7: road 1 / planView / geometry: unknown geometry type <clothoid2>"),
+        "{e}"
+    );
 }
 
 #[test]
 fn missing_geometry_shape() {
     let e = err(&one_road("", "50"));
-    assert!(e.contains("road 1 / planView / geometry") && e.contains("no shape"), "{e}");
+    assert!(
+        e.contains("road 1 / planView / geometry") && e.contains("no shape"),
+        "{e}"
+    );
 }
 
 #[test]
 fn zero_and_negative_lengths() {
     let e = err(&one_road("<line/>", "0"));
-    assert!(e.contains("bad.xodr:4: road 1: length must be positive, got 0"), "{e}");
+    assert!(
+        e.contains("bad.xodr:4: road 1: length must be positive, got 0"),
+        "{e}"
+    );
     let e = err(&one_road("<line/>", "-5"));
     assert!(e.contains("length must be positive, got -5"), "{e}");
 }
@@ -92,9 +107,17 @@ fn zero_and_negative_lengths() {
 #[test]
 fn nan_and_garbage_numbers() {
     let e = err(&one_road("<arc curvature=\"NaN\"/>", "50"));
-    assert!(e.contains("road 1 / planView / geometry / arc: attribute 'curvature' is not finite: 'NaN'"), "{e}");
+    assert!(
+        e.contains(
+            "road 1 / planView / geometry / arc: attribute 'curvature' is not finite: 'NaN'"
+        ),
+        "{e}"
+    );
     let e = err(&one_road("<arc curvature=\"0.1x\"/>", "50"));
-    assert!(e.contains("attribute 'curvature' is not a number: '0.1x'"), "{e}");
+    assert!(
+        e.contains("attribute 'curvature' is not a number: '0.1x'"),
+        "{e}"
+    );
     let text = one_road("<line/>", "50").replace("a=\"3.5\"", "a=\"inf\"");
     assert!(err(&text).contains("is not finite"));
 }
@@ -103,7 +126,10 @@ fn nan_and_garbage_numbers() {
 fn dangling_road_link() {
     let text = one_road("<line/>", "50").replace("elementId=\"1\"", "elementId=\"77\"");
     let e = err(&text);
-    assert!(e.contains("bad.xodr:4: road 1 / link / successor: links to road 77, which does not exist"), "{e}");
+    assert!(
+        e.contains("bad.xodr:4: road 1 / link / successor: links to road 77, which does not exist"),
+        "{e}"
+    );
 }
 
 #[test]
@@ -113,7 +139,10 @@ fn dangling_lane_link() {
         "<right><lane id=\"-1\" type=\"driving\"><link><successor id=\"-4\"/></link>",
     );
     let e = err(&text);
-    assert!(e.contains("lane -1 / link: links to lane -4 of road 1"), "{e}");
+    assert!(
+        e.contains("lane -1 / link: links to lane -4 of road 1"),
+        "{e}"
+    );
 }
 
 #[test]
@@ -131,13 +160,20 @@ fn dangling_junction_connection() {
         "<junction id=\"5\"><connection id=\"0\" incomingRoad=\"1\" connectingRoad=\"42\" contactPoint=\"start\"/></junction></OpenDRIVE>",
     );
     let e = err(&text);
-    assert!(e.contains("junction 5 / connection 0: connectingRoad 42 does not exist"), "{e}");
+    assert!(
+        e.contains("junction 5 / connection 0: connectingRoad 42 does not exist"),
+        "{e}"
+    );
 }
 
 #[test]
 fn unreadable_file_is_named() {
     let e = RoadMap::load(std::path::Path::new("/nonexistent/town.xodr")).unwrap_err();
-    assert!(e.to_string().starts_with("/nonexistent/town.xodr: cannot read"), "{e}");
+    assert!(
+        e.to_string()
+            .starts_with("/nonexistent/town.xodr: cannot read"),
+        "{e}"
+    );
 }
 
 /// Mutations of a real map: cut, deleted ranges, replaced bytes, duplicated chunks.
@@ -154,9 +190,16 @@ fn mutation() -> impl Strategy<Value = Mutation> {
     prop_oneof![
         any::<usize>().prop_map(Mutation::Truncate),
         (any::<usize>(), 1usize..200).prop_map(|(a, n)| Mutation::Delete(a, n)),
-        (any::<usize>(), prop::sample::select(b"<>\"=/ -0.9eE\n".to_vec())).prop_map(|(a, b)| Mutation::Replace(a, b)),
+        (
+            any::<usize>(),
+            prop::sample::select(b"<>\"=/ -0.9eE\n".to_vec())
+        )
+            .prop_map(|(a, b)| Mutation::Replace(a, b)),
         (any::<usize>(), 1usize..400).prop_map(|(a, n)| Mutation::Duplicate(a, n)),
-        (any::<usize>(), prop::sample::select(vec!["NaN", "-1", "0", "1e300", "-inf", "", "x", "99999"]))
+        (
+            any::<usize>(),
+            prop::sample::select(vec!["NaN", "-1", "0", "1e300", "-inf", "", "x", "99999"])
+        )
             .prop_map(|(a, v)| Mutation::NumberTo(a, v)),
     ]
 }

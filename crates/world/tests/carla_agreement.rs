@@ -7,7 +7,9 @@ use indrive_world::map::reading::Reading;
 use indrive_world::RoadMap;
 
 fn check_town(name: &str) {
-    let Some(shared) = common::shared_dir() else { return };
+    let Some(shared) = common::shared_dir() else {
+        return;
+    };
     let maps = shared.join("maps");
     let map = RoadMap::load(&maps.join(format!("{name}.xodr"))).expect("loads");
     let text = std::fs::read_to_string(maps.join(format!("{name}.carla-waypoints.json"))).unwrap();

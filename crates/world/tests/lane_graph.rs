@@ -19,7 +19,9 @@ fn town(name: &str) -> Option<(RoadMap, Reading)> {
 #[test]
 fn exact_projection_recovers_offset_points() {
     for name in ["Town01", "Town02"] {
-        let Some((map, reading)) = town(name) else { return };
+        let Some((map, reading)) = town(name) else {
+            return;
+        };
         let mut checked = 0;
         // At a lane's very ends the next lane is just as near, so both answers are right.
         let inside = |w: &&indrive_world::map::reading::ReadingWaypoint| {
@@ -30,9 +32,22 @@ fn exact_projection_recovers_offset_points() {
             let off = 0.8;
             let (qx, qy) = (w.x - off * w.heading.sin(), w.y + off * w.heading.cos());
             let p = map.project(qx, qy).expect("a lane is near");
-            assert_eq!((p.waypoint.road_id, p.waypoint.lane), (w.road, w.lane), "{name} {w:?}");
-            assert!((p.waypoint.s - w.s).abs() < 0.01, "{name}: s {} vs {}", p.waypoint.s, w.s);
-            assert!((p.lateral - off).abs() < 0.01, "{name}: lateral {}", p.lateral);
+            assert_eq!(
+                (p.waypoint.road_id, p.waypoint.lane),
+                (w.road, w.lane),
+                "{name} {w:?}"
+            );
+            assert!(
+                (p.waypoint.s - w.s).abs() < 0.01,
+                "{name}: s {} vs {}",
+                p.waypoint.s,
+                w.s
+            );
+            assert!(
+                (p.lateral - off).abs() < 0.01,
+                "{name}: lateral {}",
+                p.lateral
+            );
             assert!((p.distance - off).abs() < 0.01);
             checked += 1;
         }
@@ -42,30 +57,46 @@ fn exact_projection_recovers_offset_points() {
 
 #[test]
 fn waypoint_xodr_matches_carla() {
-    let Some((map, reading)) = town("Town01") else { return };
+    let Some((map, reading)) = town("Town01") else {
+        return;
+    };
     for w in reading.waypoints.iter().step_by(7) {
         let ours = map.waypoint_xodr(w.road, w.lane, w.s).unwrap();
         assert!((ours.x - w.x).hypot(ours.y - w.y) < 0.02);
         assert!(angle_diff(ours.heading, w.heading) < 0.2f64.to_radians());
     }
-    assert!(map.waypoint_xodr(10, -1, 1.0e4).is_none(), "s beyond the road");
+    assert!(
+        map.waypoint_xodr(10, -1, 1.0e4).is_none(),
+        "s beyond the road"
+    );
     assert!(map.waypoint_xodr(10, -7, 1.0).is_none(), "no such lane");
-    assert!(map.waypoint_xodr(123_456, -1, 1.0).is_none(), "no such road");
+    assert!(
+        map.waypoint_xodr(123_456, -1, 1.0).is_none(),
+        "no such road"
+    );
 }
 
 #[test]
 fn neighbours_of_a_two_way_road() {
-    let Some((map, _)) = town("Town01") else { return };
+    let Some((map, _)) = town("Town01") else {
+        return;
+    };
     let wp = map.waypoint_xodr(10, -1, 20.0).unwrap();
     let left = map.left_lane(&wp).unwrap();
-    assert_eq!((left.lane, left.kind, left.same_direction), (1, LaneType::Driving, false));
+    assert_eq!(
+        (left.lane, left.kind, left.same_direction),
+        (1, LaneType::Driving, false)
+    );
     let lw = left.waypoint.unwrap();
     // The opposite lane is 4 m to the left and runs the other way.
     assert!(((lw.x - wp.x).hypot(lw.y - wp.y) - 4.0).abs() < 1e-6);
     assert!((angle_diff(lw.heading, wp.heading) - std::f64::consts::PI).abs() < 1e-6);
     let right = map.right_lane(&wp).unwrap();
     assert_eq!((right.lane, right.kind), (-2, LaneType::Shoulder));
-    assert!(right.waypoint.is_none(), "a shoulder is not in the driving graph");
+    assert!(
+        right.waypoint.is_none(),
+        "a shoulder is not in the driving graph"
+    );
 }
 
 #[test]

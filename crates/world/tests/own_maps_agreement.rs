@@ -20,7 +20,12 @@ fn check(name: &str) {
     let reading: Reading = serde_json::from_str(&text).unwrap();
     let a = compare(&map, &reading);
     assert!(a.passes(), "{name} disagrees with CARLA:\n{}", a.summary());
-    assert_eq!(a.missing_ours + a.extra_ours, 0, "{name}: waypoint sets differ\n{}", a.summary());
+    assert_eq!(
+        a.missing_ours + a.extra_ours,
+        0,
+        "{name}: waypoint sets differ\n{}",
+        a.summary()
+    );
     assert!(a.waypoints > 100 && a.projections == 500);
 }
 
@@ -43,8 +48,13 @@ fn ring_with_reversed_road_agrees() {
 fn builtin_towns_agree_and_are_what_the_files_hold() {
     for name in towns::NAMES {
         // The committed file is exactly the built-in town, so CARLA's reading is of it.
-        let file = std::fs::read_to_string(common::data_dir().join(format!("{name}.xodr"))).unwrap();
-        assert_eq!(file, towns::xodr(name).unwrap(), "{name}.xodr is stale: rewrite it with `indrive map xodr`");
+        let file =
+            std::fs::read_to_string(common::data_dir().join(format!("{name}.xodr"))).unwrap();
+        assert_eq!(
+            file,
+            towns::xodr(name).unwrap(),
+            "{name}.xodr is stale: rewrite it with `indrive map xodr`"
+        );
         check(name);
     }
 }

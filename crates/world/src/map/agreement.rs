@@ -127,7 +127,8 @@ pub fn compare(map: &RoadMap, theirs: &Reading) -> Agreement {
         a.heading_failures += (hdg > HEADING_TOL_DEG) as usize;
         a.width_failures += (wid > WIDTH_TOL_M) as usize;
         a.junction_mismatches += (o.junction.is_some() != w.junction) as usize;
-        let marks_differ = o.left_marking.carla_name() != w.left_marking || o.right_marking.carla_name() != w.right_marking;
+        let marks_differ = o.left_marking.carla_name() != w.left_marking
+            || o.right_marking.carla_name() != w.right_marking;
         a.marking_mismatches += marks_differ as usize;
     }
     let theirs_keys: HashSet<_> = theirs.waypoints.iter().map(key).collect();
@@ -139,7 +140,11 @@ pub fn compare(map: &RoadMap, theirs: &Reading) -> Agreement {
     a.extra_ours = ours_keys.difference(&theirs_keys).count();
     a.missing_ours = theirs_keys.difference(&ours_keys).count();
 
-    let theirs_edges: BTreeSet<Edge> = theirs.topology.iter().map(|e| edge(&e.from, &e.to)).collect();
+    let theirs_edges: BTreeSet<Edge> = theirs
+        .topology
+        .iter()
+        .map(|e| edge(&e.from, &e.to))
+        .collect();
     let ours_edges: BTreeSet<Edge> = map
         .topology()
         .iter()

@@ -28,12 +28,17 @@ pub struct CarlaProjector {
 /// linear.
 fn is_straight(road: &Road, section: usize, lane: i32) -> bool {
     let sec = &road.sections[section];
-    let Some(g) = record_at(&road.plan_view, sec.s, |g| g.s) else { return false };
+    let Some(g) = record_at(&road.plan_view, sec.s, |g| g.s) else {
+        return false;
+    };
     if g.shape != Shape::Line || sec.s < g.s || sec.end > g.s + g.length {
         return false;
     }
-    sec.lane(lane)
-        .is_some_and(|l| l.widths.iter().all(|w| w.c.abs() == 0.0 && w.d.abs() == 0.0))
+    sec.lane(lane).is_some_and(|l| {
+        l.widths
+            .iter()
+            .all(|w| w.c.abs() == 0.0 && w.d.abs() == 0.0)
+    })
 }
 
 impl CarlaProjector {

@@ -17,8 +17,8 @@ use rand_chacha::ChaCha8Rng;
 
 use super::geometry::{Geometry, Shape};
 use super::road::{
-    Connection, Contact, Cubic, ElementType, Junction, Lane, LaneSection, LaneType, MarkType, Road, RoadLink,
-    RoadMark, Signal,
+    Connection, Contact, Cubic, ElementType, Junction, Lane, LaneSection, LaneType, MarkType, Road,
+    RoadLink, RoadMark, Signal,
 };
 use super::write::to_xodr;
 
@@ -74,8 +74,19 @@ pub struct ParamError {
 impl TownParams {
     pub fn check(&self) -> Result<(), ParamError> {
         let bad = |name, problem: String| Err(ParamError { name, problem });
-        if self.cols < 2 || self.rows < 2 || self.cols * self.rows < 6 || self.cols > 40 || self.rows > 40 {
-            return bad("cols x rows", format!("need 2..40 each and at least 6 intersections, got {} x {}", self.cols, self.rows));
+        if self.cols < 2
+            || self.rows < 2
+            || self.cols * self.rows < 6
+            || self.cols > 40
+            || self.rows > 40
+        {
+            return bad(
+                "cols x rows",
+                format!(
+                    "need 2..40 each and at least 6 intersections, got {} x {}",
+                    self.cols, self.rows
+                ),
+            );
         }
         for (name, v) in [
             ("block", self.block),
@@ -90,21 +101,39 @@ impl TownParams {
             }
         }
         if !(0.0..0.5).contains(&self.jitter) {
-            return bad("jitter", format!("must be in [0, 0.5), got {}", self.jitter));
+            return bad(
+                "jitter",
+                format!("must be in [0, 0.5), got {}", self.jitter),
+            );
         }
         if !(0.0..=1.0).contains(&self.drop) {
             return bad("drop", format!("must be in [0, 1], got {}", self.drop));
         }
         if self.junction_radius < self.lane_width * 1.5 {
-            return bad("junction_radius", format!("must be at least 1.5 lane widths, got {}", self.junction_radius));
+            return bad(
+                "junction_radius",
+                format!(
+                    "must be at least 1.5 lane widths, got {}",
+                    self.junction_radius
+                ),
+            );
         }
         if self.corner_radius < self.lane_width * 1.5 {
-            return bad("corner_radius", format!("must be at least 1.5 lane widths, got {}", self.corner_radius));
+            return bad(
+                "corner_radius",
+                format!(
+                    "must be at least 1.5 lane widths, got {}",
+                    self.corner_radius
+                ),
+            );
         }
         let shortest = self.block * (1.0 - self.jitter);
         let need = 2.0 * self.junction_radius.max(self.corner_radius) + 10.0;
         if shortest < need {
-            return bad("block", format!("the shortest block ({shortest:.1} m) must be at least {need:.1} m"));
+            return bad(
+                "block",
+                format!("the shortest block ({shortest:.1} m) must be at least {need:.1} m"),
+            );
         }
         Ok(())
     }
@@ -122,12 +151,23 @@ impl Layout {
     fn neighbours(&self, n: Node) -> Vec<Node> {
         self.edges
             .iter()
-            .filter_map(|&(a, b)| if a == n { Some(b) } else if b == n { Some(a) } else { None })
+            .filter_map(|&(a, b)| {
+                if a == n {
+                    Some(b)
+                } else if b == n {
+                    Some(a)
+                } else {
+                    None
+                }
+            })
             .collect()
     }
 
     fn degree(&self, n: Node) -> usize {
-        self.edges.iter().filter(|&&(a, b)| a == n || b == n).count()
+        self.edges
+            .iter()
+            .filter(|&&(a, b)| a == n || b == n)
+            .count()
     }
 
     fn connected(&self) -> bool {
@@ -161,7 +201,11 @@ impl Layout {
                 used.insert(e);
                 while !junction(*path.last().unwrap()) {
                     let (cur, prev) = (path[path.len() - 1], path[path.len() - 2]);
-                    let next = self.neighbours(cur).into_iter().find(|&w| w != prev).expect("degree 2");
+                    let next = self
+                        .neighbours(cur)
+                        .into_iter()
+                        .find(|&w| w != prev)
+                        .expect("degree 2");
                     used.insert((cur.min(next), cur.max(next)));
                     path.push(next);
                 }
@@ -246,13 +290,25 @@ struct Path {
 
 impl Path {
     fn new(at: (f64, f64), dir: (f64, f64)) -> Self {
-        Path { s: 0.0, at, dir, geoms: vec![] }
+        Path {
+            s: 0.0,
+            at,
+            dir,
+            geoms: vec![],
+        }
     }
     fn line_to(&mut self, to: (f64, f64)) {
         let len = (to.0 - self.at.0).hypot(to.1 - self.at.1);
         if len > 1e-6 {
             let hdg = self.dir.1.atan2(self.dir.0);
-            self.geoms.push(Geometry::simple(self.s, self.at.0, self.at.1, hdg, len, Shape::Line));
+            self.geoms.push(Geometry::simple(
+                self.s,
+                self.at.0,
+                self.at.1,
+                hdg,
+                len,
+                Shape::Line,
+            ));
             self.s += len;
         }
         self.at = to;
@@ -262,7 +318,14 @@ impl Path {
         let k = cross(self.dir, new_dir).signum() / r;
         let hdg = self.dir.1.atan2(self.dir.0);
         let len = r * FRAC_PI_2;
-        self.geoms.push(Geometry::simple(self.s, self.at.0, self.at.1, hdg, len, Shape::Arc { curvature: k }));
+        self.geoms.push(Geometry::simple(
+            self.s,
+            self.at.0,
+            self.at.1,
+            hdg,
+            len,
+            Shape::Arc { curvature: k },
+        ));
         self.s += len;
         self.at = (
             self.at.0 + r * (self.dir.0 + new_dir.0),
@@ -273,7 +336,13 @@ impl Path {
 }
 
 fn constant(v: f64) -> Cubic {
-    Cubic { s: 0.0, a: v, b: 0.0, c: 0.0, d: 0.0 }
+    Cubic {
+        s: 0.0,
+        a: v,
+        b: 0.0,
+        c: 0.0,
+        d: 0.0,
+    }
 }
 
 fn mark(kind: MarkType) -> Vec<RoadMark> {
@@ -290,7 +359,11 @@ fn lane(id: i32, kind: LaneType, width: f64, marks: MarkType) -> Lane {
     Lane {
         id,
         kind,
-        widths: if id == 0 { vec![] } else { vec![constant(width)] },
+        widths: if id == 0 {
+            vec![]
+        } else {
+            vec![constant(width)]
+        },
         borders: vec![],
         marks: mark(marks),
         predecessor: None,
@@ -301,8 +374,18 @@ fn lane(id: i32, kind: LaneType, width: f64, marks: MarkType) -> Lane {
 fn street_lanes(p: &TownParams) -> Vec<Lane> {
     let mut v = Vec::new();
     for side in [1, -1] {
-        v.push(lane(3 * side, LaneType::Sidewalk, p.sidewalk_width, MarkType::Curb));
-        v.push(lane(2 * side, LaneType::Shoulder, p.shoulder_width, MarkType::None));
+        v.push(lane(
+            3 * side,
+            LaneType::Sidewalk,
+            p.sidewalk_width,
+            MarkType::Curb,
+        ));
+        v.push(lane(
+            2 * side,
+            LaneType::Shoulder,
+            p.shoulder_width,
+            MarkType::None,
+        ));
         v.push(lane(side, LaneType::Driving, p.lane_width, MarkType::Solid));
         if side == 1 {
             v.push(lane(0, LaneType::None, 0.0, MarkType::Broken));
@@ -311,7 +394,13 @@ fn street_lanes(p: &TownParams) -> Vec<Lane> {
     v
 }
 
-fn road(id: i64, name: String, junction: Option<i64>, geoms: Vec<Geometry>, lanes: Vec<Lane>) -> Road {
+fn road(
+    id: i64,
+    name: String,
+    junction: Option<i64>,
+    geoms: Vec<Geometry>,
+    lanes: Vec<Lane>,
+) -> Road {
     let length = geoms.iter().map(|g| g.length).sum();
     Road {
         id,
@@ -322,7 +411,11 @@ fn road(id: i64, name: String, junction: Option<i64>, geoms: Vec<Geometry>, lane
         successor: None,
         plan_view: geoms,
         lane_offsets: vec![],
-        sections: vec![LaneSection { s: 0.0, end: length, lanes }],
+        sections: vec![LaneSection {
+            s: 0.0,
+            end: length,
+            lanes,
+        }],
         signals: vec![],
         line: 0,
     }
@@ -339,7 +432,11 @@ struct Approach {
 
 impl Approach {
     fn incoming_lane(&self) -> i32 {
-        if self.contact == Contact::End { -1 } else { 1 }
+        if self.contact == Contact::End {
+            -1
+        } else {
+            1
+        }
     }
     fn outgoing_lane(&self) -> i32 {
         -self.incoming_lane()
@@ -352,8 +449,11 @@ pub fn generate_xodr(p: &TownParams, name: &str) -> String {
     to_xodr(name, &roads, &junctions, &lights)
 }
 
-/// The roads, junctions and (junction, traffic light ids) of the town `p` describes.
-pub fn generate(p: &TownParams) -> (Vec<Road>, Vec<Junction>, Vec<(i64, Vec<i64>)>) {
+/// Traffic light ids grouped by the junction they control.
+pub type LightGroups = Vec<(i64, Vec<i64>)>;
+
+/// The roads, junctions and traffic light groups of the town `p` describes.
+pub fn generate(p: &TownParams) -> (Vec<Road>, Vec<Junction>, LightGroups) {
     let mut rng = ChaCha8Rng::seed_from_u64(p.seed);
     let lay = layout(p, &mut rng);
     let (jr, cr) = (p.junction_radius, p.corner_radius);
@@ -376,12 +476,30 @@ pub fn generate(p: &TownParams) -> (Vec<Road>, Vec<Junction>, Vec<(i64, Vec<i64>
         let end = *pts.last().unwrap();
         path.line_to((end.0 - jr * last.0, end.1 - jr * last.1));
         let idx = roads.len();
-        let mut r = road(idx as i64, format!("street {idx}"), None, path.geoms, street_lanes(p));
+        let mut r = road(
+            idx as i64,
+            format!("street {idx}"),
+            None,
+            path.geoms,
+            street_lanes(p),
+        );
         let (a, b) = (chain[0], *chain.last().unwrap());
-        r.predecessor = Some(RoadLink { element: ElementType::Junction, id: junction_id(a), contact: None });
-        r.successor = Some(RoadLink { element: ElementType::Junction, id: junction_id(b), contact: None });
+        r.predecessor = Some(RoadLink {
+            element: ElementType::Junction,
+            id: junction_id(a),
+            contact: None,
+        });
+        r.successor = Some(RoadLink {
+            element: ElementType::Junction,
+            id: junction_id(b),
+            contact: None,
+        });
         roads.push(r);
-        approaches.entry(a).or_default().push(Approach { road: idx, contact: Contact::Start, out: dirs[0] });
+        approaches.entry(a).or_default().push(Approach {
+            road: idx,
+            contact: Contact::Start,
+            out: dirs[0],
+        });
         approaches.entry(b).or_default().push(Approach {
             road: idx,
             contact: Contact::End,
@@ -414,7 +532,13 @@ pub fn generate(p: &TownParams) -> (Vec<Road>, Vec<Junction>, Vec<(i64, Vec<i64>
                     lane(0, LaneType::None, 0.0, MarkType::None),
                     lane(-1, LaneType::Driving, p.lane_width, MarkType::None),
                 ];
-                let mut r = road(idx as i64, format!("junction {jid} turn {i}-{j}"), Some(jid), path.geoms, lanes);
+                let mut r = road(
+                    idx as i64,
+                    format!("junction {jid} turn {i}-{j}"),
+                    Some(jid),
+                    path.geoms,
+                    lanes,
+                );
                 let link = |ap: Approach| RoadLink {
                     element: ElementType::Road,
                     id: ap.road as i64,
@@ -478,7 +602,12 @@ pub fn generate(p: &TownParams) -> (Vec<Road>, Vec<Junction>, Vec<(i64, Vec<i64>
             ids.push(sid);
         }
         lights.push((jid, ids));
-        junctions.push(Junction { id: jid, name: format!("junction {jid}"), connections: conns, line: 0 });
+        junctions.push(Junction {
+            id: jid,
+            name: format!("junction {jid}"),
+            connections: conns,
+            line: 0,
+        });
     }
     (roads, junctions, lights)
 }
@@ -492,25 +621,49 @@ mod tests {
     fn same_seed_same_town_other_seed_other_town() {
         let p = TownParams::default();
         assert_eq!(generate_xodr(&p, "t"), generate_xodr(&p, "t"));
-        let q = TownParams { seed: 7, ..p.clone() };
+        let q = TownParams {
+            seed: 7,
+            ..p.clone()
+        };
         assert_ne!(generate_xodr(&p, "t"), generate_xodr(&q, "t"));
     }
 
     #[test]
     fn every_lane_can_be_left_and_entered() {
         for seed in 0..5 {
-            let p = TownParams { seed, cols: 5, rows: 4, ..Default::default() };
+            let p = TownParams {
+                seed,
+                cols: 5,
+                rows: 4,
+                ..Default::default()
+            };
             let m = RoadMap::from_xodr(&generate_xodr(&p, "t"), "t").unwrap();
             for (i, l) in m.graph.lanes.iter().enumerate() {
-                assert!(!l.successors.is_empty(), "seed {seed}: lane {i} ({}, {}) is a dead end", l.road_id, l.lane);
-                assert!(!l.predecessors.is_empty(), "seed {seed}: lane {i} cannot be reached");
+                assert!(
+                    !l.successors.is_empty(),
+                    "seed {seed}: lane {i} ({}, {}) is a dead end",
+                    l.road_id,
+                    l.lane
+                );
+                assert!(
+                    !l.predecessors.is_empty(),
+                    "seed {seed}: lane {i} cannot be reached"
+                );
             }
             // Where one lane ends the next begins: no gaps along the graph.
             for l in &m.graph.lanes {
-                let exit = if l.lane < 0 { l.samples.last().unwrap() } else { &l.samples[0] };
+                let exit = if l.lane < 0 {
+                    l.samples.last().unwrap()
+                } else {
+                    &l.samples[0]
+                };
                 for &n in &l.successors {
                     let nl = &m.graph.lanes[n];
-                    let entry = if nl.lane < 0 { &nl.samples[0] } else { nl.samples.last().unwrap() };
+                    let entry = if nl.lane < 0 {
+                        &nl.samples[0]
+                    } else {
+                        nl.samples.last().unwrap()
+                    };
                     let gap = (exit.x - entry.x).hypot(exit.y - entry.y);
                     assert!(gap < 1e-6, "gap of {gap} m between lanes");
                 }
@@ -520,11 +673,26 @@ mod tests {
 
     #[test]
     fn bad_params_are_named() {
-        let e = TownParams { block: 20.0, ..Default::default() }.check().unwrap_err();
+        let e = TownParams {
+            block: 20.0,
+            ..Default::default()
+        }
+        .check()
+        .unwrap_err();
         assert_eq!(e.name, "block");
-        let e = TownParams { cols: 1, ..Default::default() }.check().unwrap_err();
+        let e = TownParams {
+            cols: 1,
+            ..Default::default()
+        }
+        .check()
+        .unwrap_err();
         assert_eq!(e.name, "cols x rows");
-        let e = TownParams { drop: f64::NAN, ..Default::default() }.check().unwrap_err();
+        let e = TownParams {
+            drop: f64::NAN,
+            ..Default::default()
+        }
+        .check()
+        .unwrap_err();
         assert_eq!(e.name, "drop");
     }
 }

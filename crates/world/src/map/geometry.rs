@@ -327,7 +327,14 @@ mod tests {
     #[test]
     fn quarter_arc_ends_at_radius() {
         // Radius 10, quarter circle to the left from the origin heading +x: ends at (10, 10).
-        let g = Geometry::simple(0.0, 0.0, 0.0, 0.0, 10.0 * PI / 2.0, Shape::Arc { curvature: 0.1 });
+        let g = Geometry::simple(
+            0.0,
+            0.0,
+            0.0,
+            0.0,
+            10.0 * PI / 2.0,
+            Shape::Arc { curvature: 0.1 },
+        );
         let p = g.pose_at(g.length);
         close(p.x, 10.0, 1e-9);
         close(p.y, 10.0, 1e-9);
@@ -413,16 +420,7 @@ mod tests {
     #[test]
     fn param_poly3_straight_line_matches_line() {
         // u = 2p, v = 0 with p in [0, 1] normalised: a 2 m straight piece.
-        let g = Geometry::param_poly3(
-            0.0,
-            5.0,
-            5.0,
-            PI,
-            2.0,
-            [0.0, 2.0, 0.0, 0.0],
-            [0.0; 4],
-            true,
-        );
+        let g = Geometry::param_poly3(0.0, 5.0, 5.0, PI, 2.0, [0.0, 2.0, 0.0, 0.0], [0.0; 4], true);
         let p = g.pose_at(1.5);
         close(p.x, 3.5, 1e-9);
         close(p.y, 5.0, 1e-9);

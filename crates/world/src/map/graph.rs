@@ -24,6 +24,9 @@ pub struct GraphLane {
     pub predecessors: Vec<usize>,
     /// Centre line samples, ascending in s.
     pub samples: Vec<CentreSample>,
+    /// The centre line is straight between samples (line geometry, at most linear widths
+    /// and offset), so a chord is the lane itself.
+    pub straight: bool,
 }
 
 impl GraphLane {
@@ -75,8 +78,33 @@ pub struct LaneGraph {
     pub by_key: HashMap<LaneKey, usize>,
 }
 
-/// Spacing of centre line samples, in metres.
+/// Spacing of centre line samples on curves, in metres (chord error under 4 mm at a 10 m
+/// radius; projections refine onto the true curve anyway).
 pub const SAMPLE_SPACING: f64 = 0.5;
+/// Spacing on straight lanes, where chords are exact: short enough that a segment spans
+/// few index cells.
+pub const STRAIGHT_SPACING: f64 = 4.0;
+
+/// Whether lane `lane` of section `section` has a straight centre line: every geometry
+/// over the section is a line, and the lane offset and the widths out to this lane are at
+/// most linear.
+fn straight_lane(road: &Road, section: usize, lane: i32) -> bool {
+    use super::geometry::Shape;
+    let sec = &road.sections[section];
+    let lines = road
+        .plan_view
+        .iter()
+        .filter(|g| g.s < sec.end && g.s + g.length > sec.s)
+        .all(|g| g.shape == Shape::Line);
+    let linear = |c: &super::road::Cubic| c.c == 0.0 && c.d == 0.0;
+    let offsets = road.lane_offsets.iter().all(linear);
+    let widths = sec
+        .lanes
+        .iter()
+        .filter(|l| l.id.signum() == lane.signum() && l.id.abs() <= lane.abs())
+        .all(|l| l.widths.iter().all(linear) && l.borders.is_empty());
+    lines && offsets && widths
+}
 
 /// Centre pose of a lane at s, heading in the direction of travel. The heading is the
 /// reference line's plus the slope dt/ds of the lane centre's offset, as CARLA computes it
@@ -101,16 +129,31 @@ pub fn lane_pose(road: &Road, section: usize, lane: i32, s: f64) -> Option<LaneP
 }
 
 impl LaneGraph {
-    pub fn build(roads: &[Road], junctions: &[super::road::Junction], file: &str) -> Result<Self, MapError> {
-        let road_index: HashMap<i64, usize> = roads.iter().enumerate().map(|(i, r)| (r.id, i)).collect();
+    pub fn build(
+        roads: &[Road],
+        junctions: &[super::road::Junction],
+        file: &str,
+    ) -> Result<Self, MapError> {
+        let road_index: HashMap<i64, usize> =
+            roads.iter().enumerate().map(|(i, r)| (r.id, i)).collect();
         let mut g = LaneGraph::default();
         for (ri, road) in roads.iter().enumerate() {
             for (si, sec) in road.sections.iter().enumerate() {
                 if sec.end - sec.s <= 1e-9 {
                     continue;
                 }
-                for lane in sec.lanes.iter().filter(|l| l.kind == LaneType::Driving && l.id != 0) {
-                    let n = ((sec.end - sec.s) / SAMPLE_SPACING).ceil().max(1.0) as usize;
+                for lane in sec
+                    .lanes
+                    .iter()
+                    .filter(|l| l.kind == LaneType::Driving && l.id != 0)
+                {
+                    let straight = straight_lane(road, si, lane.id);
+                    let step = if straight {
+                        STRAIGHT_SPACING
+                    } else {
+                        SAMPLE_SPACING
+                    };
+                    let n = ((sec.end - sec.s) / step).ceil().max(1.0) as usize;
                     let samples = (0..=n)
                         .map(|i| {
                             let s = sec.s + (sec.end - sec.s) * i as f64 / n as f64;
@@ -130,26 +173,43 @@ impl LaneGraph {
                         successors: vec![],
                         predecessors: vec![],
                         samples,
+                        straight,
                     });
                 }
             }
         }
-        let junction_index: HashMap<i64, usize> = junctions.iter().enumerate().map(|(i, j)| (j.id, i)).collect();
+        let junction_index: HashMap<i64, usize> = junctions
+            .iter()
+            .enumerate()
+            .map(|(i, j)| (j.id, i))
+            .collect();
         for li in 0..g.lanes.len() {
             let (ri, si, id) = (g.lanes[li].road, g.lanes[li].section, g.lanes[li].lane);
             let road = &roads[ri];
             let lane = road.sections[si].lane(id).expect("lane exists");
             let forward = id < 0;
             let mut targets: Vec<LaneKey> = Vec::new();
-            let inner_next = if forward { si + 1 < road.sections.len() } else { si > 0 };
-            let link_id = if forward { lane.successor } else { lane.predecessor };
+            let inner_next = if forward {
+                si + 1 < road.sections.len()
+            } else {
+                si > 0
+            };
+            let link_id = if forward {
+                lane.successor
+            } else {
+                lane.predecessor
+            };
             if inner_next {
                 let next_si = if forward { si + 1 } else { si - 1 };
                 if let Some(to) = link_id {
                     targets.push((ri, next_si, to));
                 }
             } else {
-                let road_link = if forward { road.successor } else { road.predecessor };
+                let road_link = if forward {
+                    road.successor
+                } else {
+                    road.predecessor
+                };
                 match road_link {
                     Some(link) if link.element == ElementType::Road => {
                         if let (Some(to), Some(&rj)) = (link_id, road_index.get(&link.id)) {
@@ -163,9 +223,17 @@ impl LaneGraph {
                         }
                     }
                     Some(link) => {
-                        let Some(&jx) = junction_index.get(&link.id) else { continue };
-                        for c in junctions[jx].connections.iter().filter(|c| c.incoming_road == road.id) {
-                            let Some(&rc) = road_index.get(&c.connecting_road) else { continue };
+                        let Some(&jx) = junction_index.get(&link.id) else {
+                            continue;
+                        };
+                        for c in junctions[jx]
+                            .connections
+                            .iter()
+                            .filter(|c| c.incoming_road == road.id)
+                        {
+                            let Some(&rc) = road_index.get(&c.connecting_road) else {
+                                continue;
+                            };
                             let sc = match c.contact {
                                 Contact::Start => 0,
                                 Contact::End => roads[rc].sections.len() - 1,
@@ -190,7 +258,10 @@ impl LaneGraph {
                             file,
                             Some(road.line),
                             format!("road {} / laneSection {si} / lane {id} / link", road.id),
-                            format!("links to lane {to} of road {} section {sj}, which does not exist", roads[rj].id),
+                            format!(
+                                "links to lane {to} of road {} section {sj}, which does not exist",
+                                roads[rj].id
+                            ),
                         ));
                     }
                     continue;

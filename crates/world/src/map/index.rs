@@ -68,11 +68,18 @@ impl SpatialIndex {
         let nx = ((x1 - x0) / cell).floor() as usize + 1;
         let ny = ((y1 - y0) / cell).floor() as usize + 1;
         let mut cells: Vec<Vec<Segment>> = vec![Vec::new(); nx * ny];
-        let cell_of = |v: f64, o: f64, n: usize| (((v - o) / cell).floor().max(0.0) as usize).min(n - 1);
+        let cell_of =
+            |v: f64, o: f64, n: usize| (((v - o) / cell).floor().max(0.0) as usize).min(n - 1);
         for (li, l) in graph.lanes.iter().enumerate() {
             for (i, w) in l.samples.windows(2).enumerate() {
-                let (cx0, cx1) = (cell_of(w[0].x.min(w[1].x), x0, nx), cell_of(w[0].x.max(w[1].x), x0, nx));
-                let (cy0, cy1) = (cell_of(w[0].y.min(w[1].y), y0, ny), cell_of(w[0].y.max(w[1].y), y0, ny));
+                let (cx0, cx1) = (
+                    cell_of(w[0].x.min(w[1].x), x0, nx),
+                    cell_of(w[0].x.max(w[1].x), x0, nx),
+                );
+                let (cy0, cy1) = (
+                    cell_of(w[0].y.min(w[1].y), y0, ny),
+                    cell_of(w[0].y.max(w[1].y), y0, ny),
+                );
                 for cy in cy0..=cy1 {
                     for cx in cx0..=cx1 {
                         cells[cy * nx + cx].push(Segment {
@@ -102,7 +109,13 @@ impl SpatialIndex {
     }
 
     /// The nearest segment to (x, y) among lanes accepted by `filter`.
-    pub fn nearest(&self, graph: &LaneGraph, x: f64, y: f64, filter: impl Fn(usize) -> bool) -> Option<Nearest> {
+    pub fn nearest(
+        &self,
+        graph: &LaneGraph,
+        x: f64,
+        y: f64,
+        filter: impl Fn(usize) -> bool,
+    ) -> Option<Nearest> {
         if self.nx == 0 {
             return None;
         }
@@ -115,11 +128,22 @@ impl SpatialIndex {
         let cx = fx.clamp(0.0, (self.nx - 1) as f64) as i64;
         let cy = fy.clamp(0.0, (self.ny - 1) as f64) as i64;
         let outside = ((fx - cx as f64).abs()).max((fy - cy as f64).abs());
+        // How far the query sits inside its own cell from the nearest cell border, in
+        // cells: ring r is at least r - 1 + this away.
+        let (ux, uy) = (
+            (x - self.x0) / self.cell - fx,
+            (y - self.y0) / self.cell - fy,
+        );
+        let inner = if outside > 0.0 {
+            0.0
+        } else {
+            ux.min(1.0 - ux).min(uy).min(1.0 - uy).max(0.0)
+        };
         let max_ring = self.nx.max(self.ny) as i64;
         let mut best: Option<Nearest> = None;
         for ring in 0..=max_ring {
             // Any segment in this ring or beyond is at least this far from the query.
-            let bound = (ring as f64 - 1.0).max(outside - 1.0).max(0.0) * self.cell;
+            let bound = (ring as f64 - 1.0 + inner).max(outside - 1.0).max(0.0) * self.cell;
             if let Some(b) = best {
                 if b.distance <= bound {
                     break;
@@ -142,7 +166,10 @@ impl SpatialIndex {
                         None => true,
                         // Ties (a point exactly between lanes) go to the lower lane index so
                         // that the answer does not depend on cell visiting order.
-                        Some(bst) => d < bst.distance - 1e-12 || (d <= bst.distance + 1e-12 && lane < bst.lane),
+                        Some(bst) => {
+                            d < bst.distance - 1e-12
+                                || (d <= bst.distance + 1e-12 && lane < bst.lane)
+                        }
                     };
                     if better {
                         best = Some(Nearest {

@@ -121,8 +121,10 @@ impl RoadMap {
     /// Reads a map from an .xodr file.
     pub fn load(path: &Path) -> Result<Self, MapError> {
         let name = path.display().to_string();
-        let bytes = std::fs::read(path).map_err(|e| MapError::new(&name, None, "", format!("cannot read: {e}")))?;
-        let text = String::from_utf8(bytes).map_err(|e| MapError::new(&name, None, "", format!("not UTF-8 text: {e}")))?;
+        let bytes = std::fs::read(path)
+            .map_err(|e| MapError::new(&name, None, "", format!("cannot read: {e}")))?;
+        let text = String::from_utf8(bytes)
+            .map_err(|e| MapError::new(&name, None, "", format!("not UTF-8 text: {e}")))?;
         Self::from_xodr(&text, &name)
     }
 
@@ -131,7 +133,12 @@ impl RoadMap {
         let od = opendrive::parse(text, name)?;
         let graph = LaneGraph::build(&od.roads, &od.junctions, name)?;
         let index = SpatialIndex::build(&graph);
-        let road_index = od.roads.iter().enumerate().map(|(i, r)| (r.id, i)).collect();
+        let road_index = od
+            .roads
+            .iter()
+            .enumerate()
+            .map(|(i, r)| (r.id, i))
+            .collect();
         Ok(RoadMap {
             source: name.rsplit('/').next().unwrap_or(name).to_string(),
             roads: od.roads,
@@ -157,7 +164,9 @@ impl RoadMap {
         let own = sec.lane(gl.lane).and_then(|l| l.mark_at(ds));
         let inner_id = gl.lane - gl.lane.signum();
         let inner = sec.lane(inner_id).and_then(|l| l.mark_at(ds));
-        let allows = |m: Option<&road::RoadMark>| m.is_some_and(|m| m.kind != MarkType::None && m.lane_change != "none");
+        let allows = |m: Option<&road::RoadMark>| {
+            m.is_some_and(|m| m.kind != MarkType::None && m.lane_change != "none")
+        };
         let lane_change = match (allows(inner), allows(own)) {
             (true, true) => LaneChange::Both,
             (true, false) => LaneChange::Left,
@@ -224,11 +233,17 @@ impl RoadMap {
         for (li, gl) in self.graph.lanes.iter().enumerate() {
             if gl.successors.is_empty() && gl.lane > 0 {
                 let exit = if gl.lane < 0 { gl.s_end } else { gl.s_start };
-                out.push((self.waypoint_on(li, gl.entry_s()), self.waypoint_on(li, exit)));
+                out.push((
+                    self.waypoint_on(li, gl.entry_s()),
+                    self.waypoint_on(li, exit),
+                ));
             }
             for &next in &gl.successors {
                 let to = &self.graph.lanes[next];
-                out.push((self.waypoint_on(li, gl.entry_s()), self.waypoint_on(next, to.entry_s())));
+                out.push((
+                    self.waypoint_on(li, gl.entry_s()),
+                    self.waypoint_on(next, to.entry_s()),
+                ));
             }
         }
         out
@@ -242,7 +257,12 @@ impl RoadMap {
     }
 
     /// Like `project`, restricted to lanes accepted by `filter` (graph lane indices).
-    pub fn project_filtered(&self, x: f64, y: f64, filter: impl Fn(usize) -> bool) -> Option<Projection> {
+    pub fn project_filtered(
+        &self,
+        x: f64,
+        y: f64,
+        filter: impl Fn(usize) -> bool,
+    ) -> Option<Projection> {
         let near = self.index.nearest(&self.graph, x, y, filter)?;
         Some(self.refine(near, x, y))
     }
@@ -254,11 +274,20 @@ impl RoadMap {
         // The samples are chords of the true centre line; two Newton steps on the
         // tangent put s on the curve itself (the chord's scale turns metres into s).
         let chord = (b.x - a.x).hypot(b.y - a.y);
-        let scale = if chord > 1e-12 { (b.s - a.s) / chord } else { 1.0 };
+        let scale = if chord > 1e-12 {
+            (b.s - a.s) / chord
+        } else {
+            1.0
+        };
         let road = &self.roads[gl.road];
-        for _ in 0..2 {
+        let steps = if gl.straight { 0 } else { 2 };
+        for _ in 0..steps {
             let p = lane_pose(road, gl.section, gl.lane, s).expect("graph lanes exist");
-            let h = if gl.lane < 0 { p.heading } else { p.heading + std::f64::consts::PI };
+            let h = if gl.lane < 0 {
+                p.heading
+            } else {
+                p.heading + std::f64::consts::PI
+            };
             let along = (x - p.x) * h.cos() + (y - p.y) * h.sin();
             s = (s + along * scale).clamp(gl.s_start, gl.s_end);
         }
@@ -291,7 +320,10 @@ impl RoadMap {
     fn neighbour(&self, wp: &Waypoint, id: i32) -> Option<Neighbour> {
         let gl = &self.graph.lanes[wp.lane_index];
         let lane = self.roads[gl.road].sections[gl.section].lane(id)?;
-        let waypoint = self.graph.lane(gl.road, gl.section, id).map(|li| self.waypoint_on(li, wp.s));
+        let waypoint = self
+            .graph
+            .lane(gl.road, gl.section, id)
+            .map(|li| self.waypoint_on(li, wp.s));
         Some(Neighbour {
             lane: id,
             kind: lane.kind,
@@ -302,9 +334,12 @@ impl RoadMap {
 
     /// The traffic lights of the map, with their roads.
     pub fn traffic_lights(&self) -> impl Iterator<Item = (&Road, &Signal)> {
-        self.roads
-            .iter()
-            .flat_map(|r| r.signals.iter().filter(|s| s.is_traffic_light()).map(move |s| (r, s)))
+        self.roads.iter().flat_map(|r| {
+            r.signals
+                .iter()
+                .filter(|s| s.is_traffic_light())
+                .map(move |s| (r, s))
+        })
     }
 
     /// Bounding box of the driving lanes: [x_min, y_min, x_max, y_max].

@@ -7,8 +7,8 @@ use roxmltree::{Document, Node};
 use super::error::MapError;
 use super::geometry::{Geometry, Shape};
 use super::road::{
-    Connection, Contact, Cubic, ElementType, Junction, Lane, LaneSection, LaneType, MarkType,
-    Road, RoadLink, RoadMark, Signal,
+    Connection, Contact, Cubic, ElementType, Junction, Lane, LaneSection, LaneType, MarkType, Road,
+    RoadLink, RoadMark, Signal,
 };
 
 /// Longest road or geometry accepted: far beyond any town, short enough that a corrupt
@@ -27,31 +27,50 @@ pub struct OpenDrive {
     pub junctions: Vec<Junction>,
 }
 
-struct Reader<'a, 'input> {
+struct Reader<'a> {
     file: &'a str,
-    doc: &'a Document<'input>,
+    /// Byte offsets where lines start: line numbers by binary search, not by rescanning
+    /// the text (roxmltree's `text_pos_at` walks from the start each time).
+    line_starts: Vec<usize>,
 }
 
-impl<'a, 'input> Reader<'a, 'input> {
+impl<'a> Reader<'a> {
     fn line(&self, node: Node) -> u32 {
-        self.doc.text_pos_at(node.range().start).row
+        self.line_starts
+            .partition_point(|&o| o <= node.range().start) as u32
     }
 
     fn err(&self, node: Node, element: &str, problem: impl Into<String>) -> MapError {
         MapError::new(self.file, Some(self.line(node)), element, problem)
     }
 
-    fn f64_or(&self, node: Node, name: &str, default: Option<f64>, el: &str) -> Result<f64, MapError> {
+    fn f64_or(
+        &self,
+        node: Node,
+        name: &str,
+        default: Option<f64>,
+        el: &str,
+    ) -> Result<f64, MapError> {
         match node.attribute(name) {
-            None => default.ok_or_else(|| self.err(node, el, format!("missing attribute '{name}'"))),
+            None => {
+                default.ok_or_else(|| self.err(node, el, format!("missing attribute '{name}'")))
+            }
             Some(text) => {
                 let v: f64 = text.trim().parse().map_err(|_| {
-                    self.err(node, el, format!("attribute '{name}' is not a number: '{text}'"))
+                    self.err(
+                        node,
+                        el,
+                        format!("attribute '{name}' is not a number: '{text}'"),
+                    )
                 })?;
                 if v.is_finite() {
                     Ok(v)
                 } else {
-                    Err(self.err(node, el, format!("attribute '{name}' is not finite: '{text}'")))
+                    Err(self.err(
+                        node,
+                        el,
+                        format!("attribute '{name}' is not finite: '{text}'"),
+                    ))
                 }
             }
         }
@@ -89,17 +108,26 @@ impl<'a, 'input> Reader<'a, 'input> {
             None => Ok(None),
             Some("start") => Ok(Some(Contact::Start)),
             Some("end") => Ok(Some(Contact::End)),
-            Some(other) => Err(self.err(node, el, format!("contactPoint must be start or end, got '{other}'"))),
+            Some(other) => Err(self.err(
+                node,
+                el,
+                format!("contactPoint must be start or end, got '{other}'"),
+            )),
         }
     }
 }
 
-fn children<'a, 'input>(node: Node<'a, 'input>, tag: &'a str) -> impl Iterator<Item = Node<'a, 'input>> + 'a {
-    node.children().filter(move |c| c.is_element() && c.tag_name().name() == tag)
+fn children<'a, 'input>(
+    node: Node<'a, 'input>,
+    tag: &'a str,
+) -> impl Iterator<Item = Node<'a, 'input>> + 'a {
+    node.children()
+        .filter(move |c| c.is_element() && c.tag_name().name() == tag)
 }
 
 fn child<'a, 'input>(node: Node<'a, 'input>, tag: &str) -> Option<Node<'a, 'input>> {
-    node.children().find(|c| c.is_element() && c.tag_name().name() == tag)
+    node.children()
+        .find(|c| c.is_element() && c.tag_name().name() == tag)
 }
 
 /// Parses and checks OpenDRIVE text. `file` names it in errors.
@@ -111,15 +139,36 @@ pub fn parse(text: &str, file: &str) -> Result<OpenDrive, MapError> {
         let pos = e.pos();
         MapError::new(file, Some(pos.row), "", format!("not well-formed XML: {e}"))
     })?;
-    let rd = Reader { file, doc: &doc };
+    let line_starts = std::iter::once(0)
+        .chain(
+            text.bytes()
+                .enumerate()
+                .filter(|&(_, b)| b == b'\n')
+                .map(|(i, _)| i + 1),
+        )
+        .collect();
+    let rd = Reader { file, line_starts };
     let root = doc.root_element();
     if root.tag_name().name() != "OpenDRIVE" {
-        return Err(rd.err(root, "", format!("root element is <{}>, expected <OpenDRIVE>", root.tag_name().name())));
+        return Err(rd.err(
+            root,
+            "",
+            format!(
+                "root element is <{}>, expected <OpenDRIVE>",
+                root.tag_name().name()
+            ),
+        ));
     }
     let (mut rev_major, mut rev_minor, mut name) = (1, 4, String::new());
     if let Some(h) = child(root, "header") {
-        rev_major = h.attribute("revMajor").and_then(|v| v.parse().ok()).unwrap_or(1);
-        rev_minor = h.attribute("revMinor").and_then(|v| v.parse().ok()).unwrap_or(4);
+        rev_major = h
+            .attribute("revMajor")
+            .and_then(|v| v.parse().ok())
+            .unwrap_or(1);
+        rev_minor = h
+            .attribute("revMinor")
+            .and_then(|v| v.parse().ok())
+            .unwrap_or(4);
         name = h.attribute("name").unwrap_or("").to_string();
     }
     let mut roads = Vec::new();
@@ -152,7 +201,11 @@ fn parse_road(rd: &Reader, node: Node) -> Result<Road, MapError> {
         return Err(rd.err(node, &el, format!("length must be positive, got {length}")));
     }
     if length > MAX_LENGTH_M {
-        return Err(rd.err(node, &el, format!("length {length} m is beyond the {MAX_LENGTH_M} m this loader accepts")));
+        return Err(rd.err(
+            node,
+            &el,
+            format!("length {length} m is beyond the {MAX_LENGTH_M} m this loader accepts"),
+        ));
     }
     let junction = match node.attribute("junction").map(str::trim) {
         None | Some("-1") | Some("") => None,
@@ -160,14 +213,21 @@ fn parse_road(rd: &Reader, node: Node) -> Result<Road, MapError> {
     };
     let (mut predecessor, mut successor) = (None, None);
     if let Some(link) = child(node, "link") {
-        for (tag, slot) in [("predecessor", &mut predecessor), ("successor", &mut successor)] {
+        for (tag, slot) in [
+            ("predecessor", &mut predecessor),
+            ("successor", &mut successor),
+        ] {
             if let Some(n) = child(link, tag) {
                 let lel = format!("{el} / link / {tag}");
                 let element = match n.attribute("elementType") {
                     Some("road") => ElementType::Road,
                     Some("junction") => ElementType::Junction,
                     other => {
-                        return Err(rd.err(n, &lel, format!("elementType must be road or junction, got {other:?}")))
+                        return Err(rd.err(
+                            n,
+                            &lel,
+                            format!("elementType must be road or junction, got {other:?}"),
+                        ))
                     }
                 };
                 *slot = Some(RoadLink {
@@ -188,7 +248,10 @@ fn parse_road(rd: &Reader, node: Node) -> Result<Road, MapError> {
     }
     plan_view.sort_by(|a, b| a.s.total_cmp(&b.s));
     // Elevation and superelevation are read (and checked) but the world is flat.
-    for (outer, inner) in [("elevationProfile", "elevation"), ("lateralProfile", "superelevation")] {
+    for (outer, inner) in [
+        ("elevationProfile", "elevation"),
+        ("lateralProfile", "superelevation"),
+    ] {
         if let Some(p) = child(node, outer) {
             for e in children(p, inner) {
                 rd.cubic(e, "s", &format!("{el} / {inner}"))?;
@@ -269,7 +332,11 @@ fn parse_geometry(rd: &Reader, g: Node, road_el: &str) -> Result<Geometry, MapEr
         return Err(rd.err(g, &el, format!("length must be positive, got {length}")));
     }
     if length > MAX_LENGTH_M {
-        return Err(rd.err(g, &el, format!("length {length} m is beyond the {MAX_LENGTH_M} m this loader accepts")));
+        return Err(rd.err(
+            g,
+            &el,
+            format!("length {length} m is beyond the {MAX_LENGTH_M} m this loader accepts"),
+        ));
     }
     for (name, v) in [("x", x), ("y", y)] {
         if v.abs() > MAX_COORD_M {
@@ -324,7 +391,11 @@ fn parse_geometry(rd: &Reader, g: Node, road_el: &str) -> Result<Geometry, MapEr
                 None | Some("normalized") => true,
                 Some("arcLength") => false,
                 Some(other) => {
-                    return Err(rd.err(shape, &sel, format!("pRange must be arcLength or normalized, got '{other}'")))
+                    return Err(rd.err(
+                        shape,
+                        &sel,
+                        format!("pRange must be arcLength or normalized, got '{other}'"),
+                    ))
                 }
             };
             Geometry::param_poly3(s, x, y, hdg, length, u, v, normalized)
@@ -349,7 +420,11 @@ fn parse_section(rd: &Reader, sec: Node, el: &str) -> Result<LaneSection, MapErr
                     _ => id == 0,
                 };
                 if !ok_side {
-                    return Err(rd.err(ln, &lel, format!("lane id {id} does not belong in <{side}>")));
+                    return Err(rd.err(
+                        ln,
+                        &lel,
+                        format!("lane id {id} does not belong in <{side}>"),
+                    ));
                 }
                 if !seen.insert(id) {
                     return Err(rd.err(ln, &lel, "lane id appears twice in the section"));
@@ -370,7 +445,7 @@ fn parse_section(rd: &Reader, sec: Node, el: &str) -> Result<LaneSection, MapErr
             successor: None,
         });
     }
-    lanes.sort_by(|a, b| b.id.cmp(&a.id));
+    lanes.sort_by_key(|l| std::cmp::Reverse(l.id));
     Ok(LaneSection { s, end: s, lanes })
 }
 
@@ -430,7 +505,10 @@ fn parse_junction(rd: &Reader, node: Node) -> Result<Junction, MapError> {
         let mut lane_links = Vec::new();
         for l in children(c, "laneLink") {
             let lel = format!("{cel} / laneLink");
-            lane_links.push((rd.int(l, "from", &lel)? as i32, rd.int(l, "to", &lel)? as i32));
+            lane_links.push((
+                rd.int(l, "from", &lel)? as i32,
+                rd.int(l, "to", &lel)? as i32,
+            ));
         }
         connections.push(Connection {
             id: rd.int(c, "id", &cel)?,
@@ -453,7 +531,12 @@ fn check_links(od: &OpenDrive, file: &str) -> Result<(), MapError> {
     let mut roads: HashMap<i64, &Road> = HashMap::new();
     for r in &od.roads {
         if roads.insert(r.id, r).is_some() {
-            return Err(MapError::new(file, Some(r.line), format!("road {}", r.id), "road id appears twice"));
+            return Err(MapError::new(
+                file,
+                Some(r.line),
+                format!("road {}", r.id),
+                "road id appears twice",
+            ));
         }
     }
     let junctions: HashMap<i64, &Junction> = od.junctions.iter().map(|j| (j.id, j)).collect();
@@ -465,7 +548,11 @@ fn check_links(od: &OpenDrive, file: &str) -> Result<(), MapError> {
                 ElementType::Junction => junctions.contains_key(&link.id),
             };
             if !exists {
-                let kind = if link.element == ElementType::Road { "road" } else { "junction" };
+                let kind = if link.element == ElementType::Road {
+                    "road"
+                } else {
+                    "junction"
+                };
                 return Err(MapError::new(
                     file,
                     Some(r.line),
@@ -487,7 +574,10 @@ fn check_links(od: &OpenDrive, file: &str) -> Result<(), MapError> {
     }
     for j in &od.junctions {
         for c in &j.connections {
-            for (what, rid) in [("incomingRoad", c.incoming_road), ("connectingRoad", c.connecting_road)] {
+            for (what, rid) in [
+                ("incomingRoad", c.incoming_road),
+                ("connectingRoad", c.connecting_road),
+            ] {
                 let Some(road) = roads.get(&rid) else {
                     return Err(MapError::new(
                         file,

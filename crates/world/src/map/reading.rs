@@ -83,7 +83,11 @@ impl Reading {
             spacing_m: spacing,
             frame: "OpenDRIVE (x, y right-handed; heading in radians, CCW from +x)".into(),
             oracle: format!("indrive {}", env!("CARGO_PKG_VERSION")),
-            waypoints: map.generate_waypoints(spacing).iter().map(Into::into).collect(),
+            waypoints: map
+                .generate_waypoints(spacing)
+                .iter()
+                .map(Into::into)
+                .collect(),
             topology: map
                 .topology()
                 .iter()

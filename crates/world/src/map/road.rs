@@ -151,7 +151,10 @@ impl MarkType {
         }
     }
     pub fn is_broken(self) -> bool {
-        matches!(self, MarkType::Broken | MarkType::BrokenBroken | MarkType::BottsDots)
+        matches!(
+            self,
+            MarkType::Broken | MarkType::BrokenBroken | MarkType::BottsDots
+        )
     }
 }
 
@@ -311,7 +314,9 @@ impl Road {
 
     /// Index of the lane section in force at `s`.
     pub fn section_index(&self, s: f64) -> usize {
-        self.sections.partition_point(|sec| sec.s <= s).saturating_sub(1)
+        self.sections
+            .partition_point(|sec| sec.s <= s)
+            .saturating_sub(1)
     }
 
     pub fn lane_offset(&self, s: f64) -> (f64, f64) {
@@ -398,7 +403,14 @@ mod tests {
 
     #[test]
     fn mark_names_round_trip() {
-        for name in ["solid", "broken", "solid solid", "botts dots", "curb", "none"] {
+        for name in [
+            "solid",
+            "broken",
+            "solid solid",
+            "botts dots",
+            "curb",
+            "none",
+        ] {
             assert_eq!(MarkType::parse(name).xodr_name(), name);
         }
     }

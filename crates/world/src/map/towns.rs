@@ -56,7 +56,11 @@ mod tests {
         let unseen = builtin("town-unseen").unwrap().unwrap().info();
         eprintln!("{seen:?}\n{unseen:?}");
         assert!((350.0..=480.0).contains(&seen.width_m.max(seen.height_m)));
-        assert!((10..=14).contains(&seen.junctions), "{} junctions", seen.junctions);
+        assert!(
+            (10..=14).contains(&seen.junctions),
+            "{} junctions",
+            seen.junctions
+        );
         assert!(unseen.width_m.max(unseen.height_m) < seen.width_m.max(seen.height_m) * 0.7);
         assert!((6..=12).contains(&unseen.junctions));
         assert!(seen.traffic_lights >= 3 * seen.junctions);

@@ -17,8 +17,15 @@ fn link(out: &mut String, tag: &str, l: &RoadLink) {
         ElementType::Road => "road",
         ElementType::Junction => "junction",
     };
-    let cp = l.contact.map(|c| format!(" contactPoint=\"{}\"", contact(c))).unwrap_or_default();
-    let _ = writeln!(out, "      <{tag} elementType=\"{kind}\" elementId=\"{}\"{cp}/>", l.id);
+    let cp = l
+        .contact
+        .map(|c| format!(" contactPoint=\"{}\"", contact(c)))
+        .unwrap_or_default();
+    let _ = writeln!(
+        out,
+        "      <{tag} elementType=\"{kind}\" elementId=\"{}\"{cp}/>",
+        l.id
+    );
 }
 
 fn cubic(out: &mut String, indent: &str, tag: &str, s_attr: &str, c: &Cubic) {
@@ -30,12 +37,19 @@ fn cubic(out: &mut String, indent: &str, tag: &str, s_attr: &str, c: &Cubic) {
 }
 
 fn escape(s: &str) -> String {
-    s.replace('&', "&amp;").replace('<', "&lt;").replace('"', "&quot;")
+    s.replace('&', "&amp;")
+        .replace('<', "&lt;")
+        .replace('"', "&quot;")
 }
 
 /// OpenDRIVE text for `roads` and `junctions`, with one controller per junction grouping
 /// the traffic lights of its approaches (`lights_by_junction`: junction id, signal ids).
-pub fn to_xodr(name: &str, roads: &[Road], junctions: &[Junction], lights_by_junction: &[(i64, Vec<i64>)]) -> String {
+pub fn to_xodr(
+    name: &str,
+    roads: &[Road],
+    junctions: &[Junction],
+    lights_by_junction: &[(i64, Vec<i64>)],
+) -> String {
     let mut o = String::new();
     o.push_str("<?xml version=\"1.0\" encoding=\"UTF-8\"?>\n<OpenDRIVE>\n");
     let _ = writeln!(
@@ -71,13 +85,24 @@ pub fn to_xodr(name: &str, roads: &[Road], junctions: &[Junction], lights_by_jun
                 Shape::Arc { curvature } => {
                     let _ = write!(o, "<arc curvature=\"{curvature:e}\"/>");
                 }
-                Shape::Spiral { curv_start, curv_end } => {
-                    let _ = write!(o, "<spiral curvStart=\"{curv_start:e}\" curvEnd=\"{curv_end:e}\"/>");
+                Shape::Spiral {
+                    curv_start,
+                    curv_end,
+                } => {
+                    let _ = write!(
+                        o,
+                        "<spiral curvStart=\"{curv_start:e}\" curvEnd=\"{curv_end:e}\"/>"
+                    );
                 }
                 Shape::Poly3 { a, b, c, d, .. } => {
-                    let _ = write!(o, "<poly3 a=\"{a:e}\" b=\"{b:e}\" c=\"{c:e}\" d=\"{d:e}\"/>");
+                    let _ = write!(
+                        o,
+                        "<poly3 a=\"{a:e}\" b=\"{b:e}\" c=\"{c:e}\" d=\"{d:e}\"/>"
+                    );
                 }
-                Shape::ParamPoly3 { u, v, normalized, .. } => {
+                Shape::ParamPoly3 {
+                    u, v, normalized, ..
+                } => {
                     let _ = write!(
                         o,
                         "<paramPoly3 aU=\"{:e}\" bU=\"{:e}\" cU=\"{:e}\" dU=\"{:e}\" aV=\"{:e}\" bV=\"{:e}\" cV=\"{:e}\" dV=\"{:e}\" pRange=\"{}\"/>",
@@ -103,7 +128,12 @@ pub fn to_xodr(name: &str, roads: &[Road], junctions: &[Junction], lights_by_jun
                 }
                 let _ = writeln!(o, "        <{side}>");
                 for l in lanes {
-                    let _ = writeln!(o, "          <lane id=\"{}\" type=\"{}\" level=\"false\">", l.id, l.kind.as_str());
+                    let _ = writeln!(
+                        o,
+                        "          <lane id=\"{}\" type=\"{}\" level=\"false\">",
+                        l.id,
+                        l.kind.as_str()
+                    );
                     if l.predecessor.is_some() || l.successor.is_some() {
                         o.push_str("            <link>");
                         if let Some(p) = l.predecessor {
@@ -161,14 +191,22 @@ pub fn to_xodr(name: &str, roads: &[Road], junctions: &[Junction], lights_by_jun
         o.push_str("  </road>\n");
     }
     for (jid, lights) in lights_by_junction {
-        let _ = writeln!(o, "  <controller name=\"junction{jid}\" id=\"{jid}\" sequence=\"0\">");
+        let _ = writeln!(
+            o,
+            "  <controller name=\"junction{jid}\" id=\"{jid}\" sequence=\"0\">"
+        );
         for l in lights {
             let _ = writeln!(o, "    <control signalId=\"{l}\" type=\"0\"/>");
         }
         o.push_str("  </controller>\n");
     }
     for j in junctions {
-        let _ = writeln!(o, "  <junction id=\"{}\" name=\"{}\">", j.id, escape(&j.name));
+        let _ = writeln!(
+            o,
+            "  <junction id=\"{}\" name=\"{}\">",
+            j.id,
+            escape(&j.name)
+        );
         for c in &j.connections {
             let _ = writeln!(
                 o,

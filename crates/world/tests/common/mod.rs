@@ -15,7 +15,10 @@ pub fn shared_dir() -> Option<PathBuf> {
     if std::env::var("CI").is_ok_and(|v| v == "true") {
         panic!("../shared is absent under CI: {}", dir.display());
     }
-    eprintln!("skipped: {} is absent (set INDRIVE_SHARED to run this test)", dir.display());
+    eprintln!(
+        "skipped: {} is absent (set INDRIVE_SHARED to run this test)",
+        dir.display()
+    );
     None
 }
 

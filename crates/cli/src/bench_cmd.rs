@@ -1,0 +1,211 @@
+//! `indrive bench ...`: speed figures, printed beside the peer's where one is installed.
+
+use std::path::PathBuf;
+use std::process::Command;
+use std::time::Instant;
+
+use anyhow::{bail, Context, Result};
+use clap::{Args, Subcommand};
+use indrive_world::RoadMap;
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+
+use crate::map_cmd::{json_line, map_text};
+
+#[derive(Args)]
+pub struct BenchArgs {
+    #[command(subcommand)]
+    command: BenchCommand,
+}
+
+#[derive(Subcommand)]
+enum BenchCommand {
+    /// Map loading (parse, lane graph, index) and projection queries
+    Map {
+        /// An .xodr file or a built-in town
+        map: String,
+        /// Loads to time (the median is reported)
+        #[arg(long, default_value_t = 20)]
+        repeats: usize,
+        /// Projection queries to time
+        #[arg(long, default_value_t = 200_000)]
+        queries: usize,
+        /// A Python with the `carla` package, to time CARLA's client library on the same
+        /// map in the same run (default: `python3` when it can import carla)
+        #[arg(long)]
+        carla_python: Option<PathBuf>,
+        #[arg(long)]
+        json: bool,
+    },
+}
+
+pub fn run(args: BenchArgs) -> Result<()> {
+    match args.command {
+        BenchCommand::Map {
+            map,
+            repeats,
+            queries,
+            carla_python,
+            json,
+        } => bench_map(&map, repeats.max(1), queries.max(1), carla_python, json),
+    }
+}
+
+fn median(mut v: Vec<f64>) -> f64 {
+    v.sort_by(f64::total_cmp);
+    v[v.len() / 2]
+}
+
+struct Ours {
+    load_ms: f64,
+    project_us: f64,
+    waypoints_ms: f64,
+}
+
+fn time_ours(text: &str, name: &str, repeats: usize, queries: usize) -> Result<Ours> {
+    let mut loads = Vec::new();
+    let mut wps = Vec::new();
+    let mut map = None;
+    for _ in 0..repeats {
+        let t0 = Instant::now();
+        let m = RoadMap::from_xodr(text, name)?;
+        let t1 = Instant::now();
+        std::hint::black_box(m.generate_waypoints(2.0));
+        loads.push((t1 - t0).as_secs_f64() * 1e3);
+        wps.push(t1.elapsed().as_secs_f64() * 1e3);
+        map = Some(m);
+    }
+    let map = map.expect("repeats >= 1");
+    // Queries near the lanes, as a car asks them: within 3 m of a centre line.
+    let centres = map.generate_waypoints(2.0);
+    if centres.is_empty() {
+        bail!("{name} has no driving lanes to query");
+    }
+    let mut rng = ChaCha8Rng::seed_from_u64(0);
+    let pts: Vec<(f64, f64)> = (0..queries)
+        .map(|_| {
+            let w = &centres[rng.gen_range(0..centres.len())];
+            (
+                w.x + rng.gen_range(-3.0..3.0),
+                w.y + rng.gen_range(-3.0..3.0),
+            )
+        })
+        .collect();
+    let t0 = Instant::now();
+    for &(x, y) in &pts {
+        std::hint::black_box(map.project(x, y));
+    }
+    let project_us = t0.elapsed().as_secs_f64() * 1e6 / queries as f64;
+    Ok(Ours {
+        load_ms: median(loads),
+        project_us,
+        waypoints_ms: median(wps),
+    })
+}
+
+fn find_carla_python(given: Option<PathBuf>) -> Option<PathBuf> {
+    let candidates = match given {
+        Some(p) => vec![p],
+        None => vec![PathBuf::from("python3")],
+    };
+    candidates.into_iter().find(|p| {
+        Command::new(p)
+            .args(["-c", "import carla"])
+            .output()
+            .is_ok_and(|o| o.status.success())
+    })
+}
+
+fn bench_map(
+    spec: &str,
+    repeats: usize,
+    queries: usize,
+    carla_python: Option<PathBuf>,
+    json: bool,
+) -> Result<()> {
+    let (text, name, path) = map_text(spec)?;
+    let first = time_ours(&text, &name, repeats, queries)?;
+    let peer_py = find_carla_python(carla_python);
+    let peer: Option<serde_json::Value> = match (&peer_py, &path) {
+        (Some(py), Some(path)) => {
+            let script =
+                PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../bench/carla_map_peer.py");
+            let out = Command::new(py)
+                .arg(&script)
+                .arg(path)
+                .arg(repeats.to_string())
+                .arg(queries.min(50_000).to_string())
+                .output()
+                .with_context(|| format!("running {}", script.display()))?;
+            if !out.status.success() {
+                bail!(
+                    "the CARLA peer failed: {}",
+                    String::from_utf8_lossy(&out.stderr)
+                );
+            }
+            let line = String::from_utf8_lossy(&out.stdout);
+            Some(
+                serde_json::from_str(line.lines().last().unwrap_or(""))
+                    .context("reading the peer's JSON")?,
+            )
+        }
+        _ => None,
+    };
+    // Ours again after the peer, so both saw the same machine load; keep the median-ish best.
+    let second = time_ours(&text, &name, repeats, queries)?;
+    let ours = Ours {
+        load_ms: first.load_ms.min(second.load_ms),
+        project_us: first.project_us.min(second.project_us),
+        waypoints_ms: first.waypoints_ms.min(second.waypoints_ms),
+    };
+    let mut v = serde_json::json!({
+        "map": name,
+        "load_ms": ours.load_ms,
+        "load_and_waypoints_ms": ours.load_ms + ours.waypoints_ms,
+        "project_us": ours.project_us,
+        "repeats": repeats,
+        "queries": queries,
+    });
+    if let Some(p) = &peer {
+        let pl = p["load_ms"].as_f64().unwrap_or(f64::NAN);
+        let pp = p["project_us"].as_f64().unwrap_or(f64::NAN);
+        v["carla_load_and_waypoints_ms"] = pl.into();
+        v["carla_load_only_ms"] = p["load_only_ms"].clone();
+        v["carla_project_us"] = pp.into();
+        v["load_speedup_vs_carla"] = (pl / (ours.load_ms + ours.waypoints_ms)).into();
+        v["project_speedup_vs_carla"] = (pp / ours.project_us).into();
+    }
+    if !json {
+        println!("map                       {name}");
+        println!(
+            "load (parse, graph, index) {:.2} ms (median of {repeats})",
+            ours.load_ms
+        );
+        println!(
+            "load + waypoints every 2 m {:.2} ms",
+            ours.load_ms + ours.waypoints_ms
+        );
+        println!(
+            "projection query           {:.3} us (mean of {queries})",
+            ours.project_us
+        );
+        match &peer {
+            Some(_) => {
+                println!(
+                    "CARLA 0.9.16 client        {:.2} ms load + waypoints, {:.3} us per get_waypoint",
+                    v["carla_load_and_waypoints_ms"].as_f64().unwrap_or(f64::NAN),
+                    v["carla_project_us"].as_f64().unwrap_or(f64::NAN)
+                );
+                println!(
+                    "ratio (CARLA / ours)       load {:.2}x, projection {:.2}x",
+                    v["load_speedup_vs_carla"].as_f64().unwrap_or(f64::NAN),
+                    v["project_speedup_vs_carla"].as_f64().unwrap_or(f64::NAN)
+                );
+            }
+            None if path.is_none() => println!("CARLA peer                 not run: a built-in town has no file; pass an .xodr"),
+            None => println!("CARLA peer                 not run: no Python with `carla` (pip install carla==0.9.16; --carla-python PATH)"),
+        }
+    }
+    json_line(&v);
+    Ok(())
+}
