@@ -39,6 +39,10 @@ enum MapCommand {
         /// A JSON list of {"qx": .., "qy": ..} points to project onto the nearest driving lane
         #[arg(long)]
         project: Option<PathBuf>,
+        /// Answer projections as CARLA's library does (nearest chord, s walked along it)
+        /// instead of with the true foot point on the lane centre
+        #[arg(long)]
+        carla_projection: bool,
         /// Write to this file instead of standard output
         #[arg(short, long)]
         output: Option<PathBuf>,
@@ -166,6 +170,7 @@ pub fn run(args: MapArgs) -> Result<()> {
             map,
             spacing,
             project,
+            carla_projection,
             output,
         } => {
             if !(spacing > 0.0 && spacing.is_finite()) {
@@ -176,7 +181,15 @@ pub fn run(args: MapArgs) -> Result<()> {
                 Some(p) => read_queries(&p)?,
                 None => vec![],
             };
-            let reading = Reading::of(&m, spacing, &queries);
+            let mut reading = Reading::of(&m, spacing, &queries);
+            if carla_projection {
+                let carla = indrive_world::map::carla_compat::CarlaProjector::build(&m);
+                for p in &mut reading.projections {
+                    if let Some(w) = carla.project(&m, p.qx, p.qy) {
+                        p.nearest = (&w).into();
+                    }
+                }
+            }
             let text = serde_json::to_string_pretty(&reading)?;
             match output {
                 Some(path) => std::fs::write(&path, text)
