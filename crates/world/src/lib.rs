@@ -4,6 +4,7 @@
 
 pub mod map;
 pub mod render;
+pub mod sim;
 
 pub use map::RoadMap;
 

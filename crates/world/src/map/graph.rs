@@ -41,6 +41,22 @@ impl GraphLane {
     pub fn length(&self) -> f64 {
         self.s_end - self.s_start
     }
+    /// s at distance `d` (in s units) from where travel along this lane starts.
+    pub fn s_at(&self, d: f64) -> f64 {
+        if self.lane < 0 {
+            self.s_start + d
+        } else {
+            self.s_end - d
+        }
+    }
+    /// Distance from the entry of travel to s.
+    pub fn d_at(&self, s: f64) -> f64 {
+        if self.lane < 0 {
+            s - self.s_start
+        } else {
+            self.s_end - s
+        }
+    }
     /// s where travel along this lane starts.
     pub fn entry_s(&self) -> f64 {
         if self.lane < 0 {

@@ -190,6 +190,14 @@ impl RoadMap {
         }
     }
 
+    /// Centre pose of graph lane `lane_index` at travel distance `d` from its entry (clamped),
+    /// heading in the direction of travel: the cheap query of the simulation's hot loop.
+    pub fn pose_along(&self, lane_index: usize, d: f64) -> LanePose {
+        let gl = &self.graph.lanes[lane_index];
+        let s = gl.s_at(d.clamp(0.0, gl.length()));
+        lane_pose(&self.roads[gl.road], gl.section, gl.lane, s).expect("graph lanes exist")
+    }
+
     /// The waypoint at (road, lane, s), like CARLA's `get_waypoint_xodr`.
     pub fn waypoint_xodr(&self, road_id: i64, lane: i32, s: f64) -> Option<Waypoint> {
         let &ri = self.road_index.get(&road_id)?;
