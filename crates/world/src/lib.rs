@@ -4,6 +4,7 @@
 
 pub mod map;
 pub mod render;
+pub mod sensor;
 pub mod sim;
 
 pub use map::RoadMap;

@@ -32,14 +32,14 @@ fn lane_colour(kind: LaneType, in_junction: bool) -> (u8, u8, u8) {
 }
 
 /// A view of map coordinates on a pixel grid (y up in the map, down in the picture).
-struct View {
-    x0: f64,
-    y1: f64,
-    scale: f64,
+pub(crate) struct View {
+    pub x0: f64,
+    pub y1: f64,
+    pub scale: f64,
 }
 
 impl View {
-    fn px(&self, x: f64, y: f64) -> (f32, f32) {
+    pub fn px(&self, x: f64, y: f64) -> (f32, f32) {
         (
             ((x - self.x0) * self.scale) as f32,
             ((self.y1 - y) * self.scale) as f32,
@@ -51,6 +51,76 @@ impl View {
 fn steps(a: f64, b: f64) -> impl Iterator<Item = f64> {
     let n = ((b - a) / STEP_M).ceil().max(1.0) as usize;
     (0..=n).map(move |i| a + (b - a) * i as f64 / n as f64)
+}
+
+/// The outline of lane `lane` of section `si` of `road`: inner edge forward, outer edge back.
+pub fn lane_outline(road: &crate::map::Road, si: usize, lane: i32) -> Vec<(f64, f64)> {
+    let sec = &road.sections[si];
+    let ss: Vec<f64> = steps(sec.s, sec.end).collect();
+    let mut pts = Vec::with_capacity(2 * ss.len());
+    for (frac, forward) in [(0.0, true), (1.0, false)] {
+        let it: Box<dyn Iterator<Item = &f64>> = if forward { Box::new(ss.iter()) } else { Box::new(ss.iter().rev()) };
+        for &s in it {
+            let (t, _) = road.lane_t(si, lane, s, frac).expect("lane of the section");
+            let p = road.point_at(s, t);
+            pts.push((p.x, p.y));
+        }
+    }
+    pts
+}
+
+/// A painted road mark: the polyline of a lane's outer edge over the mark's s range.
+pub struct MarkLine {
+    pub kind: MarkType,
+    pub yellow: bool,
+    pub points: Vec<(f64, f64)>,
+}
+
+/// Every painted mark of the roads outside junctions.
+pub fn mark_lines(map: &RoadMap) -> Vec<MarkLine> {
+    let mut out = Vec::new();
+    for road in map.roads.iter().filter(|r| r.junction.is_none()) {
+        for (si, sec) in road.sections.iter().enumerate() {
+            for lane in &sec.lanes {
+                for (mi, mark) in lane.marks.iter().enumerate() {
+                    if matches!(mark.kind, MarkType::None | MarkType::Curb | MarkType::Grass) {
+                        continue;
+                    }
+                    let a = sec.s + mark.s_offset;
+                    let b = lane.marks.get(mi + 1).map_or(sec.end, |n| sec.s + n.s_offset).min(sec.end);
+                    if b <= a {
+                        continue;
+                    }
+                    let points = steps(a, b)
+                        .map(|s| {
+                            let (t, _) = road.lane_t(si, lane.id, s, 1.0).expect("lane of the section");
+                            let p = road.point_at(s, t);
+                            (p.x, p.y)
+                        })
+                        .collect();
+                    out.push(MarkLine { kind: mark.kind, yellow: mark.color.eq_ignore_ascii_case("yellow"), points });
+                }
+            }
+        }
+    }
+    out
+}
+
+/// A tiny-skia path through map points drawn with `view`.
+pub(crate) fn path_of(view: &View, pts: &[(f64, f64)], close: bool) -> Option<tiny_skia::Path> {
+    let mut pb = PathBuilder::new();
+    for (i, &(x, y)) in pts.iter().enumerate() {
+        let (u, v) = view.px(x, y);
+        if i == 0 {
+            pb.move_to(u, v);
+        } else {
+            pb.line_to(u, v);
+        }
+    }
+    if close {
+        pb.close();
+    }
+    pb.finish()
 }
 
 /// Draws `map` at `scale` pixels per metre into a picture.
@@ -99,25 +169,7 @@ pub fn render_map(map: &RoadMap, scale: f64) -> Pixmap {
             // Sidewalks first, so driving lanes of overlapping junction roads stay visible.
             lanes.sort_by_key(|l| l.kind == LaneType::Driving);
             for lane in lanes {
-                let mut pb = PathBuilder::new();
-                let ss: Vec<f64> = steps(sec.s, sec.end).collect();
-                for (i, &s) in ss.iter().enumerate() {
-                    let (t, _) = road.lane_t(si, lane.id, s, 0.0).unwrap();
-                    let (x, y) = view.px(road.point_at(s, t).x, road.point_at(s, t).y);
-                    if i == 0 {
-                        pb.move_to(x, y);
-                    } else {
-                        pb.line_to(x, y);
-                    }
-                }
-                for &s in ss.iter().rev() {
-                    let (t, _) = road.lane_t(si, lane.id, s, 1.0).unwrap();
-                    let p = road.point_at(s, t);
-                    let (x, y) = view.px(p.x, p.y);
-                    pb.line_to(x, y);
-                }
-                pb.close();
-                if let Some(path) = pb.finish() {
+                if let Some(path) = path_of(&view, &lane_outline(road, si, lane.id), true) {
                     let (r, g, b) = lane_colour(lane.kind, road.junction.is_some());
                     pix.fill_path(&path, &paint(r, g, b), FillRule::Winding, id, None);
                 }
@@ -125,57 +177,14 @@ pub fn render_map(map: &RoadMap, scale: f64) -> Pixmap {
         }
     }
     // Markings along each lane's outer edge (the centre lane's mark along the offset line).
-    for road in map.roads.iter().filter(|r| r.junction.is_none()) {
-        for (si, sec) in road.sections.iter().enumerate() {
-            for lane in &sec.lanes {
-                for (mi, mark) in lane.marks.iter().enumerate() {
-                    if matches!(mark.kind, MarkType::None | MarkType::Curb | MarkType::Grass) {
-                        continue;
-                    }
-                    let a = sec.s + mark.s_offset;
-                    let b = lane
-                        .marks
-                        .get(mi + 1)
-                        .map_or(sec.end, |n| sec.s + n.s_offset)
-                        .min(sec.end);
-                    if b <= a {
-                        continue;
-                    }
-                    let mut pb = PathBuilder::new();
-                    for (i, s) in steps(a, b).enumerate() {
-                        let (t, _) = road.lane_t(si, lane.id, s, 1.0).unwrap();
-                        let p = road.point_at(s, t);
-                        let (x, y) = view.px(p.x, p.y);
-                        if i == 0 {
-                            pb.move_to(x, y);
-                        } else {
-                            pb.line_to(x, y);
-                        }
-                    }
-                    let Some(path) = pb.finish() else { continue };
-                    let mut stroke = Stroke {
-                        width: (0.15 * scale).max(1.0) as f32,
-                        ..Default::default()
-                    };
-                    if mark.kind.is_broken() {
-                        stroke.dash =
-                            StrokeDash::new(vec![(3.0 * scale) as f32, (3.0 * scale) as f32], 0.0);
-                    }
-                    let colour = if mark.color.eq_ignore_ascii_case("yellow") {
-                        (230, 200, 40)
-                    } else {
-                        (235, 235, 235)
-                    };
-                    pix.stroke_path(
-                        &path,
-                        &paint(colour.0, colour.1, colour.2),
-                        &stroke,
-                        id,
-                        None,
-                    );
-                }
-            }
+    for mark in mark_lines(map) {
+        let Some(path) = path_of(&view, &mark.points, false) else { continue };
+        let mut stroke = Stroke { width: (0.15 * scale).max(1.0) as f32, ..Default::default() };
+        if mark.kind.is_broken() {
+            stroke.dash = StrokeDash::new(vec![(3.0 * scale) as f32, (3.0 * scale) as f32], 0.0);
         }
+        let colour = if mark.yellow { (230, 200, 40) } else { (235, 235, 235) };
+        pix.stroke_path(&path, &paint(colour.0, colour.1, colour.2), &stroke, id, None);
     }
     // Traffic lights: a dark post with a yellow lamp.
     for (_, sig) in map.traffic_lights() {
