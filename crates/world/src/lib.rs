@@ -2,9 +2,12 @@
 //!
 //! This crate builds and tests without the learning code.
 
+pub mod driver;
+pub mod env;
 pub mod map;
 pub mod render;
 pub mod sensor;
+pub mod task;
 pub mod sim;
 
 pub use map::RoadMap;

@@ -220,6 +220,8 @@ pub struct Presence {
     pub d: f64,
     pub speed: f64,
     pub half_len: f64,
+    /// A junction lane the ego's driver has reserved, as traffic cars do.
+    pub reserved: Option<usize>,
 }
 
 impl Traffic {
@@ -348,7 +350,11 @@ impl Traffic {
             }
         }
         if let Some(e) = ego {
-            marks.push((e.lane, Occupant { d: e.d, speed: e.speed, half_len: e.half_len, who: EGO }));
+            let o = Occupant { d: e.d, speed: e.speed, half_len: e.half_len, who: EGO };
+            marks.push((e.lane, o));
+            if let Some(r) = e.reserved.filter(|&r| r != e.lane) {
+                marks.push((r, Occupant { d: f64::NEG_INFINITY, ..o }));
+            }
         }
         for (lane, o) in marks {
             self.occupy(lane, o);

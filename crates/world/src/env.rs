@@ -1,0 +1,772 @@
+//! The environment interface, `Env`, and the driving world behind it, `DrivingEnv`;
+//! `VecEnv` steps many worlds in parallel threads, each with its own seed.
+//!
+//! This module is all the learner uses of the world: observations, actions, rewards of
+//! every task, ends and their causes, and an info record.
+
+use std::sync::Arc;
+
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+
+use crate::map::geometry::wrap_angle;
+use crate::map::RoadMap;
+use crate::sensor::bev::{self, BevConfig, Scene};
+use crate::sensor::raster::StaticLayers;
+use crate::sim::collision::{overlap, OBox};
+use crate::sim::lights::{LightTiming, TrafficLights};
+use crate::sim::traffic::{point_along, LaneRules, Presence, Traffic, TrafficParams};
+use crate::sim::vehicle::{self, VehicleParams, VehicleState};
+use crate::sim::weather::Weather;
+use crate::task::{rewards, EndCause, Measures, RewardParams, TaskRewards};
+
+/// Control period, seconds (CARLA's synchronous mode at fixed_delta_seconds 0.1).
+pub const DT: f64 = 0.1;
+
+/// Steer in [-1, 1], throttle and brake in [0, 1].
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+pub struct Action {
+    pub steer: f64,
+    pub throttle: f64,
+    pub brake: f64,
+}
+
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum EnvError {
+    #[error("action {0} is NaN")]
+    NanAction(&'static str),
+    #[error("step called on an episode that has ended; call reset")]
+    EpisodeOver,
+    #[error("{0}")]
+    Config(String),
+}
+
+impl Action {
+    /// The action with each value clipped to its range; NaN is an error.
+    pub fn clipped(&self) -> Result<Action, EnvError> {
+        for (name, v) in [("steer", self.steer), ("throttle", self.throttle), ("brake", self.brake)] {
+            if v.is_nan() {
+                return Err(EnvError::NanAction(name));
+            }
+        }
+        Ok(Action {
+            steer: self.steer.clamp(-1.0, 1.0),
+            throttle: self.throttle.clamp(0.0, 1.0),
+            brake: self.brake.clamp(0.0, 1.0),
+        })
+    }
+}
+
+/// What the agent gets each step.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Observation {
+    /// Class ids, `frames` x `size` x `size`, oldest frame first.
+    pub bev: Vec<u8>,
+    /// Speed (m/s), last steer, throttle, brake.
+    pub vector: [f32; 4],
+}
+
+/// Shapes of the observation.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct ObsSpec {
+    pub frames: usize,
+    pub size: usize,
+    pub classes: usize,
+    pub vector: usize,
+}
+
+/// Everything the tasks need, measured after the step.
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize)]
+pub struct StepInfo {
+    pub road: i64,
+    pub lane: i32,
+    pub s: f64,
+    /// Signed offset from the route's lane centre, positive left.
+    pub lateral_offset: f64,
+    /// Ego heading minus the lane's, radians.
+    pub heading_error: f64,
+    pub speed: f64,
+    /// Distance between the ego's centre and the nearest other car's.
+    pub nearest_vehicle: f64,
+    /// Seconds until the ego reaches the car ahead in its path at the present speeds.
+    pub time_to_collision: f64,
+    /// Metres of the planned route covered since the episode began.
+    pub route_progress: f64,
+    pub step: u64,
+    pub skidding: bool,
+}
+
+#[derive(Debug, Clone, PartialEq)]
+pub struct Step {
+    pub obs: Observation,
+    pub rewards: TaskRewards,
+    /// The episode ended by an event (a collision, leaving the road, ...).
+    pub terminated: bool,
+    /// The episode ended because its step budget ran out.
+    pub truncated: bool,
+    pub end: Option<EndCause>,
+    pub info: StepInfo,
+}
+
+/// The environment interface. A CARLA bridge later implements the same trait.
+pub trait Env {
+    fn spec(&self) -> ObsSpec;
+    fn reset(&mut self, seed: u64) -> Observation;
+    fn step(&mut self, action: &Action) -> Result<Step, EnvError>;
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Density {
+    Empty,
+    Light,
+    Moderate,
+    Dense,
+}
+
+impl Density {
+    pub const ALL: [Density; 4] = [Density::Empty, Density::Light, Density::Moderate, Density::Dense];
+    /// (moving cars, parked cars) per kilometre of driving lane.
+    fn per_km(self) -> (f64, f64) {
+        match self {
+            Density::Empty => (0.0, 0.0),
+            Density::Light => (2.0, 0.5),
+            Density::Moderate => (5.0, 1.0),
+            Density::Dense => (9.0, 1.5),
+        }
+    }
+    /// Cars for a town with `km` of driving lanes.
+    pub fn counts(self, km: f64) -> (usize, usize) {
+        let (c, p) = self.per_km();
+        ((c * km).round() as usize, (p * km).round() as usize)
+    }
+    pub fn parse(s: &str) -> Option<Density> {
+        Density::ALL.into_iter().find(|d| d.name() == s)
+    }
+    pub fn name(self) -> &'static str {
+        match self {
+            Density::Empty => "empty",
+            Density::Light => "light",
+            Density::Moderate => "moderate",
+            Density::Dense => "dense",
+        }
+    }
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct WorldConfig {
+    pub bev: BevConfig,
+    pub vehicle: VehicleParams,
+    pub traffic: TrafficParams,
+    pub density: Density,
+    /// Exact car counts, overriding the density's when given.
+    pub cars: Option<usize>,
+    pub parked: Option<usize>,
+    pub weather: Weather,
+    /// Every this many steps (over all episodes) the next reset draws weather and density
+    /// afresh; 0 keeps them fixed. The paper: 10,000.
+    pub schedule_every: u64,
+    pub episode_steps: u64,
+    /// An episode ends when the ego is under 1 km/h this long, seconds (paper: 60).
+    pub stall_seconds: f64,
+    /// Heading against the lane beyond this many degrees ...
+    pub wrong_way_degrees: f64,
+    /// ... for this long ends the episode, seconds.
+    pub wrong_way_seconds: f64,
+    pub rewards: RewardParams,
+    pub lights: LightTiming,
+}
+
+impl Default for WorldConfig {
+    fn default() -> Self {
+        WorldConfig {
+            bev: BevConfig::default(),
+            vehicle: VehicleParams::default(),
+            traffic: TrafficParams::default(),
+            density: Density::Moderate,
+            cars: None,
+            parked: None,
+            weather: Weather::Clear,
+            schedule_every: 0,
+            episode_steps: 1000,
+            stall_seconds: 60.0,
+            wrong_way_degrees: 100.0,
+            wrong_way_seconds: 1.0,
+            rewards: RewardParams::default(),
+            lights: LightTiming::default(),
+        }
+    }
+}
+
+impl WorldConfig {
+    pub fn check(&self) -> Result<(), EnvError> {
+        let bad = |m: String| Err(EnvError::Config(m));
+        if !(16..=1024).contains(&self.bev.size) {
+            return bad(format!("bev.size must be in 16..1024, got {}", self.bev.size));
+        }
+        if !(self.bev.res > 0.0 && self.bev.res.is_finite()) {
+            return bad(format!("bev.res must be positive, got {}", self.bev.res));
+        }
+        if self.bev.frames == 0 || self.bev.frames > 16 {
+            return bad(format!("bev.frames must be in 1..16, got {}", self.bev.frames));
+        }
+        if self.episode_steps == 0 {
+            return bad("episode_steps must be at least 1".into());
+        }
+        Ok(())
+    }
+}
+
+/// What all worlds on one map share: the map, its static sensor layers, its lane rules.
+#[derive(Debug)]
+pub struct Town {
+    pub map: RoadMap,
+    pub layers: StaticLayers,
+    pub rules: LaneRules,
+}
+
+impl Town {
+    pub fn new(map: RoadMap, res: f64) -> Arc<Town> {
+        let layers = StaticLayers::build(&map, res);
+        let rules = LaneRules::build(&map);
+        Arc::new(Town { map, layers, rules })
+    }
+}
+
+/// The planned route and where the ego is along it.
+#[derive(Debug, Clone, Default)]
+pub(crate) struct Route {
+    pub lanes: Vec<usize>,
+    /// Index into lanes of the lane the ego is on.
+    pub idx: usize,
+    /// Travel distance of the ego's centre along lanes[idx].
+    pub d: f64,
+    /// Metres of route covered before lanes[idx].
+    pub done: f64,
+}
+
+/// How far ahead the route is kept planned, metres.
+const ROUTE_AHEAD: f64 = 400.0;
+
+/// The driving world.
+pub struct DrivingEnv {
+    pub town: Arc<Town>,
+    pub cfg: WorldConfig,
+    pub(crate) lights: TrafficLights,
+    pub traffic: Traffic,
+    pub ego: VehicleState,
+    pub(crate) route: Route,
+    pub(crate) rng: ChaCha8Rng,
+    pub time: f64,
+    pub steps: u64,
+    total_steps: u64,
+    last_schedule: u64,
+    pub weather: Weather,
+    pub density: Density,
+    frames: Vec<Vec<u8>>,
+    frame_head: usize,
+    last_action: Action,
+    slow_for: f64,
+    wrong_for: f64,
+    done: bool,
+    /// A junction lane reserved by the rule-based driver.
+    pub(crate) ego_reserved: Option<usize>,
+    skidding: bool,
+}
+
+impl DrivingEnv {
+    pub fn new(town: Arc<Town>, cfg: WorldConfig) -> Result<Self, EnvError> {
+        cfg.check()?;
+        if town.map.graph.lanes.is_empty() {
+            return Err(EnvError::Config(format!("{} has no driving lanes", town.map.source)));
+        }
+        let mut rng = ChaCha8Rng::seed_from_u64(0);
+        let lights = TrafficLights::build(&town.map, cfg.lights, &mut rng);
+        let traffic = Traffic::new(&town.map, cfg.vehicle, cfg.traffic);
+        let n = cfg.bev.size * cfg.bev.size;
+        Ok(DrivingEnv {
+            lights,
+            traffic,
+            ego: VehicleState::default(),
+            route: Route::default(),
+            rng,
+            time: 0.0,
+            steps: 0,
+            total_steps: 0,
+            last_schedule: 0,
+            weather: cfg.weather,
+            density: cfg.density,
+            frames: vec![vec![0; n]; cfg.bev.frames],
+            frame_head: 0,
+            last_action: Action::default(),
+            slow_for: 0.0,
+            wrong_for: 0.0,
+            done: true,
+            ego_reserved: None,
+            skidding: false,
+            town,
+            cfg,
+        })
+    }
+
+    pub fn map(&self) -> &RoadMap {
+        &self.town.map
+    }
+
+    pub fn ego_box(&self) -> OBox {
+        let (cx, cy) = self.ego.centre(&self.cfg.vehicle);
+        OBox {
+            cx,
+            cy,
+            yaw: self.ego.yaw,
+            half_len: 0.5 * self.cfg.vehicle.length,
+            half_wid: 0.5 * self.cfg.vehicle.width,
+        }
+    }
+
+    /// The route lane the ego is on and the lanes after it.
+    pub fn route_ahead(&self) -> &[usize] {
+        &self.route.lanes[self.route.idx..]
+    }
+
+    /// Travel distance of the ego's centre along its current route lane.
+    pub fn route_d(&self) -> f64 {
+        self.route.d
+    }
+
+    fn extend_route(&mut self) {
+        let map = &self.town.map;
+        let mut ahead: f64 = self.route.lanes[self.route.idx..].iter().map(|&l| map.graph.lanes[l].length()).sum::<f64>() - self.route.d;
+        while ahead < ROUTE_AHEAD {
+            let last = *self.route.lanes.last().expect("route has a lane");
+            let succ = &map.graph.lanes[last].successors;
+            if succ.is_empty() {
+                break;
+            }
+            let next = succ[self.rng.gen_range(0..succ.len())];
+            self.route.lanes.push(next);
+            ahead += map.graph.lanes[next].length();
+        }
+        // Forget lanes far behind, keeping one for the view of the route behind the car.
+        if self.route.idx > 2 {
+            let drop = self.route.idx - 1;
+            self.route.lanes.drain(..drop);
+            self.route.idx -= drop;
+        }
+    }
+
+    /// Moves the ego's route position to its present centre (a Newton step or two along
+    /// the lane), moving to the next or previous route lane across lane ends.
+    fn track_route(&mut self) -> (f64, f64, f64) {
+        let map = &self.town.map;
+        let (cx, cy) = self.ego.centre(&self.cfg.vehicle);
+        for _ in 0..3 {
+            let lane = self.route.lanes[self.route.idx];
+            let p = map.pose_along(lane, self.route.d);
+            self.route.d += (cx - p.x) * p.heading.cos() + (cy - p.y) * p.heading.sin();
+            let len = map.graph.lanes[lane].length();
+            if self.route.d > len && self.route.idx + 1 < self.route.lanes.len() {
+                self.route.d -= len;
+                self.route.done += len;
+                self.route.idx += 1;
+            } else if self.route.d < 0.0 && self.route.idx > 0 {
+                self.route.idx -= 1;
+                let plen = map.graph.lanes[self.route.lanes[self.route.idx]].length();
+                self.route.d += plen;
+                self.route.done -= plen;
+            }
+        }
+        let lane = self.route.lanes[self.route.idx];
+        let len = map.graph.lanes[lane].length();
+        let p = map.pose_along(lane, self.route.d.clamp(0.0, len));
+        let (dx, dy) = (cx - p.x, cy - p.y);
+        let lateral = p.heading.cos() * dy - p.heading.sin() * dx;
+        (lateral, wrap_angle(self.ego.yaw - p.heading), p.width)
+    }
+
+    /// Plans a new route from the lane the ego is on, when it has left the planned one.
+    fn replan_from(&mut self, lane: usize, s: f64) {
+        let gl = &self.town.map.graph.lanes[lane];
+        self.route = Route { lanes: vec![lane], idx: 0, d: gl.d_at(s), done: self.route_progress() };
+        self.extend_route();
+    }
+
+    pub fn route_progress(&self) -> f64 {
+        self.route.done + self.route.d
+    }
+
+    fn presence(&self) -> Option<Presence> {
+        let lane = self.route.lanes[self.route.idx];
+        let along = self.ego.speed * wrap_angle(self.ego.yaw - self.town.map.pose_along(lane, self.route.d).heading).cos();
+        Some(Presence {
+            lane,
+            d: self.route.d,
+            speed: along,
+            half_len: 0.5 * self.cfg.vehicle.length,
+            reserved: self.ego_reserved,
+        })
+    }
+
+    /// Nearest car (centre distance) and time to collision with the car ahead in the path.
+    fn surroundings(&self) -> (f64, f64) {
+        let ego = self.ego_box();
+        let (s, c) = ego.yaw.sin_cos();
+        let mut nearest = f64::INFINITY;
+        let mut ttc = f64::INFINITY;
+        let moving = self.traffic.cars.iter().map(|car| (self.traffic.car_box(car), car.state.speed));
+        let parked = self.traffic.parked.iter().map(|b| (*b, 0.0));
+        for (b, v) in moving.chain(parked) {
+            let (dx, dy) = (b.cx - ego.cx, b.cy - ego.cy);
+            let dist = dx.hypot(dy);
+            nearest = nearest.min(dist);
+            if dist > 50.0 {
+                continue;
+            }
+            let fwd = dx * c + dy * s;
+            let side = -dx * s + dy * c;
+            if fwd <= 0.0 || side.abs() > ego.half_wid + b.half_wid {
+                continue;
+            }
+            let gap = (fwd - ego.half_len - b.half_len).max(0.0);
+            let closing = self.ego.speed - v * wrap_angle(b.yaw - ego.yaw).cos();
+            if closing > 1e-6 {
+                ttc = ttc.min(gap / closing);
+            }
+        }
+        (nearest, ttc)
+    }
+
+    /// The relative speed of the first car the ego's box overlaps, if any.
+    fn collision(&self) -> Option<f64> {
+        let ego = self.ego_box();
+        let (vx, vy) = (self.ego.speed * self.ego.yaw.cos(), self.ego.speed * self.ego.yaw.sin());
+        for car in &self.traffic.cars {
+            let b = self.traffic.car_box(car);
+            if overlap(&ego, &b) {
+                let (ux, uy) = (car.state.speed * b.yaw.cos(), car.state.speed * b.yaw.sin());
+                return Some((vx - ux).hypot(vy - uy));
+            }
+        }
+        self.traffic.parked.iter().find(|b| overlap(&ego, b)).map(|_| self.ego.speed)
+    }
+
+    fn off_road(&self) -> bool {
+        let layers = &self.town.layers;
+        self.ego_box().corners().iter().any(|&(x, y)| !layers.drivable_at(x, y))
+    }
+
+    /// Heading error against the lane the ego physically stands on, outside junctions.
+    fn against_lane(&self) -> Option<f64> {
+        let (cx, cy) = self.ego.centre(&self.cfg.vehicle);
+        let map = &self.town.map;
+        let p = map.project_filtered(cx, cy, |l| map.graph.lanes[l].junction.is_none())?;
+        if p.distance > 0.5 * p.waypoint.width {
+            return None;
+        }
+        Some(wrap_angle(self.ego.yaw - p.waypoint.heading).abs())
+    }
+
+    fn render_frame(&mut self) {
+        let ego = self.ego_box();
+        let map = &self.town.map;
+        let reach = self.cfg.bev.size as f64 * self.cfg.bev.res * 1.5;
+        let near = |b: &OBox| (b.cx - ego.cx).hypot(b.cy - ego.cy) < reach;
+        let vehicles: Vec<OBox> = self.traffic.cars.iter().map(|c| self.traffic.car_box(c)).filter(near).collect();
+        let obstacles: Vec<OBox> = self.traffic.parked.iter().copied().filter(near).collect();
+        let lights: Vec<_> = self
+            .lights
+            .approaches
+            .iter()
+            .enumerate()
+            .filter(|(_, a)| (a.x - ego.cx).hypot(a.y - ego.cy) < reach)
+            .map(|(i, a)| {
+                let b = OBox {
+                    cx: a.x - 0.5 * a.heading.cos(),
+                    cy: a.y - 0.5 * a.heading.sin(),
+                    yaw: a.heading,
+                    half_len: 0.5,
+                    half_wid: 0.5 * a.width,
+                };
+                (b, self.lights.state(i, self.time))
+            })
+            .collect();
+        // The route from a little behind the car to the edge of the view ahead.
+        let ahead = self.cfg.bev.size as f64 * self.cfg.bev.res;
+        let step = self.cfg.bev.res;
+        let lanes = &self.route.lanes[self.route.idx..];
+        let route: Vec<(f64, f64)> = (0..((ahead + 4.0) / step) as usize)
+            .map(|k| {
+                let (x, y, _) = point_along(map, lanes, (self.route.d - 4.0 + k as f64 * step).max(0.0));
+                (x, y)
+            })
+            .collect();
+        let scene = Scene {
+            ego,
+            vehicles: &vehicles,
+            obstacles: &obstacles,
+            lights: &lights,
+            route: &route,
+            range: self.weather.sensor_range(),
+            noise: self.weather.noise(),
+        };
+        self.frame_head = (self.frame_head + 1) % self.frames.len();
+        let out = &mut self.frames[self.frame_head];
+        bev::render(&self.town.layers, &self.cfg.bev, &scene, &mut self.rng, out);
+    }
+
+    fn observation(&self) -> Observation {
+        let k = self.frames.len();
+        let mut bev = Vec::with_capacity(k * self.frames[0].len());
+        for i in 1..=k {
+            bev.extend_from_slice(&self.frames[(self.frame_head + i) % k]);
+        }
+        let a = self.last_action;
+        Observation {
+            bev,
+            vector: [self.ego.speed as f32, a.steer as f32, a.throttle as f32, a.brake as f32],
+        }
+    }
+
+    /// The latest frame alone (size x size class ids).
+    pub fn latest_frame(&self) -> &[u8] {
+        &self.frames[self.frame_head]
+    }
+
+    pub fn lights(&self) -> &TrafficLights {
+        &self.lights
+    }
+
+    /// Places a parked car (an obstacle) on graph lane `lane` at travel distance `d`,
+    /// `lateral` metres left of its centre. For tests and scenarios.
+    pub fn place_obstacle(&mut self, lane: usize, d: f64, lateral: f64) {
+        let p = self.town.map.pose_along(lane, d);
+        let (lx, ly) = (-p.heading.sin(), p.heading.cos());
+        self.traffic.parked.push(OBox {
+            cx: p.x + lateral * lx,
+            cy: p.y + lateral * ly,
+            yaw: p.heading,
+            half_len: 0.5 * self.cfg.vehicle.length,
+            half_wid: 0.5 * self.cfg.vehicle.width,
+        });
+    }
+
+    /// Puts the ego on graph lane `lane` at travel distance `d` with `speed`, re-planning
+    /// its route from there. For tests and scenarios.
+    pub fn place_ego(&mut self, lane: usize, d: f64, speed: f64) {
+        let p = self.town.map.pose_along(lane, d);
+        self.ego = VehicleState::from_centre(p.x, p.y, p.heading, speed, &self.cfg.vehicle);
+        self.route = Route { lanes: vec![lane], idx: 0, d, done: 0.0 };
+        self.extend_route();
+        self.render_frame();
+        for _ in 1..self.frames.len() {
+            self.render_frame();
+        }
+    }
+
+    /// Removes all traffic. For tests and scenarios.
+    pub fn clear_traffic(&mut self) {
+        self.traffic.cars.clear();
+        self.traffic.parked.clear();
+    }
+}
+
+impl Env for DrivingEnv {
+    fn spec(&self) -> ObsSpec {
+        ObsSpec {
+            frames: self.cfg.bev.frames,
+            size: self.cfg.bev.size,
+            classes: crate::sensor::classes::NUM_CLASSES,
+            vector: 4,
+        }
+    }
+
+    fn reset(&mut self, seed: u64) -> Observation {
+        self.rng = ChaCha8Rng::seed_from_u64(seed);
+        let every = self.cfg.schedule_every;
+        if every > 0 && self.total_steps >= self.last_schedule + every {
+            self.last_schedule = self.total_steps;
+            self.weather = Weather::ALL[self.rng.gen_range(0..Weather::ALL.len())];
+            self.density = Density::ALL[self.rng.gen_range(1..Density::ALL.len())];
+        }
+        let map = &self.town.map;
+        self.lights = TrafficLights::build(map, self.cfg.lights, &mut self.rng);
+        let km: f64 = map.graph.lanes.iter().map(|l| l.length()).sum::<f64>() / 1000.0;
+        let (cars, parked) = self.density.counts(km);
+        let (cars, parked) = (self.cfg.cars.unwrap_or(cars), self.cfg.parked.unwrap_or(parked));
+        let (lane, d) = Traffic::random_place(map, &mut self.rng, &[], 0.0).expect("a map with lanes has a place");
+        let p = map.pose_along(lane, d);
+        self.traffic.spawn(map, cars, parked, &[(p.x, p.y)], &mut self.rng);
+        // No car may start right in front of or behind the ego.
+        self.ego = VehicleState::from_centre(p.x, p.y, p.heading, 0.0, &self.cfg.vehicle);
+        self.route = Route { lanes: vec![lane], idx: 0, d, done: 0.0 };
+        self.extend_route();
+        self.time = 0.0;
+        self.steps = 0;
+        self.last_action = Action::default();
+        self.slow_for = 0.0;
+        self.wrong_for = 0.0;
+        self.ego_reserved = None;
+        self.done = false;
+        for _ in 0..self.frames.len() {
+            self.render_frame();
+        }
+        self.observation()
+    }
+
+    fn step(&mut self, action: &Action) -> Result<Step, EnvError> {
+        if self.done {
+            return Err(EnvError::EpisodeOver);
+        }
+        let a = action.clipped()?;
+        let mu = self.weather.grip();
+        let route_before = self.route_progress();
+        let report = vehicle::step(&mut self.ego, &self.cfg.vehicle, a.steer, a.throttle, a.brake, mu, DT);
+        self.skidding = report.skidding;
+        self.last_action = a;
+        let (lateral, heading_error, width) = self.track_route();
+        if lateral.abs() > 0.5 * width + 1.0 {
+            // The ego took another way: plan the route on from where it now is.
+            let (cx, cy) = self.ego.centre(&self.cfg.vehicle);
+            if let Some(p) = self.town.map.project(cx, cy) {
+                if angle_ok(self.ego.yaw, p.waypoint.heading) {
+                    self.replan_from(p.waypoint.lane_index, p.waypoint.s);
+                }
+            }
+        }
+        let (lateral, heading_error, width) = if lateral.abs() > 0.5 * width + 1.0 { self.track_route() } else { (lateral, heading_error, width) };
+        let presence = self.presence();
+        let town = Arc::clone(&self.town);
+        self.traffic.step(&town.map, &self.lights, &town.rules, presence, self.time, mu, DT, &mut self.rng);
+        if let Some(r) = self.ego_reserved {
+            if !self.route.lanes[self.route.idx..].contains(&r) {
+                self.ego_reserved = None;
+            }
+        }
+        self.time += DT;
+        self.steps += 1;
+        self.total_steps += 1;
+        self.extend_route();
+        self.render_frame();
+
+        let impact = self.collision();
+        let (nearest, ttc) = self.surroundings();
+        if self.ego.speed < 1.0 / 3.6 {
+            self.slow_for += DT;
+        } else {
+            self.slow_for = 0.0;
+        }
+        match self.against_lane() {
+            Some(err) if err > self.cfg.wrong_way_degrees.to_radians() => self.wrong_for += DT,
+            _ => self.wrong_for = 0.0,
+        }
+        let end = if impact.is_some() {
+            Some(EndCause::Collision)
+        } else if self.off_road() {
+            Some(EndCause::OffRoad)
+        } else if self.wrong_for >= self.cfg.wrong_way_seconds - 1e-9 {
+            Some(EndCause::WrongWay)
+        } else if self.slow_for >= self.cfg.stall_seconds - 1e-9 {
+            Some(EndCause::Stall)
+        } else if self.steps >= self.cfg.episode_steps {
+            Some(EndCause::Success)
+        } else {
+            None
+        };
+        let progress = self.route_progress() - route_before;
+        let measures = Measures {
+            speed: self.ego.speed,
+            speed_along: self.ego.speed * heading_error.cos(),
+            lateral,
+            half_width: 0.5 * width,
+            heading_error,
+            progress,
+            dt: DT,
+            ttc,
+            impact_speed: impact,
+        };
+        let rw = rewards(&self.cfg.rewards, &measures, end);
+        self.done = end.is_some();
+        let lane = self.route.lanes[self.route.idx];
+        let gl = &self.town.map.graph.lanes[lane];
+        let info = StepInfo {
+            road: gl.road_id,
+            lane: gl.lane,
+            s: gl.s_at(self.route.d.clamp(0.0, gl.length())),
+            lateral_offset: lateral,
+            heading_error,
+            speed: self.ego.speed,
+            nearest_vehicle: nearest,
+            time_to_collision: ttc,
+            route_progress: self.route_progress(),
+            step: self.steps,
+            skidding: self.skidding,
+        };
+        Ok(Step {
+            obs: self.observation(),
+            rewards: rw,
+            terminated: end.is_some_and(|e| e != EndCause::Success),
+            truncated: end == Some(EndCause::Success),
+            end,
+            info,
+        })
+    }
+}
+
+fn angle_ok(a: f64, b: f64) -> bool {
+    wrap_angle(a - b).abs() < std::f64::consts::FRAC_PI_2
+}
+
+/// Many worlds stepped in parallel threads, each with its own seed; a finished episode
+/// starts the next at once (its first observation in `Vectored::reset_obs`).
+pub struct VecEnv {
+    pub envs: Vec<DrivingEnv>,
+    seed: u64,
+    episodes: u64,
+}
+
+#[derive(Debug, Clone, PartialEq)]
+pub struct Vectored {
+    pub step: Step,
+    /// When the step ended an episode: the first observation of the next one.
+    pub reset_obs: Option<Observation>,
+}
+
+impl VecEnv {
+    pub fn new(town: Arc<Town>, cfg: WorldConfig, n: usize) -> Result<Self, EnvError> {
+        let envs = (0..n).map(|_| DrivingEnv::new(Arc::clone(&town), cfg.clone())).collect::<Result<_, _>>()?;
+        Ok(VecEnv { envs, seed: 0, episodes: 0 })
+    }
+
+    /// Seed of the k-th episode started from base seed `seed`.
+    fn episode_seed(&self, k: u64) -> u64 {
+        self.seed.wrapping_mul(1_000_003).wrapping_add(k)
+    }
+
+    pub fn reset(&mut self, seed: u64) -> Vec<Observation> {
+        self.seed = seed;
+        self.episodes = self.envs.len() as u64;
+        let seeds: Vec<u64> = (0..self.envs.len() as u64).map(|k| self.episode_seed(k)).collect();
+        self.envs.par_iter_mut().zip(seeds).map(|(e, s)| e.reset(s)).collect()
+    }
+
+    pub fn step(&mut self, actions: &[Action]) -> Result<Vec<Vectored>, EnvError> {
+        assert_eq!(actions.len(), self.envs.len(), "one action per world");
+        let results: Vec<Result<Step, EnvError>> = self.envs.par_iter_mut().zip(actions).map(|(e, a)| e.step(a)).collect();
+        let mut out = Vec::with_capacity(results.len());
+        for (i, r) in results.into_iter().enumerate() {
+            let step = r?;
+            let reset_obs = if step.end.is_some() {
+                let s = self.episode_seed(self.episodes);
+                self.episodes += 1;
+                Some(self.envs[i].reset(s))
+            } else {
+                None
+            };
+            out.push(Vectored { step, reset_obs });
+        }
+        Ok(out)
+    }
+}

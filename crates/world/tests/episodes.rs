@@ -1,0 +1,188 @@
+//! Episodes of the driving world: every end cause on purpose, determinism, the rule-based
+//! driver.
+
+mod common;
+
+use std::sync::Arc;
+
+use indrive_world::env::{Action, Density, DrivingEnv, Env, Town, WorldConfig};
+use indrive_world::map::towns;
+use indrive_world::task::EndCause;
+
+fn town(name: &str) -> Arc<Town> {
+    Town::new(towns::builtin(name).unwrap().unwrap(), 0.25)
+}
+
+fn env(cfg: WorldConfig) -> DrivingEnv {
+    DrivingEnv::new(town("town-unseen"), cfg).unwrap()
+}
+
+fn empty() -> WorldConfig {
+    WorldConfig { density: Density::Empty, ..Default::default() }
+}
+
+/// A straight lane at least `len` long outside junctions.
+fn straight_lane(e: &DrivingEnv, len: f64) -> usize {
+    let g = &e.map().graph;
+    (0..g.lanes.len())
+        .find(|&i| g.lanes[i].junction.is_none() && g.lanes[i].straight && g.lanes[i].length() >= len)
+        .expect("a long straight lane")
+}
+
+fn run(e: &mut DrivingEnv, a: Action, max: usize) -> (EndCause, usize) {
+    for k in 0..max {
+        let s = e.step(&a).unwrap();
+        if let Some(end) = s.end {
+            return (end, k + 1);
+        }
+    }
+    panic!("no end in {max} steps");
+}
+
+#[test]
+fn driving_off_the_road_ends_off_road() {
+    let mut e = env(empty());
+    e.reset(1);
+    let lane = straight_lane(&e, 40.0);
+    e.place_ego(lane, 5.0, 5.0);
+    let (end, steps) = run(&mut e, Action { steer: -1.0, throttle: 0.3, brake: 0.0 }, 100);
+    assert_eq!(end, EndCause::OffRoad);
+    assert!(steps < 30, "took {steps} steps to leave a 4 m lane at full lock");
+}
+
+#[test]
+fn driving_into_a_parked_car_ends_in_collision() {
+    let mut e = env(empty());
+    e.reset(2);
+    let lane = straight_lane(&e, 40.0);
+    e.place_ego(lane, 5.0, 6.0);
+    e.place_obstacle(lane, 25.0, 0.0);
+    let mut last = None;
+    let mut end = None;
+    for _ in 0..100 {
+        let s = e.step(&Action { steer: 0.0, throttle: 0.5, brake: 0.0 }).unwrap();
+        // The obstacle ahead shows as a falling time to collision.
+        if let Some(prev) = last {
+            if s.end.is_none() {
+                assert!(s.info.time_to_collision <= prev + 1e-9);
+            }
+        }
+        last = Some(s.info.time_to_collision);
+        if s.end.is_some() {
+            end = s.end;
+            assert!(s.rewards.ca < -10.0, "the collision penalty scales with impact: {}", s.rewards.ca);
+            break;
+        }
+    }
+    assert_eq!(end, Some(EndCause::Collision));
+}
+
+#[test]
+fn driving_against_the_lane_ends_wrong_way() {
+    let mut e = env(empty());
+    e.reset(3);
+    let lane = straight_lane(&e, 40.0);
+    // On the left lane of the same road, facing against its traffic.
+    let map = e.map();
+    let gl = &map.graph.lanes[lane];
+    let other = map.graph.lane(gl.road, gl.section, -gl.lane).expect("two-way road");
+    let len = map.graph.lanes[other].length();
+    e.place_ego(lane, 10.0, 3.0);
+    // Turn the car around onto the opposite lane's centre, heading the way the ego lane goes.
+    let p = e.map().pose_along(other, len - 10.0);
+    e.ego = indrive_world::sim::vehicle::VehicleState::from_centre(p.x, p.y, p.heading + std::f64::consts::PI, 3.0, &e.cfg.vehicle);
+    let (end, steps) = run(&mut e, Action { steer: 0.0, throttle: 0.2, brake: 0.0 }, 50);
+    assert_eq!(end, EndCause::WrongWay);
+    assert_eq!(steps, 10, "one second against the lane");
+}
+
+#[test]
+fn standing_still_ends_in_a_stall() {
+    let cfg = WorldConfig { stall_seconds: 5.0, ..empty() };
+    let mut e = env(cfg);
+    e.reset(4);
+    let (end, steps) = run(&mut e, Action { steer: 0.0, throttle: 0.0, brake: 1.0 }, 100);
+    assert_eq!(end, EndCause::Stall);
+    assert_eq!(steps, 50);
+}
+
+#[test]
+fn finishing_the_budget_is_success() {
+    let cfg = WorldConfig { episode_steps: 30, ..empty() };
+    let mut e = env(cfg);
+    e.reset(5);
+    let lane = straight_lane(&e, 40.0);
+    e.place_ego(lane, 5.0, 0.0);
+    let mut last = None;
+    for _ in 0..30 {
+        last = Some(e.step(&Action { steer: 0.0, throttle: 0.2, brake: 0.0 }).unwrap());
+    }
+    let last = last.unwrap();
+    assert_eq!(last.end, Some(EndCause::Success));
+    assert!(last.truncated && !last.terminated);
+    assert!(e.step(&Action::default()).is_err(), "an ended episode takes no more steps");
+}
+
+#[test]
+fn nan_actions_are_errors_and_out_of_range_is_clipped() {
+    let mut e = env(empty());
+    e.reset(6);
+    assert!(e.step(&Action { steer: f64::NAN, throttle: 0.0, brake: 0.0 }).is_err());
+    let s = e.step(&Action { steer: 5.0, throttle: 2.0, brake: -1.0 }).unwrap();
+    assert_eq!(&s.obs.vector[1..], &[1.0, 1.0, 0.0]);
+}
+
+fn episode_hash(seed: u64, steps: usize) -> (u64, usize) {
+    use std::hash::{Hash, Hasher};
+    let cfg = WorldConfig { density: Density::Moderate, ..Default::default() };
+    let mut e = env(cfg);
+    let mut h = std::collections::hash_map::DefaultHasher::new();
+    e.reset(seed).bev.hash(&mut h);
+    let mut n = 0;
+    for k in 0..steps {
+        let a = if k % 7 == 0 { Action { steer: 0.1, throttle: 0.4, brake: 0.0 } } else { e.autopilot() };
+        let s = e.step(&a).unwrap();
+        s.obs.bev.hash(&mut h);
+        s.rewards.lfca.to_bits().hash(&mut h);
+        n += 1;
+        if s.end.is_some() {
+            break;
+        }
+    }
+    (h.finish(), n)
+}
+
+#[test]
+fn same_seed_same_episode_bit_for_bit() {
+    let a = episode_hash(11, 600);
+    let b = episode_hash(11, 600);
+    assert_eq!(a, b);
+    assert!(a.1 > 100);
+    assert_ne!(episode_hash(12, 600).0, a.0, "another seed, another episode");
+}
+
+#[test]
+fn autopilot_succeeds_in_moderate_traffic() {
+    for name in towns::NAMES {
+        let t = town(name);
+        let mut e = DrivingEnv::new(t, WorldConfig::default()).unwrap();
+        let mut ok = 0;
+        let n = 10;
+        for ep in 0..n {
+            e.reset(100 + ep);
+            loop {
+                let a = e.autopilot();
+                let s = e.step(&a).unwrap();
+                if let Some(end) = s.end {
+                    if end == EndCause::Success {
+                        ok += 1;
+                    } else {
+                        eprintln!("{name} episode {ep}: {end:?} at step {}", s.info.step);
+                    }
+                    break;
+                }
+            }
+        }
+        assert!(ok >= n - 1, "{name}: {ok} of {n} successes");
+    }
+}
