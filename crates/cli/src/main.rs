@@ -2,6 +2,7 @@
 
 mod bench_cmd;
 mod map_cmd;
+mod sim_cmd;
 
 use clap::{Parser, Subcommand};
 
@@ -20,6 +21,8 @@ struct Cli {
 enum Command {
     /// Maps: list the built-in towns, inspect, render, generate, read waypoints
     Map(map_cmd::MapArgs),
+    /// The driving world: episodes with a driver, videos, speed
+    Sim(sim_cmd::SimArgs),
     /// Speed figures, beside the peer's where one is installed
     Bench(bench_cmd::BenchArgs),
 }
@@ -35,6 +38,7 @@ fn main() {
     let cli = Cli::parse();
     let result = match cli.command {
         Command::Map(args) => map_cmd::run(args),
+        Command::Sim(args) => sim_cmd::run(args),
         Command::Bench(args) => bench_cmd::run(args),
     };
     if let Err(e) = result {

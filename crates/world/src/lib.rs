@@ -8,6 +8,7 @@ pub mod map;
 pub mod render;
 pub mod sensor;
 pub mod task;
+pub mod video;
 pub mod sim;
 
 pub use map::RoadMap;

@@ -118,27 +118,36 @@ pub fn render(layers: &StaticLayers, cfg: &BevConfig, scene: &Scene, rng: &mut i
         ego_row: n as f64 - cfg.ego_from_bottom / cfg.res,
         ego_col: n as f64 / 2.0,
     };
-    // Static layers: the map point of pixel (r, c) moves by fixed steps along a row.
+    // Static layers: the map point of pixel (r, c) moves by fixed steps along a row. The
+    // walk runs in 32.32 fixed point, and a row wholly inside the layers skips the checks.
     let k = cfg.res / layers.res;
-    let (w, h) = (layers.width as f64, layers.height as f64);
+    let (w, h) = (layers.width as i64, layers.height as i64);
+    const ONE: f64 = (1u64 << 32) as f64;
+    // One column right is one res to the right of travel: (sin, -cos) in the map.
+    let (dc, dr) = ((k * sin * ONE) as i64, (k * cos * ONE) as i64);
     for r in 0..n {
         let f = (fr.ego_row - r as f64 - 0.5) * cfg.res;
         let l = (fr.ego_col - 0.5) * cfg.res;
         let x = fr.ex + f * cos - l * sin;
         let y = fr.ey + f * sin + l * cos;
-        let mut mc = (x - layers.x0) / layers.res;
-        let mut mr = (layers.y1 - y) / layers.res;
-        // One column right is one res to the right of travel: (sin, -cos) in the map.
-        let (dc, dr) = (k * sin, k * cos);
+        let mut mc = ((x - layers.x0) / layers.res * ONE) as i64;
+        let mut mr = ((layers.y1 - y) / layers.res * ONE) as i64;
         let row = &mut out[r * n..(r + 1) * n];
-        for px in row.iter_mut() {
-            *px = if mc >= 0.0 && mr >= 0.0 && mc < w && mr < h {
-                layers.classes[mr as usize * layers.width + mc as usize]
-            } else {
-                Class::OffRoad as u8
-            };
-            mc += dc;
-            mr += dr;
+        let (end_c, end_r) = ((mc + dc * (n as i64 - 1)) >> 32, (mr + dr * (n as i64 - 1)) >> 32);
+        let inside = |c: i64, rr: i64| c >= 0 && rr >= 0 && c < w && rr < h;
+        if inside(mc >> 32, mr >> 32) && inside(end_c, end_r) {
+            for px in row.iter_mut() {
+                *px = layers.classes[(mr >> 32) as usize * layers.width + (mc >> 32) as usize];
+                mc += dc;
+                mr += dr;
+            }
+        } else {
+            for px in row.iter_mut() {
+                let (c, rr) = (mc >> 32, mr >> 32);
+                *px = if inside(c, rr) { layers.classes[rr as usize * layers.width + c as usize] } else { Class::OffRoad as u8 };
+                mc += dc;
+                mr += dr;
+            }
         }
     }
     // The route, a line about 0.75 m wide painted on the road only.

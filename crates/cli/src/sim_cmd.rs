@@ -1,0 +1,281 @@
+//! `indrive sim ...`: the driving world from the command line.
+
+use std::collections::BTreeMap;
+use std::path::PathBuf;
+use std::process::Command;
+use std::sync::Arc;
+use std::time::Instant;
+
+use anyhow::{bail, Context, Result};
+use clap::{Args, Subcommand, ValueEnum};
+use indrive_world::driver::random_action;
+use indrive_world::env::{Action, Density, DrivingEnv, Env, Town, VecEnv, WorldConfig};
+use indrive_world::sim::weather::Weather;
+use indrive_world::task::{EndCause, Task};
+use indrive_world::video::GifRecorder;
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+
+use crate::map_cmd::{json_line, load_map};
+
+#[derive(Args)]
+pub struct SimArgs {
+    #[command(subcommand)]
+    command: SimCommand,
+}
+
+#[derive(Clone, Copy, ValueEnum)]
+enum Driver {
+    Autopilot,
+    Random,
+}
+
+#[derive(Args, Clone)]
+struct WorldArgs {
+    /// Traffic density: empty, light, moderate (the paper's), dense
+    #[arg(long, default_value = "moderate")]
+    density: String,
+    /// Weather: clear, wet, rain, fog, night
+    #[arg(long, default_value = "clear")]
+    weather: String,
+    /// Steps per episode (the success budget)
+    #[arg(long, default_value_t = 1000)]
+    episode_steps: u64,
+}
+
+impl WorldArgs {
+    fn config(&self) -> Result<WorldConfig> {
+        let density = Density::parse(&self.density)
+            .with_context(|| format!("--density must be empty, light, moderate or dense, got '{}'", self.density))?;
+        let weather = Weather::parse(&self.weather)
+            .with_context(|| format!("--weather must be clear, wet, rain, fog or night, got '{}'", self.weather))?;
+        if self.episode_steps == 0 {
+            bail!("--episode-steps must be at least 1");
+        }
+        Ok(WorldConfig { density, weather, episode_steps: self.episode_steps, ..Default::default() })
+    }
+}
+
+#[derive(Subcommand)]
+enum SimCommand {
+    /// Runs episodes with a driver and reports end causes, success and infraction rates
+    Run {
+        /// An .xodr file or a built-in town
+        map: String,
+        #[arg(long, value_enum, default_value = "autopilot")]
+        driver: Driver,
+        /// lf (lane following), ca (collision avoidance) or lfca (both)
+        #[arg(long, default_value = "lf")]
+        task: String,
+        #[arg(long, default_value_t = 10)]
+        episodes: u64,
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        /// Write the first episode as an animated GIF
+        #[arg(long)]
+        video: Option<PathBuf>,
+        #[command(flatten)]
+        world: WorldArgs,
+        #[arg(long)]
+        json: bool,
+    },
+    /// Steps per second with the full observation, one thread and all threads, beside
+    /// highway-env when it is installed
+    Bench {
+        map: String,
+        #[arg(long, default_value_t = 50)]
+        vehicles: usize,
+        #[arg(long, default_value_t = 5000)]
+        steps: u64,
+        /// A Python with highway-env, to measure the peer in the same run (default:
+        /// python3 when it can import highway_env)
+        #[arg(long)]
+        peer_python: Option<PathBuf>,
+        /// Steps the peer runs
+        #[arg(long, default_value_t = 300)]
+        peer_steps: u64,
+        #[arg(long)]
+        json: bool,
+    },
+}
+
+pub fn run(args: SimArgs) -> Result<()> {
+    match args.command {
+        SimCommand::Run { map, driver, task, episodes, seed, video, world, json } => {
+            let task = Task::parse(&task).with_context(|| format!("--task must be lf, ca or lfca, got '{task}'"))?;
+            sim_run(&map, driver, task, episodes, seed, video, world.config()?, json)
+        }
+        SimCommand::Bench { map, vehicles, steps, peer_python, peer_steps, json } => {
+            sim_bench(&map, vehicles, steps.max(1), peer_python, peer_steps, json)
+        }
+    }
+}
+
+#[allow(clippy::too_many_arguments)]
+fn sim_run(
+    map: &str,
+    driver: Driver,
+    task: Task,
+    episodes: u64,
+    seed: u64,
+    video: Option<PathBuf>,
+    cfg: WorldConfig,
+    json: bool,
+) -> Result<()> {
+    if episodes == 0 {
+        bail!("--episodes must be at least 1");
+    }
+    let town = Town::new(load_map(map)?, cfg.bev.res);
+    let mut env = DrivingEnv::new(town, cfg)?;
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let mut recorder = video.as_ref().map(|_| GifRecorder::new(&env));
+    let mut causes: BTreeMap<&str, u64> = BTreeMap::new();
+    let mut returns = Vec::new();
+    for ep in 0..episodes {
+        env.reset(seed.wrapping_mul(7919).wrapping_add(ep));
+        let mut ret = 0.0;
+        loop {
+            let a: Action = match driver {
+                Driver::Autopilot => env.autopilot(),
+                Driver::Random => random_action(&mut rng),
+            };
+            let s = env.step(&a)?;
+            ret += s.rewards.get(task);
+            if ep == 0 {
+                if let Some(r) = recorder.as_mut() {
+                    r.push(&env);
+                }
+            }
+            if let Some(end) = s.end {
+                *causes.entry(end.name()).or_default() += 1;
+                returns.push(ret);
+                if !json {
+                    println!(
+                        "episode {ep:3}: {:10} after {:4} steps, return {ret:8.1}, route {:6.0} m",
+                        end.name(),
+                        s.info.step,
+                        s.info.route_progress
+                    );
+                }
+                break;
+            }
+        }
+    }
+    let n = episodes as f64;
+    let success = *causes.get(EndCause::Success.name()).unwrap_or(&0) as f64 / n * 100.0;
+    let infractions: u64 = EndCause::ALL.iter().filter(|c| c.is_infraction()).map(|c| *causes.get(c.name()).unwrap_or(&0)).sum();
+    let infraction = infractions as f64 / n * 100.0;
+    let mean_return = returns.iter().sum::<f64>() / n;
+    if let (Some(path), Some(r)) = (video.as_ref(), recorder.as_ref()) {
+        r.write(path).with_context(|| format!("writing {}", path.display()))?;
+        eprintln!("wrote {} ({} frames)", path.display(), r.len());
+    }
+    if !json {
+        println!("success rate {success:.1}%, infraction rate {infraction:.1}%, mean return ({}) {mean_return:.1}", task.short());
+    }
+    json_line(&serde_json::json!({
+        "map": map,
+        "task": task.short(),
+        "episodes": episodes,
+        "success_rate": success,
+        "infraction_rate": infraction,
+        "end_causes": causes,
+        "mean_return": mean_return,
+    }));
+    Ok(())
+}
+
+fn bench_one_thread(town: &Arc<Town>, cfg: &WorldConfig, steps: u64) -> Result<f64> {
+    let mut env = DrivingEnv::new(Arc::clone(town), cfg.clone())?;
+    let mut rng = ChaCha8Rng::seed_from_u64(0);
+    env.reset(0);
+    let t0 = Instant::now();
+    for _ in 0..steps {
+        // A mostly sensible driver so episodes last; each step renders the full observation.
+        let a = Action { steer: 0.0, throttle: 0.3, brake: 0.0 };
+        let a = if rand::Rng::gen_bool(&mut rng, 0.5) { env.autopilot() } else { a };
+        let s = env.step(&a)?;
+        std::hint::black_box(&s.obs);
+        if s.end.is_some() {
+            env.reset(rand::Rng::gen(&mut rng));
+        }
+    }
+    Ok(steps as f64 / t0.elapsed().as_secs_f64())
+}
+
+fn bench_all_threads(town: &Arc<Town>, cfg: &WorldConfig, steps: u64) -> Result<(f64, usize)> {
+    let n = rayon::current_num_threads().max(1);
+    let mut venv = VecEnv::new(Arc::clone(town), cfg.clone(), n)?;
+    venv.reset(0);
+    let actions = vec![Action { steer: 0.0, throttle: 0.3, brake: 0.0 }; n];
+    let rounds = (steps / n as u64).max(1);
+    let t0 = Instant::now();
+    for _ in 0..rounds {
+        std::hint::black_box(venv.step(&actions)?);
+    }
+    Ok(((rounds * n as u64) as f64 / t0.elapsed().as_secs_f64(), n))
+}
+
+fn sim_bench(map: &str, vehicles: usize, steps: u64, peer_python: Option<PathBuf>, peer_steps: u64, json: bool) -> Result<()> {
+    let cfg = WorldConfig { cars: Some(vehicles), ..Default::default() };
+    let town = Town::new(load_map(map)?, cfg.bev.res);
+    let spec = DrivingEnv::new(Arc::clone(&town), cfg.clone())?.spec();
+    let one_a = bench_one_thread(&town, &cfg, steps)?;
+    let peer = run_peer(peer_python, peer_steps)?;
+    let one_b = bench_one_thread(&town, &cfg, steps)?;
+    let (all, threads) = bench_all_threads(&town, &cfg, steps * 2)?;
+    let one = one_a.max(one_b);
+    let mut v = serde_json::json!({
+        "map": map,
+        "vehicles": vehicles,
+        "observation": format!("{}x{}x{} class ids + 4-vector", spec.frames, spec.size, spec.size),
+        "steps_per_s": one,
+        "steps_per_s_all_threads": all,
+        "threads": threads,
+    });
+    if let Some(p) = peer {
+        v["highway_env_steps_per_s"] = p.into();
+        v["ratio_vs_highway_env"] = (one / p).into();
+    }
+    if !json {
+        println!("map            {map}, {vehicles} cars, observation {}", v["observation"].as_str().unwrap_or(""));
+        println!("one thread     {one:.0} steps/s");
+        println!("{threads} threads      {all:.0} steps/s");
+        match peer {
+            Some(p) => println!("highway-env    {p:.1} steps/s (same run); ratio {:.0}x", one / p),
+            None => println!("highway-env    not run (pip install highway-env==1.12.1; --peer-python PY)"),
+        }
+    }
+    json_line(&v);
+    Ok(())
+}
+
+fn run_peer(given: Option<PathBuf>, steps: u64) -> Result<Option<f64>> {
+    let py = given.unwrap_or_else(|| PathBuf::from("python3"));
+    let ok = Command::new(&py).args(["-c", "import highway_env"]).output().is_ok_and(|o| o.status.success());
+    if !ok {
+        return Ok(None);
+    }
+    let script = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../../shared/bench/peer_sim_rate.py");
+    if !script.exists() {
+        return Ok(None);
+    }
+    let out = Command::new(&py).arg(&script).arg(steps.to_string()).output().context("running peer_sim_rate.py")?;
+    if !out.status.success() {
+        bail!("highway-env peer failed: {}", String::from_utf8_lossy(&out.stderr));
+    }
+    let text = String::from_utf8_lossy(&out.stdout);
+    // The peer prints steps_per_s somewhere in its output: take the last number after it.
+    let rate = text
+        .lines()
+        .rev()
+        .find_map(|l| {
+            let i = l.find("steps_per_s")?;
+            l[i + "steps_per_s".len()..]
+                .split(|c: char| !(c.is_ascii_digit() || c == '.'))
+                .find(|t| !t.is_empty())
+                .and_then(|t| t.parse::<f64>().ok())
+        })
+        .context("the peer printed no steps_per_s")?;
+    Ok(Some(rate))
+}
