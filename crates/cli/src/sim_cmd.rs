@@ -204,14 +204,17 @@ fn bench_one_thread(town: &Arc<Town>, cfg: &WorldConfig, steps: u64) -> Result<f
 }
 
 fn bench_all_threads(town: &Arc<Town>, cfg: &WorldConfig, steps: u64) -> Result<(f64, usize)> {
-    let n = rayon::current_num_threads().max(1);
+    // Two worlds per thread: with one, each parallel step is too short to pay for waking
+    // the threads (measured here: 2 worlds on 2 threads ran no faster than 1 world).
+    let n = 2 * rayon::current_num_threads().max(1);
     let mut venv = VecEnv::new(Arc::clone(town), cfg.clone(), n)?;
     venv.reset(0);
-    let actions = vec![Action { steer: 0.0, throttle: 0.3, brake: 0.0 }; n];
     let rounds = (steps / n as u64).max(1);
     let t0 = Instant::now();
-    for _ in 0..rounds {
-        std::hint::black_box(venv.step(&actions)?);
+    for k in 0..rounds {
+        // The same driver mix as the one-thread run: autopilot every other step.
+        let out = venv.step_with(|e, _| if k % 2 == 0 { e.autopilot() } else { Action { steer: 0.0, throttle: 0.3, brake: 0.0 } })?;
+        std::hint::black_box(out);
     }
     Ok(((rounds * n as u64) as f64 / t0.elapsed().as_secs_f64(), n))
 }
@@ -231,7 +234,8 @@ fn sim_bench(map: &str, vehicles: usize, steps: u64, peer_python: Option<PathBuf
         "observation": format!("{}x{}x{} class ids + 4-vector", spec.frames, spec.size, spec.size),
         "steps_per_s": one,
         "steps_per_s_all_threads": all,
-        "threads": threads,
+        "worlds": threads,
+        "threads": rayon::current_num_threads(),
     });
     if let Some(p) = peer {
         v["highway_env_steps_per_s"] = p.into();
@@ -240,7 +244,7 @@ fn sim_bench(map: &str, vehicles: usize, steps: u64, peer_python: Option<PathBuf
     if !json {
         println!("map            {map}, {vehicles} cars, observation {}", v["observation"].as_str().unwrap_or(""));
         println!("one thread     {one:.0} steps/s");
-        println!("{threads} threads      {all:.0} steps/s");
+        println!("all threads    {all:.0} steps/s ({threads} worlds on {} threads)", rayon::current_num_threads());
         match peer {
             Some(p) => println!("highway-env    {p:.1} steps/s (same run); ratio {:.0}x", one / p),
             None => println!("highway-env    not run (pip install highway-env==1.12.1; --peer-python PY)"),

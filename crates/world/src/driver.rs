@@ -23,9 +23,8 @@ impl DrivingEnv {
         let desired = (0.9 * self.cfg.rewards.target_speed).min(cap);
         let mut lead = self.traffic.leader(map, &route, d, half, EGO);
         let mut reserved = self.ego_reserved;
-        let lights = self.lights().clone();
         if let Some(stop) =
-            self.traffic.junction_stop(map, &lights, &town.rules, &route, d, v, half, EGO, self.time, &mut reserved)
+            self.traffic.junction_stop(map, &self.lights, &town.rules, &route, d, v, half, EGO, self.time, &mut reserved)
         {
             if lead.is_none_or(|l| stop.0 < l.0) {
                 lead = Some(stop);

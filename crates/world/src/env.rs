@@ -420,9 +420,9 @@ impl DrivingEnv {
         let parked = self.traffic.parked.iter().map(|b| (*b, 0.0));
         for (b, v) in moving.chain(parked) {
             let (dx, dy) = (b.cx - ego.cx, b.cy - ego.cy);
-            let dist = dx.hypot(dy);
-            nearest = nearest.min(dist);
-            if dist > 50.0 {
+            let d2 = dx * dx + dy * dy;
+            nearest = nearest.min(d2);
+            if d2 > 2500.0 {
                 continue;
             }
             let fwd = dx * c + dy * s;
@@ -436,7 +436,7 @@ impl DrivingEnv {
                 ttc = ttc.min(gap / closing);
             }
         }
-        (nearest, ttc)
+        (nearest.sqrt(), ttc)
     }
 
     /// The relative speed of the first car the ego's box overlaps, if any.
@@ -473,7 +473,7 @@ impl DrivingEnv {
         let ego = self.ego_box();
         let map = &self.town.map;
         let reach = self.cfg.bev.size as f64 * self.cfg.bev.res * 1.5;
-        let near = |b: &OBox| (b.cx - ego.cx).hypot(b.cy - ego.cy) < reach;
+        let near = |b: &OBox| (b.cx - ego.cx).powi(2) + (b.cy - ego.cy).powi(2) < reach * reach;
         let vehicles: Vec<OBox> = self.traffic.cars.iter().map(|c| self.traffic.car_box(c)).filter(near).collect();
         let obstacles: Vec<OBox> = self.traffic.parked.iter().copied().filter(near).collect();
         let lights: Vec<_> = self
@@ -481,7 +481,7 @@ impl DrivingEnv {
             .approaches
             .iter()
             .enumerate()
-            .filter(|(_, a)| (a.x - ego.cx).hypot(a.y - ego.cy) < reach)
+            .filter(|(_, a)| (a.x - ego.cx).powi(2) + (a.y - ego.cy).powi(2) < reach * reach)
             .map(|(i, a)| {
                 let b = OBox {
                     cx: a.x - 0.5 * a.heading.cos(),
@@ -765,7 +765,21 @@ impl VecEnv {
 
     pub fn step(&mut self, actions: &[Action]) -> Result<Vec<Vectored>, EnvError> {
         assert_eq!(actions.len(), self.envs.len(), "one action per world");
-        let results: Vec<Result<Step, EnvError>> = self.envs.par_iter_mut().zip(actions).map(|(e, a)| e.step(a)).collect();
+        self.step_with(|_, i| actions[i])
+    }
+
+    /// Steps every world with the action `policy` gives for it (world, index), computed in
+    /// the world's own thread: for drivers that read the world, like the rule-based one.
+    pub fn step_with(&mut self, policy: impl Fn(&mut DrivingEnv, usize) -> Action + Sync) -> Result<Vec<Vectored>, EnvError> {
+        let results: Vec<Result<Step, EnvError>> = self
+            .envs
+            .par_iter_mut()
+            .enumerate()
+            .map(|(i, e)| {
+                let a = policy(e, i);
+                e.step(&a)
+            })
+            .collect();
         let mut out = Vec::with_capacity(results.len());
         for (i, r) in results.into_iter().enumerate() {
             let step = r?;

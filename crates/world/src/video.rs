@@ -38,7 +38,7 @@ impl GifRecorder {
                 let mut best = Class::OffRoad as u8;
                 for rr in r0..((r0 as f64 + f) as usize).min(l.height) {
                     for cc in c0..((c0 as f64 + f) as usize).min(l.width) {
-                        best = best.max(l.classes[rr * l.width + cc].min(Class::Road as u8));
+                        best = best.max(l.class_px(cc, rr).min(Class::Road as u8));
                     }
                 }
                 overview[r * ow + c] = best;

@@ -66,7 +66,7 @@ impl Frame {
 }
 
 fn stamp_box(out: &mut [u8], n: usize, fr: &Frame, b: &OBox, class: u8) {
-    let c: Vec<(f64, f64)> = b.corners().iter().map(|&(x, y)| fr.to_px(x, y)).collect();
+    let c: [(f64, f64); 4] = b.corners().map(|(x, y)| fr.to_px(x, y));
     let (mut c0, mut c1, mut r0, mut r1) = (f64::MAX, f64::MIN, f64::MAX, f64::MIN);
     for &(u, v) in &c {
         c0 = c0.min(u);
@@ -137,14 +137,14 @@ pub fn render(layers: &StaticLayers, cfg: &BevConfig, scene: &Scene, rng: &mut i
         let inside = |c: i64, rr: i64| c >= 0 && rr >= 0 && c < w && rr < h;
         if inside(mc >> 32, mr >> 32) && inside(end_c, end_r) {
             for px in row.iter_mut() {
-                *px = layers.classes[(mr >> 32) as usize * layers.width + (mc >> 32) as usize];
+                *px = layers.class_px((mc >> 32) as usize, (mr >> 32) as usize);
                 mc += dc;
                 mr += dr;
             }
         } else {
             for px in row.iter_mut() {
                 let (c, rr) = (mc >> 32, mr >> 32);
-                *px = if inside(c, rr) { layers.classes[rr as usize * layers.width + c as usize] } else { Class::OffRoad as u8 };
+                *px = if inside(c, rr) { layers.class_px(c as usize, rr as usize) } else { Class::OffRoad as u8 };
                 mc += dc;
                 mr += dr;
             }

@@ -20,8 +20,10 @@ pub struct StaticLayers {
     pub y1: f64,
     pub width: usize,
     pub height: usize,
-    pub classes: Vec<u8>,
-    pub drivable: Vec<bool>,
+    /// Class ids, row-major. (Storing them in 8 x 8 tiles, one cache line each, was
+    /// measured slower: the index arithmetic costs more than the misses it saves.)
+    classes: Vec<u8>,
+    drivable: Vec<bool>,
 }
 
 fn class_paint(c: u8) -> Paint<'static> {
@@ -71,6 +73,12 @@ impl StaticLayers {
         let classes = classes_px.pixels().iter().map(|p| if p.alpha() > 0 { p.red() } else { 0 }).collect();
         let drivable = drive_px.pixels().iter().map(|p| p.alpha() > 0).collect();
         StaticLayers { res, x0, y1, width, height, classes, drivable }
+    }
+
+    /// Class at pixel (column, row), which must be inside the layers.
+    #[inline]
+    pub fn class_px(&self, c: usize, r: usize) -> u8 {
+        self.classes[r * self.width + c]
     }
 
     #[inline]

@@ -252,15 +252,20 @@ impl Traffic {
     /// every point of `taken`: (lane, d).
     pub fn random_place(map: &RoadMap, rng: &mut impl Rng, taken: &[(f64, f64)], clear: f64) -> Option<(usize, f64)> {
         let g = &map.graph;
-        let total: f64 = g.lanes.iter().filter(|l| l.junction.is_none()).map(|l| l.length()).sum();
+        // Lanes outside junctions, picked in proportion to their length.
+        let lanes: Vec<usize> = (0..g.lanes.len()).filter(|&i| g.lanes[i].junction.is_none()).collect();
+        let mut cumulative = Vec::with_capacity(lanes.len());
+        let mut total = 0.0;
+        for &i in &lanes {
+            total += g.lanes[i].length();
+            cumulative.push(total);
+        }
+        if lanes.is_empty() {
+            return None;
+        }
         for _ in 0..200 {
-            let mut pick = rng.gen_range(0.0..total);
-            let Some(lane) = (0..g.lanes.len()).filter(|&i| g.lanes[i].junction.is_none()).find(|&i| {
-                pick -= g.lanes[i].length();
-                pick <= 0.0
-            }) else {
-                continue;
-            };
+            let pick = rng.gen_range(0.0..total);
+            let lane = lanes[cumulative.partition_point(|&c| c < pick).min(lanes.len() - 1)];
             let len = g.lanes[lane].length();
             if len < 12.0 {
                 continue;
@@ -466,9 +471,11 @@ impl Traffic {
         self.survey(map, ego);
         let half = 0.5 * self.vehicle.length;
         for i in 0..self.cars.len() {
-            let (route, d, speed, mut reserved) = {
+            // The route is taken out for the step (no copy) and put back below.
+            let route = std::mem::take(&mut self.cars[i].route);
+            let (d, speed, mut reserved) = {
                 let c = &self.cars[i];
-                (c.route.clone(), c.d, c.state.speed, c.reserved)
+                (c.d, c.state.speed, c.reserved)
             };
             let mut lead = self.leader(map, &route, d, half, i);
             if let Some(stop) = self.junction_stop(map, lights, rules, &route, d, speed, half, i, time, &mut reserved) {
@@ -484,6 +491,7 @@ impl Traffic {
             // Look-ahead measured from the rear axle, which sits behind the centre.
             let (tx, ty, _) = point_along(map, &route, d - self.vehicle.rear_to_centre + look);
             let car = &mut self.cars[i];
+            car.route = route;
             let steer = pure_pursuit(&car.state, &self.vehicle, tx, ty);
             vehicle::step(&mut car.state, &self.vehicle, steer, throttle, brake, mu, dt);
             car.reserved = reserved;
