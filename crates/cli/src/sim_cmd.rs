@@ -45,14 +45,27 @@ struct WorldArgs {
 
 impl WorldArgs {
     fn config(&self) -> Result<WorldConfig> {
-        let density = Density::parse(&self.density)
-            .with_context(|| format!("--density must be empty, light, moderate or dense, got '{}'", self.density))?;
-        let weather = Weather::parse(&self.weather)
-            .with_context(|| format!("--weather must be clear, wet, rain, fog or night, got '{}'", self.weather))?;
+        let density = Density::parse(&self.density).with_context(|| {
+            format!(
+                "--density must be empty, light, moderate or dense, got '{}'",
+                self.density
+            )
+        })?;
+        let weather = Weather::parse(&self.weather).with_context(|| {
+            format!(
+                "--weather must be clear, wet, rain, fog or night, got '{}'",
+                self.weather
+            )
+        })?;
         if self.episode_steps == 0 {
             bail!("--episode-steps must be at least 1");
         }
-        Ok(WorldConfig { density, weather, episode_steps: self.episode_steps, ..Default::default() })
+        Ok(WorldConfig {
+            density,
+            weather,
+            episode_steps: self.episode_steps,
+            ..Default::default()
+        })
     }
 }
 
@@ -101,13 +114,37 @@ enum SimCommand {
 
 pub fn run(args: SimArgs) -> Result<()> {
     match args.command {
-        SimCommand::Run { map, driver, task, episodes, seed, video, world, json } => {
-            let task = Task::parse(&task).with_context(|| format!("--task must be lf, ca or lfca, got '{task}'"))?;
-            sim_run(&map, driver, task, episodes, seed, video, world.config()?, json)
+        SimCommand::Run {
+            map,
+            driver,
+            task,
+            episodes,
+            seed,
+            video,
+            world,
+            json,
+        } => {
+            let task = Task::parse(&task)
+                .with_context(|| format!("--task must be lf, ca or lfca, got '{task}'"))?;
+            sim_run(
+                &map,
+                driver,
+                task,
+                episodes,
+                seed,
+                video,
+                world.config()?,
+                json,
+            )
         }
-        SimCommand::Bench { map, vehicles, steps, peer_python, peer_steps, json } => {
-            sim_bench(&map, vehicles, steps.max(1), peer_python, peer_steps, json)
-        }
+        SimCommand::Bench {
+            map,
+            vehicles,
+            steps,
+            peer_python,
+            peer_steps,
+            json,
+        } => sim_bench(&map, vehicles, steps.max(1), peer_python, peer_steps, json),
     }
 }
 
@@ -163,11 +200,16 @@ fn sim_run(
     }
     let n = episodes as f64;
     let success = *causes.get(EndCause::Success.name()).unwrap_or(&0) as f64 / n * 100.0;
-    let infractions: u64 = EndCause::ALL.iter().filter(|c| c.is_infraction()).map(|c| *causes.get(c.name()).unwrap_or(&0)).sum();
+    let infractions: u64 = EndCause::ALL
+        .iter()
+        .filter(|c| c.is_infraction())
+        .map(|c| *causes.get(c.name()).unwrap_or(&0))
+        .sum();
     let infraction = infractions as f64 / n * 100.0;
     let mean_return = returns.iter().sum::<f64>() / n;
     if let (Some(path), Some(r)) = (video.as_ref(), recorder.as_ref()) {
-        r.write(path).with_context(|| format!("writing {}", path.display()))?;
+        r.write(path)
+            .with_context(|| format!("writing {}", path.display()))?;
         eprintln!("wrote {} ({} frames)", path.display(), r.len());
     }
     if !json {
@@ -192,8 +234,16 @@ fn bench_one_thread(town: &Arc<Town>, cfg: &WorldConfig, steps: u64) -> Result<f
     let t0 = Instant::now();
     for _ in 0..steps {
         // A mostly sensible driver so episodes last; each step renders the full observation.
-        let a = Action { steer: 0.0, throttle: 0.3, brake: 0.0 };
-        let a = if rand::Rng::gen_bool(&mut rng, 0.5) { env.autopilot() } else { a };
+        let a = Action {
+            steer: 0.0,
+            throttle: 0.3,
+            brake: 0.0,
+        };
+        let a = if rand::Rng::gen_bool(&mut rng, 0.5) {
+            env.autopilot()
+        } else {
+            a
+        };
         let s = env.step(&a)?;
         std::hint::black_box(&s.obs);
         if s.end.is_some() {
@@ -213,14 +263,34 @@ fn bench_all_threads(town: &Arc<Town>, cfg: &WorldConfig, steps: u64) -> Result<
     let t0 = Instant::now();
     for k in 0..rounds {
         // The same driver mix as the one-thread run: autopilot every other step.
-        let out = venv.step_with(|e, _| if k % 2 == 0 { e.autopilot() } else { Action { steer: 0.0, throttle: 0.3, brake: 0.0 } })?;
+        let out = venv.step_with(|e, _| {
+            if k % 2 == 0 {
+                e.autopilot()
+            } else {
+                Action {
+                    steer: 0.0,
+                    throttle: 0.3,
+                    brake: 0.0,
+                }
+            }
+        })?;
         std::hint::black_box(out);
     }
     Ok(((rounds * n as u64) as f64 / t0.elapsed().as_secs_f64(), n))
 }
 
-fn sim_bench(map: &str, vehicles: usize, steps: u64, peer_python: Option<PathBuf>, peer_steps: u64, json: bool) -> Result<()> {
-    let cfg = WorldConfig { cars: Some(vehicles), ..Default::default() };
+fn sim_bench(
+    map: &str,
+    vehicles: usize,
+    steps: u64,
+    peer_python: Option<PathBuf>,
+    peer_steps: u64,
+    json: bool,
+) -> Result<()> {
+    let cfg = WorldConfig {
+        cars: Some(vehicles),
+        ..Default::default()
+    };
     let town = Town::new(load_map(map)?, cfg.bev.res);
     let spec = DrivingEnv::new(Arc::clone(&town), cfg.clone())?.spec();
     let one_a = bench_one_thread(&town, &cfg, steps)?;
@@ -242,12 +312,23 @@ fn sim_bench(map: &str, vehicles: usize, steps: u64, peer_python: Option<PathBuf
         v["ratio_vs_highway_env"] = (one / p).into();
     }
     if !json {
-        println!("map            {map}, {vehicles} cars, observation {}", v["observation"].as_str().unwrap_or(""));
+        println!(
+            "map            {map}, {vehicles} cars, observation {}",
+            v["observation"].as_str().unwrap_or("")
+        );
         println!("one thread     {one:.0} steps/s");
-        println!("all threads    {all:.0} steps/s ({threads} worlds on {} threads)", rayon::current_num_threads());
+        println!(
+            "all threads    {all:.0} steps/s ({threads} worlds on {} threads)",
+            rayon::current_num_threads()
+        );
         match peer {
-            Some(p) => println!("highway-env    {p:.1} steps/s (same run); ratio {:.0}x", one / p),
-            None => println!("highway-env    not run (pip install highway-env==1.12.1; --peer-python PY)"),
+            Some(p) => println!(
+                "highway-env    {p:.1} steps/s (same run); ratio {:.0}x",
+                one / p
+            ),
+            None => println!(
+                "highway-env    not run (pip install highway-env==1.12.1; --peer-python PY)"
+            ),
         }
     }
     json_line(&v);
@@ -256,17 +337,28 @@ fn sim_bench(map: &str, vehicles: usize, steps: u64, peer_python: Option<PathBuf
 
 fn run_peer(given: Option<PathBuf>, steps: u64) -> Result<Option<f64>> {
     let py = given.unwrap_or_else(|| PathBuf::from("python3"));
-    let ok = Command::new(&py).args(["-c", "import highway_env"]).output().is_ok_and(|o| o.status.success());
+    let ok = Command::new(&py)
+        .args(["-c", "import highway_env"])
+        .output()
+        .is_ok_and(|o| o.status.success());
     if !ok {
         return Ok(None);
     }
-    let script = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../../shared/bench/peer_sim_rate.py");
+    let script =
+        PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../../shared/bench/peer_sim_rate.py");
     if !script.exists() {
         return Ok(None);
     }
-    let out = Command::new(&py).arg(&script).arg(steps.to_string()).output().context("running peer_sim_rate.py")?;
+    let out = Command::new(&py)
+        .arg(&script)
+        .arg(steps.to_string())
+        .output()
+        .context("running peer_sim_rate.py")?;
     if !out.status.success() {
-        bail!("highway-env peer failed: {}", String::from_utf8_lossy(&out.stderr));
+        bail!(
+            "highway-env peer failed: {}",
+            String::from_utf8_lossy(&out.stderr)
+        );
     }
     let text = String::from_utf8_lossy(&out.stdout);
     // The peer prints steps_per_s somewhere in its output: take the last number after it.

@@ -19,32 +19,58 @@ impl DrivingEnv {
         let map = &town.map;
         let idm_base = self.cfg.traffic.idm;
         // Drive a little under the lane-following target, and slower into curves.
-        let cap = town.rules.speed_cap(map, &route, d, 0.8 * idm_base.decel, 40.0);
+        let cap = town
+            .rules
+            .speed_cap(map, &route, d, 0.8 * idm_base.decel, 40.0);
         let desired = (0.9 * self.cfg.rewards.target_speed).min(cap);
         let mut lead = self.traffic.leader(map, &route, d, half, EGO);
         let mut reserved = self.ego_reserved;
-        if let Some(stop) =
-            self.traffic.junction_stop(map, &self.lights, &town.rules, &route, d, v, half, EGO, self.time, &mut reserved)
-        {
+        if let Some(stop) = self.traffic.junction_stop(
+            map,
+            &self.lights,
+            &town.rules,
+            &route,
+            d,
+            v,
+            half,
+            EGO,
+            self.time,
+            &mut reserved,
+        ) {
             if lead.is_none_or(|l| stop.0 < l.0) {
                 lead = Some(stop);
             }
         }
         self.ego_reserved = reserved;
-        let idm = IdmParams { desired_speed: desired, ..idm_base };
+        let idm = IdmParams {
+            desired_speed: desired,
+            ..idm_base
+        };
         let a = idm_accel(&idm, v, lead);
         let (throttle, brake) = pedals_for(&self.cfg.vehicle, a, v);
         let p = &self.cfg.traffic;
         let look = p.lookahead_min + p.lookahead_gain * v;
         let (tx, ty, _) = point_along(map, &route, d - self.cfg.vehicle.rear_to_centre + look);
         let steer = pure_pursuit(&self.ego, &self.cfg.vehicle, tx, ty);
-        Action { steer, throttle, brake }
+        Action {
+            steer,
+            throttle,
+            brake,
+        }
     }
 }
 
 /// A driver that presses pedals and turns the wheel at random: steer uniform in [-1, 1],
 /// throttle uniform in [0, 1], and the brake, one step in five, uniform in [0, 1].
 pub fn random_action(rng: &mut impl Rng) -> Action {
-    let brake = if rng.gen_bool(0.2) { rng.gen_range(0.0..1.0) } else { 0.0 };
-    Action { steer: rng.gen_range(-1.0..1.0), throttle: rng.gen_range(0.0..1.0), brake }
+    let brake = if rng.gen_bool(0.2) {
+        rng.gen_range(0.0..1.0)
+    } else {
+        0.0
+    };
+    Action {
+        steer: rng.gen_range(-1.0..1.0),
+        throttle: rng.gen_range(0.0..1.0),
+        brake,
+    }
 }

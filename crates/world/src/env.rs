@@ -46,7 +46,11 @@ pub enum EnvError {
 impl Action {
     /// The action with each value clipped to its range; NaN is an error.
     pub fn clipped(&self) -> Result<Action, EnvError> {
-        for (name, v) in [("steer", self.steer), ("throttle", self.throttle), ("brake", self.brake)] {
+        for (name, v) in [
+            ("steer", self.steer),
+            ("throttle", self.throttle),
+            ("brake", self.brake),
+        ] {
             if v.is_nan() {
                 return Err(EnvError::NanAction(name));
             }
@@ -117,7 +121,7 @@ pub trait Env {
     fn step(&mut self, action: &Action) -> Result<Step, EnvError>;
 }
 
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum Density {
     Empty,
@@ -127,7 +131,12 @@ pub enum Density {
 }
 
 impl Density {
-    pub const ALL: [Density; 4] = [Density::Empty, Density::Light, Density::Moderate, Density::Dense];
+    pub const ALL: [Density; 4] = [
+        Density::Empty,
+        Density::Light,
+        Density::Moderate,
+        Density::Dense,
+    ];
     /// (moving cars, parked cars) per kilometre of driving lane.
     fn per_km(self) -> (f64, f64) {
         match self {
@@ -205,13 +214,19 @@ impl WorldConfig {
     pub fn check(&self) -> Result<(), EnvError> {
         let bad = |m: String| Err(EnvError::Config(m));
         if !(16..=1024).contains(&self.bev.size) {
-            return bad(format!("bev.size must be in 16..1024, got {}", self.bev.size));
+            return bad(format!(
+                "bev.size must be in 16..1024, got {}",
+                self.bev.size
+            ));
         }
         if !(self.bev.res > 0.0 && self.bev.res.is_finite()) {
             return bad(format!("bev.res must be positive, got {}", self.bev.res));
         }
         if self.bev.frames == 0 || self.bev.frames > 16 {
-            return bad(format!("bev.frames must be in 1..16, got {}", self.bev.frames));
+            return bad(format!(
+                "bev.frames must be in 1..16, got {}",
+                self.bev.frames
+            ));
         }
         if self.episode_steps == 0 {
             return bad("episode_steps must be at least 1".into());
@@ -281,7 +296,10 @@ impl DrivingEnv {
     pub fn new(town: Arc<Town>, cfg: WorldConfig) -> Result<Self, EnvError> {
         cfg.check()?;
         if town.map.graph.lanes.is_empty() {
-            return Err(EnvError::Config(format!("{} has no driving lanes", town.map.source)));
+            return Err(EnvError::Config(format!(
+                "{} has no driving lanes",
+                town.map.source
+            )));
         }
         let mut rng = ChaCha8Rng::seed_from_u64(0);
         let lights = TrafficLights::build(&town.map, cfg.lights, &mut rng);
@@ -339,7 +357,11 @@ impl DrivingEnv {
 
     fn extend_route(&mut self) {
         let map = &self.town.map;
-        let mut ahead: f64 = self.route.lanes[self.route.idx..].iter().map(|&l| map.graph.lanes[l].length()).sum::<f64>() - self.route.d;
+        let mut ahead: f64 = self.route.lanes[self.route.idx..]
+            .iter()
+            .map(|&l| map.graph.lanes[l].length())
+            .sum::<f64>()
+            - self.route.d;
         while ahead < ROUTE_AHEAD {
             let last = *self.route.lanes.last().expect("route has a lane");
             let succ = &map.graph.lanes[last].successors;
@@ -390,7 +412,12 @@ impl DrivingEnv {
     /// Plans a new route from the lane the ego is on, when it has left the planned one.
     fn replan_from(&mut self, lane: usize, s: f64) {
         let gl = &self.town.map.graph.lanes[lane];
-        self.route = Route { lanes: vec![lane], idx: 0, d: gl.d_at(s), done: self.route_progress() };
+        self.route = Route {
+            lanes: vec![lane],
+            idx: 0,
+            d: gl.d_at(s),
+            done: self.route_progress(),
+        };
         self.extend_route();
     }
 
@@ -400,7 +427,8 @@ impl DrivingEnv {
 
     fn presence(&self) -> Option<Presence> {
         let lane = self.route.lanes[self.route.idx];
-        let along = self.ego.speed * wrap_angle(self.ego.yaw - self.town.map.pose_along(lane, self.route.d).heading).cos();
+        let along = self.ego.speed
+            * wrap_angle(self.ego.yaw - self.town.map.pose_along(lane, self.route.d).heading).cos();
         Some(Presence {
             lane,
             d: self.route.d,
@@ -416,7 +444,11 @@ impl DrivingEnv {
         let (s, c) = ego.yaw.sin_cos();
         let mut nearest = f64::INFINITY;
         let mut ttc = f64::INFINITY;
-        let moving = self.traffic.cars.iter().map(|car| (self.traffic.car_box(car), car.state.speed));
+        let moving = self
+            .traffic
+            .cars
+            .iter()
+            .map(|car| (self.traffic.car_box(car), car.state.speed));
         let parked = self.traffic.parked.iter().map(|b| (*b, 0.0));
         for (b, v) in moving.chain(parked) {
             let (dx, dy) = (b.cx - ego.cx, b.cy - ego.cy);
@@ -442,7 +474,10 @@ impl DrivingEnv {
     /// The relative speed of the first car the ego's box overlaps, if any.
     fn collision(&self) -> Option<f64> {
         let ego = self.ego_box();
-        let (vx, vy) = (self.ego.speed * self.ego.yaw.cos(), self.ego.speed * self.ego.yaw.sin());
+        let (vx, vy) = (
+            self.ego.speed * self.ego.yaw.cos(),
+            self.ego.speed * self.ego.yaw.sin(),
+        );
         for car in &self.traffic.cars {
             let b = self.traffic.car_box(car);
             if overlap(&ego, &b) {
@@ -450,12 +485,19 @@ impl DrivingEnv {
                 return Some((vx - ux).hypot(vy - uy));
             }
         }
-        self.traffic.parked.iter().find(|b| overlap(&ego, b)).map(|_| self.ego.speed)
+        self.traffic
+            .parked
+            .iter()
+            .find(|b| overlap(&ego, b))
+            .map(|_| self.ego.speed)
     }
 
     fn off_road(&self) -> bool {
         let layers = &self.town.layers;
-        self.ego_box().corners().iter().any(|&(x, y)| !layers.drivable_at(x, y))
+        self.ego_box()
+            .corners()
+            .iter()
+            .any(|&(x, y)| !layers.drivable_at(x, y))
     }
 
     /// Heading error against the lane the ego physically stands on, outside junctions.
@@ -474,7 +516,13 @@ impl DrivingEnv {
         let map = &self.town.map;
         let reach = self.cfg.bev.size as f64 * self.cfg.bev.res * 1.5;
         let near = |b: &OBox| (b.cx - ego.cx).powi(2) + (b.cy - ego.cy).powi(2) < reach * reach;
-        let vehicles: Vec<OBox> = self.traffic.cars.iter().map(|c| self.traffic.car_box(c)).filter(near).collect();
+        let vehicles: Vec<OBox> = self
+            .traffic
+            .cars
+            .iter()
+            .map(|c| self.traffic.car_box(c))
+            .filter(near)
+            .collect();
         let obstacles: Vec<OBox> = self.traffic.parked.iter().copied().filter(near).collect();
         let lights: Vec<_> = self
             .lights
@@ -511,7 +559,10 @@ impl DrivingEnv {
         for w in knots.windows(2) {
             for j in 0..per {
                 let f = j as f64 / per as f64;
-                route.push((w[0].0 + f * (w[1].0 - w[0].0), w[0].1 + f * (w[1].1 - w[0].1)));
+                route.push((
+                    w[0].0 + f * (w[1].0 - w[0].0),
+                    w[0].1 + f * (w[1].1 - w[0].1),
+                ));
             }
         }
         let scene = Scene {
@@ -537,7 +588,12 @@ impl DrivingEnv {
         let a = self.last_action;
         Observation {
             bev,
-            vector: [self.ego.speed as f32, a.steer as f32, a.throttle as f32, a.brake as f32],
+            vector: [
+                self.ego.speed as f32,
+                a.steer as f32,
+                a.throttle as f32,
+                a.brake as f32,
+            ],
         }
     }
 
@@ -569,7 +625,12 @@ impl DrivingEnv {
     pub fn place_ego(&mut self, lane: usize, d: f64, speed: f64) {
         let p = self.town.map.pose_along(lane, d);
         self.ego = VehicleState::from_centre(p.x, p.y, p.heading, speed, &self.cfg.vehicle);
-        self.route = Route { lanes: vec![lane], idx: 0, d, done: 0.0 };
+        self.route = Route {
+            lanes: vec![lane],
+            idx: 0,
+            d,
+            done: 0.0,
+        };
         self.extend_route();
         self.render_frame();
         for _ in 1..self.frames.len() {
@@ -606,13 +667,23 @@ impl Env for DrivingEnv {
         self.lights = TrafficLights::build(map, self.cfg.lights, &mut self.rng);
         let km: f64 = map.graph.lanes.iter().map(|l| l.length()).sum::<f64>() / 1000.0;
         let (cars, parked) = self.density.counts(km);
-        let (cars, parked) = (self.cfg.cars.unwrap_or(cars), self.cfg.parked.unwrap_or(parked));
-        let (lane, d) = Traffic::random_place(map, &mut self.rng, &[], 0.0).expect("a map with lanes has a place");
+        let (cars, parked) = (
+            self.cfg.cars.unwrap_or(cars),
+            self.cfg.parked.unwrap_or(parked),
+        );
+        let (lane, d) = Traffic::random_place(map, &mut self.rng, &[], 0.0)
+            .expect("a map with lanes has a place");
         let p = map.pose_along(lane, d);
-        self.traffic.spawn(map, cars, parked, &[(p.x, p.y)], &mut self.rng);
+        self.traffic
+            .spawn(map, cars, parked, &[(p.x, p.y)], &mut self.rng);
         // No car may start right in front of or behind the ego.
         self.ego = VehicleState::from_centre(p.x, p.y, p.heading, 0.0, &self.cfg.vehicle);
-        self.route = Route { lanes: vec![lane], idx: 0, d, done: 0.0 };
+        self.route = Route {
+            lanes: vec![lane],
+            idx: 0,
+            d,
+            done: 0.0,
+        };
         self.extend_route();
         self.time = 0.0;
         self.steps = 0;
@@ -634,7 +705,15 @@ impl Env for DrivingEnv {
         let a = action.clipped()?;
         let mu = self.weather.grip();
         let route_before = self.route_progress();
-        let report = vehicle::step(&mut self.ego, &self.cfg.vehicle, a.steer, a.throttle, a.brake, mu, DT);
+        let report = vehicle::step(
+            &mut self.ego,
+            &self.cfg.vehicle,
+            a.steer,
+            a.throttle,
+            a.brake,
+            mu,
+            DT,
+        );
         self.skidding = report.skidding;
         self.last_action = a;
         let (lateral, heading_error, width) = self.track_route();
@@ -647,10 +726,23 @@ impl Env for DrivingEnv {
                 }
             }
         }
-        let (lateral, heading_error, width) = if lateral.abs() > 0.5 * width + 1.0 { self.track_route() } else { (lateral, heading_error, width) };
+        let (lateral, heading_error, width) = if lateral.abs() > 0.5 * width + 1.0 {
+            self.track_route()
+        } else {
+            (lateral, heading_error, width)
+        };
         let presence = self.presence();
         let town = Arc::clone(&self.town);
-        self.traffic.step(&town.map, &self.lights, &town.rules, presence, self.time, mu, DT, &mut self.rng);
+        self.traffic.step(
+            &town.map,
+            &self.lights,
+            &town.rules,
+            presence,
+            self.time,
+            mu,
+            DT,
+            &mut self.rng,
+        );
         if let Some(r) = self.ego_reserved {
             if !self.route.lanes[self.route.idx..].contains(&r) {
                 self.ego_reserved = None;
@@ -747,8 +839,14 @@ pub struct Vectored {
 
 impl VecEnv {
     pub fn new(town: Arc<Town>, cfg: WorldConfig, n: usize) -> Result<Self, EnvError> {
-        let envs = (0..n).map(|_| DrivingEnv::new(Arc::clone(&town), cfg.clone())).collect::<Result<_, _>>()?;
-        Ok(VecEnv { envs, seed: 0, episodes: 0 })
+        let envs = (0..n)
+            .map(|_| DrivingEnv::new(Arc::clone(&town), cfg.clone()))
+            .collect::<Result<_, _>>()?;
+        Ok(VecEnv {
+            envs,
+            seed: 0,
+            episodes: 0,
+        })
     }
 
     /// Seed of the k-th episode started from base seed `seed`.
@@ -759,8 +857,14 @@ impl VecEnv {
     pub fn reset(&mut self, seed: u64) -> Vec<Observation> {
         self.seed = seed;
         self.episodes = self.envs.len() as u64;
-        let seeds: Vec<u64> = (0..self.envs.len() as u64).map(|k| self.episode_seed(k)).collect();
-        self.envs.par_iter_mut().zip(seeds).map(|(e, s)| e.reset(s)).collect()
+        let seeds: Vec<u64> = (0..self.envs.len() as u64)
+            .map(|k| self.episode_seed(k))
+            .collect();
+        self.envs
+            .par_iter_mut()
+            .zip(seeds)
+            .map(|(e, s)| e.reset(s))
+            .collect()
     }
 
     pub fn step(&mut self, actions: &[Action]) -> Result<Vec<Vectored>, EnvError> {
@@ -770,7 +874,10 @@ impl VecEnv {
 
     /// Steps every world with the action `policy` gives for it (world, index), computed in
     /// the world's own thread: for drivers that read the world, like the rule-based one.
-    pub fn step_with(&mut self, policy: impl Fn(&mut DrivingEnv, usize) -> Action + Sync) -> Result<Vec<Vectored>, EnvError> {
+    pub fn step_with(
+        &mut self,
+        policy: impl Fn(&mut DrivingEnv, usize) -> Action + Sync,
+    ) -> Result<Vec<Vectored>, EnvError> {
         let results: Vec<Result<Step, EnvError>> = self
             .envs
             .par_iter_mut()

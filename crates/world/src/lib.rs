@@ -7,9 +7,9 @@ pub mod env;
 pub mod map;
 pub mod render;
 pub mod sensor;
+pub mod sim;
 pub mod task;
 pub mod video;
-pub mod sim;
 
 pub use map::RoadMap;
 

@@ -59,7 +59,11 @@ pub fn lane_outline(road: &crate::map::Road, si: usize, lane: i32) -> Vec<(f64, 
     let ss: Vec<f64> = steps(sec.s, sec.end).collect();
     let mut pts = Vec::with_capacity(2 * ss.len());
     for (frac, forward) in [(0.0, true), (1.0, false)] {
-        let it: Box<dyn Iterator<Item = &f64>> = if forward { Box::new(ss.iter()) } else { Box::new(ss.iter().rev()) };
+        let it: Box<dyn Iterator<Item = &f64>> = if forward {
+            Box::new(ss.iter())
+        } else {
+            Box::new(ss.iter().rev())
+        };
         for &s in it {
             let (t, _) = road.lane_t(si, lane, s, frac).expect("lane of the section");
             let p = road.point_at(s, t);
@@ -87,18 +91,28 @@ pub fn mark_lines(map: &RoadMap) -> Vec<MarkLine> {
                         continue;
                     }
                     let a = sec.s + mark.s_offset;
-                    let b = lane.marks.get(mi + 1).map_or(sec.end, |n| sec.s + n.s_offset).min(sec.end);
+                    let b = lane
+                        .marks
+                        .get(mi + 1)
+                        .map_or(sec.end, |n| sec.s + n.s_offset)
+                        .min(sec.end);
                     if b <= a {
                         continue;
                     }
                     let points = steps(a, b)
                         .map(|s| {
-                            let (t, _) = road.lane_t(si, lane.id, s, 1.0).expect("lane of the section");
+                            let (t, _) = road
+                                .lane_t(si, lane.id, s, 1.0)
+                                .expect("lane of the section");
                             let p = road.point_at(s, t);
                             (p.x, p.y)
                         })
                         .collect();
-                    out.push(MarkLine { kind: mark.kind, yellow: mark.color.eq_ignore_ascii_case("yellow"), points });
+                    out.push(MarkLine {
+                        kind: mark.kind,
+                        yellow: mark.color.eq_ignore_ascii_case("yellow"),
+                        points,
+                    });
                 }
             }
         }
@@ -178,13 +192,28 @@ pub fn render_map(map: &RoadMap, scale: f64) -> Pixmap {
     }
     // Markings along each lane's outer edge (the centre lane's mark along the offset line).
     for mark in mark_lines(map) {
-        let Some(path) = path_of(&view, &mark.points, false) else { continue };
-        let mut stroke = Stroke { width: (0.15 * scale).max(1.0) as f32, ..Default::default() };
+        let Some(path) = path_of(&view, &mark.points, false) else {
+            continue;
+        };
+        let mut stroke = Stroke {
+            width: (0.15 * scale).max(1.0) as f32,
+            ..Default::default()
+        };
         if mark.kind.is_broken() {
             stroke.dash = StrokeDash::new(vec![(3.0 * scale) as f32, (3.0 * scale) as f32], 0.0);
         }
-        let colour = if mark.yellow { (230, 200, 40) } else { (235, 235, 235) };
-        pix.stroke_path(&path, &paint(colour.0, colour.1, colour.2), &stroke, id, None);
+        let colour = if mark.yellow {
+            (230, 200, 40)
+        } else {
+            (235, 235, 235)
+        };
+        pix.stroke_path(
+            &path,
+            &paint(colour.0, colour.1, colour.2),
+            &stroke,
+            id,
+            None,
+        );
     }
     // Traffic lights: a dark post with a yellow lamp.
     for (_, sig) in map.traffic_lights() {

@@ -43,11 +43,20 @@ pub enum EndCause {
 }
 
 impl EndCause {
-    pub const ALL: [EndCause; 5] = [EndCause::Collision, EndCause::WrongWay, EndCause::OffRoad, EndCause::Stall, EndCause::Success];
+    pub const ALL: [EndCause; 5] = [
+        EndCause::Collision,
+        EndCause::WrongWay,
+        EndCause::OffRoad,
+        EndCause::Stall,
+        EndCause::Success,
+    ];
     /// Collisions, wrong-way driving and leaving the road are infractions; a stall is a
     /// failure but breaks no rule.
     pub fn is_infraction(self) -> bool {
-        matches!(self, EndCause::Collision | EndCause::WrongWay | EndCause::OffRoad)
+        matches!(
+            self,
+            EndCause::Collision | EndCause::WrongWay | EndCause::OffRoad
+        )
     }
     pub fn name(self) -> &'static str {
         match self {
@@ -141,17 +150,29 @@ pub fn lane_following(p: &RewardParams, m: &Measures) -> f64 {
 /// scaled by the impact speed.
 pub fn collision_avoidance(p: &RewardParams, m: &Measures) -> f64 {
     let progress = (m.progress / (p.target_speed * m.dt)).clamp(-1.0, 1.0);
-    let ttc = if m.ttc < p.ttc_threshold { p.ttc_weight * (1.0 - m.ttc / p.ttc_threshold) } else { 0.0 };
+    let ttc = if m.ttc < p.ttc_threshold {
+        p.ttc_weight * (1.0 - m.ttc / p.ttc_threshold)
+    } else {
+        0.0
+    };
     let impact = m.impact_speed.map_or(0.0, |v| p.impact_weight * v);
     progress - ttc - impact
 }
 
 /// The rewards of all tasks for a step that ended (or not) with `end`.
 pub fn rewards(p: &RewardParams, m: &Measures, end: Option<EndCause>) -> TaskRewards {
-    let penalty = if end.is_some_and(EndCause::is_infraction) { p.infraction_penalty } else { 0.0 };
+    let penalty = if end.is_some_and(EndCause::is_infraction) {
+        p.infraction_penalty
+    } else {
+        0.0
+    };
     let lf = lane_following(p, m) - penalty;
     let ca = collision_avoidance(p, m) - penalty;
-    TaskRewards { lf, ca, lfca: lf + ca }
+    TaskRewards {
+        lf,
+        ca,
+        lfca: lf + ca,
+    }
 }
 
 #[cfg(test)]
@@ -159,29 +180,54 @@ mod tests {
     use super::*;
 
     fn m() -> Measures {
-        Measures { speed: 8.0, speed_along: 8.0, half_width: 2.0, progress: 0.8, dt: 0.1, ttc: f64::INFINITY, ..Default::default() }
+        Measures {
+            speed: 8.0,
+            speed_along: 8.0,
+            half_width: 2.0,
+            progress: 0.8,
+            dt: 0.1,
+            ttc: f64::INFINITY,
+            ..Default::default()
+        }
     }
 
     #[test]
     fn perfect_driving_earns_one_per_task() {
         let p = RewardParams::default();
         let r = rewards(&p, &m(), None);
-        assert!((r.lf - 1.0).abs() < 1e-12 && (r.ca - 1.0).abs() < 1e-12 && (r.lfca - 2.0).abs() < 1e-12);
+        assert!(
+            (r.lf - 1.0).abs() < 1e-12
+                && (r.ca - 1.0).abs() < 1e-12
+                && (r.lfca - 2.0).abs() < 1e-12
+        );
     }
 
     #[test]
     fn hand_computed_penalties() {
         let p = RewardParams::default();
         // 4 m/s along, 1 m off (half a half-width: 0.25), 0.1 rad: 0.5 - 0.25 - 0.1
-        let mm = Measures { speed: 4.0, speed_along: 4.0, lateral: 1.0, heading_error: -0.1, ..m() };
+        let mm = Measures {
+            speed: 4.0,
+            speed_along: 4.0,
+            lateral: 1.0,
+            heading_error: -0.1,
+            ..m()
+        };
         assert!((lane_following(&p, &mm) - 0.15).abs() < 1e-12);
         // 10 m/s: full along reward less 2/8 over-speed.
-        let mm = Measures { speed: 10.0, speed_along: 10.0, ..m() };
+        let mm = Measures {
+            speed: 10.0,
+            speed_along: 10.0,
+            ..m()
+        };
         assert!((lane_following(&p, &mm) - 0.75).abs() < 1e-12);
         // TTC 1 s of 2: 0.5 * 0.5 off the progress; impact at 5 m/s: -5 and the infraction.
         let mm = Measures { ttc: 1.0, ..m() };
         assert!((collision_avoidance(&p, &mm) - 0.75).abs() < 1e-12);
-        let mm = Measures { impact_speed: Some(5.0), ..m() };
+        let mm = Measures {
+            impact_speed: Some(5.0),
+            ..m()
+        };
         let r = rewards(&p, &mm, Some(EndCause::Collision));
         assert!((r.ca - (1.0 - 5.0 - 10.0)).abs() < 1e-12);
         assert!((r.lf - (1.0 - 10.0)).abs() < 1e-12);

@@ -45,7 +45,16 @@ impl GifRecorder {
             }
         }
         let width = 2 * env.cfg.bev.size.max(PANEL / 2) + 4 + ow;
-        GifRecorder { overview, ow, scale: f * l.res, x0: l.x0, y1: l.y1, width, frames: vec![], max_frames: 3000 }
+        GifRecorder {
+            overview,
+            ow,
+            scale: f * l.res,
+            x0: l.x0,
+            y1: l.y1,
+            width,
+            frames: vec![],
+            max_frames: 3000,
+        }
     }
 
     /// Records the present state of `env`.
@@ -65,7 +74,8 @@ impl GifRecorder {
         }
         let off = left + 4;
         for r in 0..PANEL {
-            img[r * self.width + off..r * self.width + off + self.ow].copy_from_slice(&self.overview[r * self.ow..(r + 1) * self.ow]);
+            img[r * self.width + off..r * self.width + off + self.ow]
+                .copy_from_slice(&self.overview[r * self.ow..(r + 1) * self.ow]);
         }
         let mut dot = |x: f64, y: f64, half: i64, class: Class| {
             let c = ((x - self.x0) / self.scale) as i64;
@@ -104,8 +114,10 @@ impl GifRecorder {
         palette.extend_from_slice(&[30, 30, 30]);
         let mut bytes = Vec::new();
         {
-            let mut enc = gif::Encoder::new(&mut bytes, self.width as u16, PANEL as u16, &palette).map_err(std::io::Error::other)?;
-            enc.set_repeat(gif::Repeat::Infinite).map_err(std::io::Error::other)?;
+            let mut enc = gif::Encoder::new(&mut bytes, self.width as u16, PANEL as u16, &palette)
+                .map_err(std::io::Error::other)?;
+            enc.set_repeat(gif::Repeat::Infinite)
+                .map_err(std::io::Error::other)?;
             for f in &self.frames {
                 let frame = gif::Frame {
                     width: self.width as u16,

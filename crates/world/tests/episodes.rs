@@ -18,14 +18,19 @@ fn env(cfg: WorldConfig) -> DrivingEnv {
 }
 
 fn empty() -> WorldConfig {
-    WorldConfig { density: Density::Empty, ..Default::default() }
+    WorldConfig {
+        density: Density::Empty,
+        ..Default::default()
+    }
 }
 
 /// A straight lane at least `len` long outside junctions.
 fn straight_lane(e: &DrivingEnv, len: f64) -> usize {
     let g = &e.map().graph;
     (0..g.lanes.len())
-        .find(|&i| g.lanes[i].junction.is_none() && g.lanes[i].straight && g.lanes[i].length() >= len)
+        .find(|&i| {
+            g.lanes[i].junction.is_none() && g.lanes[i].straight && g.lanes[i].length() >= len
+        })
         .expect("a long straight lane")
 }
 
@@ -45,9 +50,20 @@ fn driving_off_the_road_ends_off_road() {
     e.reset(1);
     let lane = straight_lane(&e, 40.0);
     e.place_ego(lane, 5.0, 5.0);
-    let (end, steps) = run(&mut e, Action { steer: -1.0, throttle: 0.3, brake: 0.0 }, 100);
+    let (end, steps) = run(
+        &mut e,
+        Action {
+            steer: -1.0,
+            throttle: 0.3,
+            brake: 0.0,
+        },
+        100,
+    );
     assert_eq!(end, EndCause::OffRoad);
-    assert!(steps < 30, "took {steps} steps to leave a 4 m lane at full lock");
+    assert!(
+        steps < 30,
+        "took {steps} steps to leave a 4 m lane at full lock"
+    );
 }
 
 #[test]
@@ -60,7 +76,13 @@ fn driving_into_a_parked_car_ends_in_collision() {
     let mut last = None;
     let mut end = None;
     for _ in 0..100 {
-        let s = e.step(&Action { steer: 0.0, throttle: 0.5, brake: 0.0 }).unwrap();
+        let s = e
+            .step(&Action {
+                steer: 0.0,
+                throttle: 0.5,
+                brake: 0.0,
+            })
+            .unwrap();
         // The obstacle ahead shows as a falling time to collision.
         if let Some(prev) = last {
             if s.end.is_none() {
@@ -70,7 +92,11 @@ fn driving_into_a_parked_car_ends_in_collision() {
         last = Some(s.info.time_to_collision);
         if s.end.is_some() {
             end = s.end;
-            assert!(s.rewards.ca < -10.0, "the collision penalty scales with impact: {}", s.rewards.ca);
+            assert!(
+                s.rewards.ca < -10.0,
+                "the collision penalty scales with impact: {}",
+                s.rewards.ca
+            );
             break;
         }
     }
@@ -85,62 +111,126 @@ fn driving_against_the_lane_ends_wrong_way() {
     // On the left lane of the same road, facing against its traffic.
     let map = e.map();
     let gl = &map.graph.lanes[lane];
-    let other = map.graph.lane(gl.road, gl.section, -gl.lane).expect("two-way road");
+    let other = map
+        .graph
+        .lane(gl.road, gl.section, -gl.lane)
+        .expect("two-way road");
     let len = map.graph.lanes[other].length();
     e.place_ego(lane, 10.0, 3.0);
     // Turn the car around onto the opposite lane's centre, heading the way the ego lane goes.
     let p = e.map().pose_along(other, len - 10.0);
-    e.ego = indrive_world::sim::vehicle::VehicleState::from_centre(p.x, p.y, p.heading + std::f64::consts::PI, 3.0, &e.cfg.vehicle);
-    let (end, steps) = run(&mut e, Action { steer: 0.0, throttle: 0.2, brake: 0.0 }, 50);
+    e.ego = indrive_world::sim::vehicle::VehicleState::from_centre(
+        p.x,
+        p.y,
+        p.heading + std::f64::consts::PI,
+        3.0,
+        &e.cfg.vehicle,
+    );
+    let (end, steps) = run(
+        &mut e,
+        Action {
+            steer: 0.0,
+            throttle: 0.2,
+            brake: 0.0,
+        },
+        50,
+    );
     assert_eq!(end, EndCause::WrongWay);
     assert_eq!(steps, 10, "one second against the lane");
 }
 
 #[test]
 fn standing_still_ends_in_a_stall() {
-    let cfg = WorldConfig { stall_seconds: 5.0, ..empty() };
+    let cfg = WorldConfig {
+        stall_seconds: 5.0,
+        ..empty()
+    };
     let mut e = env(cfg);
     e.reset(4);
-    let (end, steps) = run(&mut e, Action { steer: 0.0, throttle: 0.0, brake: 1.0 }, 100);
+    let (end, steps) = run(
+        &mut e,
+        Action {
+            steer: 0.0,
+            throttle: 0.0,
+            brake: 1.0,
+        },
+        100,
+    );
     assert_eq!(end, EndCause::Stall);
     assert_eq!(steps, 50);
 }
 
 #[test]
 fn finishing_the_budget_is_success() {
-    let cfg = WorldConfig { episode_steps: 30, ..empty() };
+    let cfg = WorldConfig {
+        episode_steps: 30,
+        ..empty()
+    };
     let mut e = env(cfg);
     e.reset(5);
     let lane = straight_lane(&e, 40.0);
     e.place_ego(lane, 5.0, 0.0);
     let mut last = None;
     for _ in 0..30 {
-        last = Some(e.step(&Action { steer: 0.0, throttle: 0.2, brake: 0.0 }).unwrap());
+        last = Some(
+            e.step(&Action {
+                steer: 0.0,
+                throttle: 0.2,
+                brake: 0.0,
+            })
+            .unwrap(),
+        );
     }
     let last = last.unwrap();
     assert_eq!(last.end, Some(EndCause::Success));
     assert!(last.truncated && !last.terminated);
-    assert!(e.step(&Action::default()).is_err(), "an ended episode takes no more steps");
+    assert!(
+        e.step(&Action::default()).is_err(),
+        "an ended episode takes no more steps"
+    );
 }
 
 #[test]
 fn nan_actions_are_errors_and_out_of_range_is_clipped() {
     let mut e = env(empty());
     e.reset(6);
-    assert!(e.step(&Action { steer: f64::NAN, throttle: 0.0, brake: 0.0 }).is_err());
-    let s = e.step(&Action { steer: 5.0, throttle: 2.0, brake: -1.0 }).unwrap();
+    assert!(e
+        .step(&Action {
+            steer: f64::NAN,
+            throttle: 0.0,
+            brake: 0.0
+        })
+        .is_err());
+    let s = e
+        .step(&Action {
+            steer: 5.0,
+            throttle: 2.0,
+            brake: -1.0,
+        })
+        .unwrap();
     assert_eq!(&s.obs.vector[1..], &[1.0, 1.0, 0.0]);
 }
 
 fn episode_hash(seed: u64, steps: usize) -> (u64, usize) {
     use std::hash::{Hash, Hasher};
-    let cfg = WorldConfig { density: Density::Moderate, ..Default::default() };
+    let cfg = WorldConfig {
+        density: Density::Moderate,
+        ..Default::default()
+    };
     let mut e = env(cfg);
     let mut h = std::collections::hash_map::DefaultHasher::new();
     e.reset(seed).bev.hash(&mut h);
     let mut n = 0;
     for k in 0..steps {
-        let a = if k % 7 == 0 { Action { steer: 0.1, throttle: 0.4, brake: 0.0 } } else { e.autopilot() };
+        let a = if k % 7 == 0 {
+            Action {
+                steer: 0.1,
+                throttle: 0.4,
+                brake: 0.0,
+            }
+        } else {
+            e.autopilot()
+        };
         let s = e.step(&a).unwrap();
         s.obs.bev.hash(&mut h);
         s.rewards.lfca.to_bits().hash(&mut h);
@@ -158,7 +248,11 @@ fn same_seed_same_episode_bit_for_bit() {
     let b = episode_hash(11, 600);
     assert_eq!(a, b);
     assert!(a.1 > 100);
-    assert_ne!(episode_hash(12, 600).0, a.0, "another seed, another episode");
+    assert_ne!(
+        episode_hash(12, 600).0,
+        a.0,
+        "another seed, another episode"
+    );
 }
 
 #[test]
@@ -185,4 +279,59 @@ fn autopilot_succeeds_in_moderate_traffic() {
         }
         assert!(ok >= n - 1, "{name}: {ok} of {n} successes");
     }
+}
+
+#[test]
+fn the_schedule_redraws_weather_and_density() {
+    use indrive_world::sim::weather::Weather;
+    let cfg = WorldConfig {
+        schedule_every: 20,
+        episode_steps: 25,
+        ..empty()
+    };
+    let mut e = env(cfg);
+    let mut seen = std::collections::HashSet::new();
+    for ep in 0..12 {
+        e.reset(ep);
+        // Before any schedule is due the configured weather and density hold.
+        if ep == 0 {
+            assert_eq!((e.weather, e.density), (Weather::Clear, Density::Empty));
+        }
+        seen.insert((e.weather, e.density));
+        for _ in 0..25 {
+            let a = e.autopilot();
+            if e.step(&a).unwrap().end.is_some() {
+                break;
+            }
+        }
+    }
+    assert!(
+        seen.len() >= 3,
+        "weather and density were redrawn: {seen:?}"
+    );
+    // Rain takes grip: the same full brake from 10 m/s stops later than on a dry road.
+    let stop = |w: Weather| {
+        let mut e = env(WorldConfig {
+            weather: w,
+            ..empty()
+        });
+        e.reset(1);
+        let lane = straight_lane(&e, 40.0);
+        e.place_ego(lane, 2.0, 10.0);
+        let x0 = e.route_progress();
+        while e.ego.speed > 0.0 {
+            e.step(&Action {
+                steer: 0.0,
+                throttle: 0.0,
+                brake: 1.0,
+            })
+            .unwrap();
+        }
+        e.route_progress() - x0
+    };
+    let (dry, rain) = (stop(Weather::Clear), stop(Weather::Rain));
+    assert!(
+        rain > 1.3 * dry,
+        "stopping distance dry {dry:.2} m, rain {rain:.2} m"
+    );
 }

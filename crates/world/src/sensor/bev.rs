@@ -27,7 +27,12 @@ pub struct BevConfig {
 
 impl Default for BevConfig {
     fn default() -> Self {
-        BevConfig { size: 128, res: 0.25, ego_from_bottom: 12.0, frames: 4 }
+        BevConfig {
+            size: 128,
+            res: 0.25,
+            ego_from_bottom: 12.0,
+            frames: 4,
+        }
     }
 }
 
@@ -105,7 +110,13 @@ fn stamp_box(out: &mut [u8], n: usize, fr: &Frame, b: &OBox, class: u8) {
 
 /// Renders the view of `scene` into `out` (size x size class ids, row-major, top row
 /// farthest ahead).
-pub fn render(layers: &StaticLayers, cfg: &BevConfig, scene: &Scene, rng: &mut impl Rng, out: &mut [u8]) {
+pub fn render(
+    layers: &StaticLayers,
+    cfg: &BevConfig,
+    scene: &Scene,
+    rng: &mut impl Rng,
+    out: &mut [u8],
+) {
     let n = cfg.size;
     debug_assert_eq!(out.len(), n * n);
     let (sin, cos) = scene.ego.yaw.sin_cos();
@@ -133,7 +144,10 @@ pub fn render(layers: &StaticLayers, cfg: &BevConfig, scene: &Scene, rng: &mut i
         let mut mc = ((x - layers.x0) / layers.res * ONE) as i64;
         let mut mr = ((layers.y1 - y) / layers.res * ONE) as i64;
         let row = &mut out[r * n..(r + 1) * n];
-        let (end_c, end_r) = ((mc + dc * (n as i64 - 1)) >> 32, (mr + dr * (n as i64 - 1)) >> 32);
+        let (end_c, end_r) = (
+            (mc + dc * (n as i64 - 1)) >> 32,
+            (mr + dr * (n as i64 - 1)) >> 32,
+        );
         let inside = |c: i64, rr: i64| c >= 0 && rr >= 0 && c < w && rr < h;
         if inside(mc >> 32, mr >> 32) && inside(end_c, end_r) {
             for px in row.iter_mut() {
@@ -144,7 +158,11 @@ pub fn render(layers: &StaticLayers, cfg: &BevConfig, scene: &Scene, rng: &mut i
         } else {
             for px in row.iter_mut() {
                 let (c, rr) = (mc >> 32, mr >> 32);
-                *px = if inside(c, rr) { layers.class_px(c as usize, rr as usize) } else { Class::OffRoad as u8 };
+                *px = if inside(c, rr) {
+                    layers.class_px(c as usize, rr as usize)
+                } else {
+                    Class::OffRoad as u8
+                };
                 mc += dc;
                 mr += dr;
             }
@@ -157,8 +175,14 @@ pub fn render(layers: &StaticLayers, cfg: &BevConfig, scene: &Scene, rng: &mut i
         if u < -rad || v < -rad || u > n as f64 + rad || v > n as f64 + rad {
             continue;
         }
-        let (c0, c1) = ((u - rad).floor().max(0.0) as usize, ((u + rad).ceil() as usize).min(n));
-        let (r0, r1) = ((v - rad).floor().max(0.0) as usize, ((v + rad).ceil() as usize).min(n));
+        let (c0, c1) = (
+            (u - rad).floor().max(0.0) as usize,
+            ((u + rad).ceil() as usize).min(n),
+        );
+        let (r0, r1) = (
+            (v - rad).floor().max(0.0) as usize,
+            ((v + rad).ceil() as usize).min(n),
+        );
         for r in r0..r1 {
             for c in c0..c1 {
                 let (du, dv) = (c as f64 + 0.5 - u, r as f64 + 0.5 - v);
@@ -169,7 +193,11 @@ pub fn render(layers: &StaticLayers, cfg: &BevConfig, scene: &Scene, rng: &mut i
             }
         }
     }
-    let visible = |b: &OBox| scene.range.is_none_or(|rg| (b.cx - fr.ex).hypot(b.cy - fr.ey) <= rg + b.radius());
+    let visible = |b: &OBox| {
+        scene
+            .range
+            .is_none_or(|rg| (b.cx - fr.ex).hypot(b.cy - fr.ey) <= rg + b.radius())
+    };
     for (b, state) in scene.lights {
         if visible(b) {
             let class = match state {
@@ -223,14 +251,32 @@ mod tests {
     fn ego_at(map: &crate::RoadMap) -> OBox {
         // The middle of the first long straight lane, heading along it.
         let li = (0..map.graph.lanes.len())
-            .find(|&i| map.graph.lanes[i].junction.is_none() && map.graph.lanes[i].length() > 40.0 && map.graph.lanes[i].straight)
+            .find(|&i| {
+                map.graph.lanes[i].junction.is_none()
+                    && map.graph.lanes[i].length() > 40.0
+                    && map.graph.lanes[i].straight
+            })
             .unwrap();
         let p = map.pose_along(li, 20.0);
-        OBox { cx: p.x, cy: p.y, yaw: p.heading, half_len: 2.3, half_wid: 1.0 }
+        OBox {
+            cx: p.x,
+            cy: p.y,
+            yaw: p.heading,
+            half_len: 2.3,
+            half_wid: 1.0,
+        }
     }
 
     fn scene<'a>(ego: OBox, vehicles: &'a [OBox]) -> Scene<'a> {
-        Scene { ego, vehicles, obstacles: &[], lights: &[], route: &[], range: None, noise: 0.0 }
+        Scene {
+            ego,
+            vehicles,
+            obstacles: &[],
+            lights: &[],
+            route: &[],
+            range: None,
+            noise: 0.0,
+        }
     }
 
     #[test]
@@ -242,7 +288,11 @@ mod tests {
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(0);
         // A car 10 m straight ahead: rows 80 - 40 = 40 around, columns around 64.
         let (s, c) = ego.yaw.sin_cos();
-        let ahead = OBox { cx: ego.cx + 10.0 * c, cy: ego.cy + 10.0 * s, ..ego };
+        let ahead = OBox {
+            cx: ego.cx + 10.0 * c,
+            cy: ego.cy + 10.0 * s,
+            ..ego
+        };
         render(&layers, &cfg, &scene(ego, &[ahead]), &mut rng, &mut out);
         let at = |r: usize, col: usize| out[r * 128 + col];
         // Ego centre is 12 m (48 px) above the bottom: row 80, columns 64 +- 4 (1 m).
@@ -272,8 +322,15 @@ mod tests {
         let mut out = vec![0u8; 128 * 128];
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(0);
         let (s, c) = ego.yaw.sin_cos();
-        let far = OBox { cx: ego.cx + 18.0 * c, cy: ego.cy + 18.0 * s, ..ego };
-        let sc = Scene { range: Some(14.0), ..scene(ego, std::slice::from_ref(&far)) };
+        let far = OBox {
+            cx: ego.cx + 18.0 * c,
+            cy: ego.cy + 18.0 * s,
+            ..ego
+        };
+        let sc = Scene {
+            range: Some(14.0),
+            ..scene(ego, std::slice::from_ref(&far))
+        };
         render(&layers, &cfg, &sc, &mut rng, &mut out);
         assert!(!out.contains(&(Class::Vehicle as u8)));
         assert_eq!(out[0], Class::OffRoad as u8);

@@ -36,22 +36,42 @@ fn class_paint(c: u8) -> Paint<'static> {
 impl StaticLayers {
     pub fn build(map: &RoadMap, res: f64) -> Self {
         let e = map.extent();
-        let (x0, y0, x1, y1) = (e[0] - MARGIN_M, e[1] - MARGIN_M, e[2] + MARGIN_M, e[3] + MARGIN_M);
+        let (x0, y0, x1, y1) = (
+            e[0] - MARGIN_M,
+            e[1] - MARGIN_M,
+            e[2] + MARGIN_M,
+            e[3] + MARGIN_M,
+        );
         let width = ((x1 - x0) / res).ceil() as usize;
         let height = ((y1 - y0) / res).ceil() as usize;
-        let view = View { x0, y1, scale: 1.0 / res };
+        let view = View {
+            x0,
+            y1,
+            scale: 1.0 / res,
+        };
         let id = Transform::identity();
         let mut classes_px = Pixmap::new(width as u32, height as u32).expect("map raster size");
         let mut drive_px = Pixmap::new(width as u32, height as u32).expect("map raster size");
         for road in &map.roads {
             for (si, sec) in road.sections.iter().enumerate() {
                 for lane in sec.lanes.iter().filter(|l| l.id != 0) {
-                    let road_like = matches!(lane.kind, LaneType::Driving | LaneType::Shoulder | LaneType::Parking | LaneType::Stop);
+                    let road_like = matches!(
+                        lane.kind,
+                        LaneType::Driving | LaneType::Shoulder | LaneType::Parking | LaneType::Stop
+                    );
                     if !road_like {
                         continue;
                     }
-                    let Some(path) = path_of(&view, &lane_outline(road, si, lane.id), true) else { continue };
-                    classes_px.fill_path(&path, &class_paint(Class::Road as u8), FillRule::Winding, id, None);
+                    let Some(path) = path_of(&view, &lane_outline(road, si, lane.id), true) else {
+                        continue;
+                    };
+                    classes_px.fill_path(
+                        &path,
+                        &class_paint(Class::Road as u8),
+                        FillRule::Winding,
+                        id,
+                        None,
+                    );
                     if lane.kind == LaneType::Driving {
                         drive_px.fill_path(&path, &class_paint(1), FillRule::Winding, id, None);
                     }
@@ -60,8 +80,13 @@ impl StaticLayers {
         }
         let line = (0.15 / res).max(1.0) as f32;
         for mark in mark_lines(map) {
-            let Some(path) = path_of(&view, &mark.points, false) else { continue };
-            let mut stroke = Stroke { width: line, ..Default::default() };
+            let Some(path) = path_of(&view, &mark.points, false) else {
+                continue;
+            };
+            let mut stroke = Stroke {
+                width: line,
+                ..Default::default()
+            };
             let class = if mark.kind.is_broken() {
                 stroke.dash = StrokeDash::new(vec![(3.0 / res) as f32, (3.0 / res) as f32], 0.0);
                 Class::BrokenMarking
@@ -70,9 +95,21 @@ impl StaticLayers {
             };
             classes_px.stroke_path(&path, &class_paint(class as u8), &stroke, id, None);
         }
-        let classes = classes_px.pixels().iter().map(|p| if p.alpha() > 0 { p.red() } else { 0 }).collect();
+        let classes = classes_px
+            .pixels()
+            .iter()
+            .map(|p| if p.alpha() > 0 { p.red() } else { 0 })
+            .collect();
         let drivable = drive_px.pixels().iter().map(|p| p.alpha() > 0).collect();
-        StaticLayers { res, x0, y1, width, height, classes, drivable }
+        StaticLayers {
+            res,
+            x0,
+            y1,
+            width,
+            height,
+            classes,
+            drivable,
+        }
     }
 
     /// Class at pixel (column, row), which must be inside the layers.
@@ -94,7 +131,8 @@ impl StaticLayers {
 
     /// The class at a map point.
     pub fn class_at(&self, x: f64, y: f64) -> u8 {
-        self.index(x, y).map_or(Class::OffRoad as u8, |i| self.classes[i])
+        self.index(x, y)
+            .map_or(Class::OffRoad as u8, |i| self.classes[i])
     }
 
     /// Whether a map point lies on a driving lane.
@@ -119,7 +157,10 @@ mod tests {
             if w.junction.is_none() {
                 let (rx, ry) = (w.heading.sin(), -w.heading.cos());
                 assert!(!layers.drivable_at(w.x + 4.0 * rx, w.y + 4.0 * ry));
-                assert_eq!(layers.class_at(w.x + 4.0 * rx, w.y + 4.0 * ry), Class::OffRoad as u8);
+                assert_eq!(
+                    layers.class_at(w.x + 4.0 * rx, w.y + 4.0 * ry),
+                    Class::OffRoad as u8
+                );
             }
         }
     }

@@ -37,7 +37,12 @@ pub fn overlap(a: &OBox, b: &OBox) -> bool {
     if dx * dx + dy * dy > r * r {
         return false;
     }
-    for axis_yaw in [a.yaw, a.yaw + std::f64::consts::FRAC_PI_2, b.yaw, b.yaw + std::f64::consts::FRAC_PI_2] {
+    for axis_yaw in [
+        a.yaw,
+        a.yaw + std::f64::consts::FRAC_PI_2,
+        b.yaw,
+        b.yaw + std::f64::consts::FRAC_PI_2,
+    ] {
         let (s, c) = axis_yaw.sin_cos();
         let project = |o: &OBox| {
             // Half extent of box o along the axis (c, s).
@@ -57,7 +62,13 @@ mod tests {
     use super::*;
 
     fn car(cx: f64, cy: f64, yaw: f64) -> OBox {
-        OBox { cx, cy, yaw, half_len: 2.3, half_wid: 1.0 }
+        OBox {
+            cx,
+            cy,
+            yaw,
+            half_len: 2.3,
+            half_wid: 1.0,
+        }
     }
 
     #[test]
@@ -72,7 +83,13 @@ mod tests {
     fn rotated_boxes_need_the_other_axes() {
         // A box turned 45 degrees whose circle reaches but whose corner does not.
         let a = car(0.0, 0.0, 0.0);
-        let b = OBox { cx: 0.0, cy: 2.9, yaw: std::f64::consts::FRAC_PI_4, half_len: 1.0, half_wid: 1.0 };
+        let b = OBox {
+            cx: 0.0,
+            cy: 2.9,
+            yaw: std::f64::consts::FRAC_PI_4,
+            half_len: 1.0,
+            half_wid: 1.0,
+        };
         // b's lowest corner is at 2.9 - sqrt(2) = 1.486 > 1.0: apart.
         assert!(!overlap(&a, &b));
         let b = OBox { cy: 2.3, ..b };
@@ -82,7 +99,16 @@ mod tests {
 
     #[test]
     fn corners_of_a_unit_box() {
-        let b = OBox { cx: 1.0, cy: 1.0, yaw: 0.0, half_len: 2.0, half_wid: 1.0 };
-        assert_eq!(b.corners(), [(3.0, 2.0), (-1.0, 2.0), (-1.0, 0.0), (3.0, 0.0)]);
+        let b = OBox {
+            cx: 1.0,
+            cy: 1.0,
+            yaw: 0.0,
+            half_len: 2.0,
+            half_wid: 1.0,
+        };
+        assert_eq!(
+            b.corners(),
+            [(3.0, 2.0), (-1.0, 2.0), (-1.0, 0.0), (3.0, 0.0)]
+        );
     }
 }

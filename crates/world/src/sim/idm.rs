@@ -38,7 +38,8 @@ pub fn idm_accel(p: &IdmParams, v: f64, leader: Option<(f64, f64)>) -> f64 {
         None => p.accel * free,
         Some((gap, vl)) => {
             let dv = v - vl;
-            let s_star = p.min_gap + (v * p.time_headway + v * dv / (2.0 * (p.accel * p.decel).sqrt())).max(0.0);
+            let s_star = p.min_gap
+                + (v * p.time_headway + v * dv / (2.0 * (p.accel * p.decel).sqrt())).max(0.0);
             let gap = gap.max(0.01);
             p.accel * (free - (s_star / gap).powi(2))
         }

@@ -31,7 +31,11 @@ pub struct LightTiming {
 
 impl Default for LightTiming {
     fn default() -> Self {
-        LightTiming { green: 12.0, yellow: 3.0, all_red: 2.0 }
+        LightTiming {
+            green: 12.0,
+            yellow: 3.0,
+            all_red: 2.0,
+        }
     }
 }
 
@@ -118,12 +122,23 @@ impl TrafficLights {
         for (i, a) in approaches.iter().enumerate() {
             by_lane[a.lane] = Some(i as u32);
         }
-        TrafficLights { approaches, by_lane, junction_of, offsets, groups, timing }
+        TrafficLights {
+            approaches,
+            by_lane,
+            junction_of,
+            offsets,
+            groups,
+            timing,
+        }
     }
 
     /// The approach whose stop line ends graph lane `lane`, if any.
     pub fn approach_of(&self, lane: usize) -> Option<usize> {
-        self.by_lane.get(lane).copied().flatten().map(|i| i as usize)
+        self.by_lane
+            .get(lane)
+            .copied()
+            .flatten()
+            .map(|i| i as usize)
     }
 
     /// State of approach `i`'s light at time `t` seconds.
@@ -132,10 +147,18 @@ impl TrafficLights {
         if self.groups[ji] < 2 {
             return LightState::Green;
         }
-        let LightTiming { green, yellow, all_red } = self.timing;
+        let LightTiming {
+            green,
+            yellow,
+            all_red,
+        } = self.timing;
         let phase = green + yellow + all_red;
         let u = (t + self.offsets[ji]).rem_euclid(2.0 * phase);
-        let own = if self.approaches[i].group == 0 { u } else { (u + phase).rem_euclid(2.0 * phase) };
+        let own = if self.approaches[i].group == 0 {
+            u
+        } else {
+            (u + phase).rem_euclid(2.0 * phase)
+        };
         if own < green {
             LightState::Green
         } else if own < green + yellow {
@@ -162,7 +185,8 @@ mod tests {
             for (i, a) in lights.approaches.iter().enumerate() {
                 for (k, b) in lights.approaches.iter().enumerate() {
                     if a.junction == b.junction && a.group != b.group {
-                        let both = lights.state(i, t) != LightState::Red && lights.state(k, t) != LightState::Red;
+                        let both = lights.state(i, t) != LightState::Red
+                            && lights.state(k, t) != LightState::Red;
                         assert!(!both, "junction {} at t={t}", a.junction);
                     }
                 }

@@ -57,7 +57,9 @@ impl LaneRules {
             })
             .collect();
         let mut of = vec![Vec::new(); g.lanes.len()];
-        let junction_lanes: Vec<usize> = (0..g.lanes.len()).filter(|&i| g.lanes[i].junction.is_some()).collect();
+        let junction_lanes: Vec<usize> = (0..g.lanes.len())
+            .filter(|&i| g.lanes[i].junction.is_some())
+            .collect();
         // Dense points along each junction lane (samples are 0.5 m on curves, 4 m on lines).
         let points: Vec<Vec<(f64, f64)>> = (0..g.lanes.len())
             .map(|i| {
@@ -79,23 +81,41 @@ impl LaneRules {
                 if g.lanes[a].junction != g.lanes[b].junction {
                     continue;
                 }
-                let share_entry = g.lanes[a].predecessors.iter().any(|p| g.lanes[b].predecessors.contains(p));
-                let share_exit = g.lanes[a].successors.iter().any(|s| g.lanes[b].successors.contains(s));
-                let near = points[a]
+                let share_entry = g.lanes[a]
+                    .predecessors
                     .iter()
-                    .any(|&(x, y)| points[b].iter().any(|&(u, v)| (x - u).hypot(y - v) < CONFLICT_CLEARANCE));
+                    .any(|p| g.lanes[b].predecessors.contains(p));
+                let share_exit = g.lanes[a]
+                    .successors
+                    .iter()
+                    .any(|s| g.lanes[b].successors.contains(s));
+                let near = points[a].iter().any(|&(x, y)| {
+                    points[b]
+                        .iter()
+                        .any(|&(u, v)| (x - u).hypot(y - v) < CONFLICT_CLEARANCE)
+                });
                 if share_entry || share_exit || near {
                     of[a].push(b);
                     of[b].push(a);
                 }
             }
         }
-        LaneRules { conflicts: of, curve_speed }
+        LaneRules {
+            conflicts: of,
+            curve_speed,
+        }
     }
 
     /// The highest speed at travel distance `d` on `route` from which the car can still
     /// brake at `decel` to every curve's speed ahead within `horizon` metres.
-    pub fn speed_cap(&self, map: &RoadMap, route: &[usize], d: f64, decel: f64, horizon: f64) -> f64 {
+    pub fn speed_cap(
+        &self,
+        map: &RoadMap,
+        route: &[usize],
+        d: f64,
+        decel: f64,
+        horizon: f64,
+    ) -> f64 {
         let mut cap = self.curve_speed[route[0]];
         let mut dist = map.graph.lanes[route[0]].length() - d;
         for &lane in &route[1..] {
@@ -204,7 +224,11 @@ pub fn pure_pursuit(s: &VehicleState, p: &VehicleParams, tx: f64, ty: f64) -> f6
 
 /// Throttle and brake that give acceleration `a` at speed `v`.
 pub fn pedals_for(p: &VehicleParams, a: f64, v: f64) -> (f64, f64) {
-    let drag = if v > 0.0 { p.rolling + p.aero * v * v } else { 0.0 };
+    let drag = if v > 0.0 {
+        p.rolling + p.aero * v * v
+    } else {
+        0.0
+    };
     let need = a + drag;
     if need >= 0.0 {
         ((need / p.max_accel).min(1.0), 0.0)
@@ -250,10 +274,17 @@ impl Traffic {
 
     /// A random place on a driving lane outside junctions, at least `clear` metres from
     /// every point of `taken`: (lane, d).
-    pub fn random_place(map: &RoadMap, rng: &mut impl Rng, taken: &[(f64, f64)], clear: f64) -> Option<(usize, f64)> {
+    pub fn random_place(
+        map: &RoadMap,
+        rng: &mut impl Rng,
+        taken: &[(f64, f64)],
+        clear: f64,
+    ) -> Option<(usize, f64)> {
         let g = &map.graph;
         // Lanes outside junctions, picked in proportion to their length.
-        let lanes: Vec<usize> = (0..g.lanes.len()).filter(|&i| g.lanes[i].junction.is_none()).collect();
+        let lanes: Vec<usize> = (0..g.lanes.len())
+            .filter(|&i| g.lanes[i].junction.is_none())
+            .collect();
         let mut cumulative = Vec::with_capacity(lanes.len());
         let mut total = 0.0;
         for &i in &lanes {
@@ -265,14 +296,19 @@ impl Traffic {
         }
         for _ in 0..200 {
             let pick = rng.gen_range(0.0..total);
-            let lane = lanes[cumulative.partition_point(|&c| c < pick).min(lanes.len() - 1)];
+            let lane = lanes[cumulative
+                .partition_point(|&c| c < pick)
+                .min(lanes.len() - 1)];
             let len = g.lanes[lane].length();
             if len < 12.0 {
                 continue;
             }
             let d = rng.gen_range(5.0..len - 5.0);
             let p = map.pose_along(lane, d);
-            if taken.iter().all(|&(x, y)| (x - p.x).hypot(y - p.y) >= clear) {
+            if taken
+                .iter()
+                .all(|&(x, y)| (x - p.x).hypot(y - p.y) >= clear)
+            {
                 return Some((lane, d));
             }
         }
@@ -280,16 +316,26 @@ impl Traffic {
     }
 
     /// Spawns `cars` moving cars and `parked` parked ones, away from `avoid` points.
-    pub fn spawn(&mut self, map: &RoadMap, cars: usize, parked: usize, avoid: &[(f64, f64)], rng: &mut impl Rng) {
+    pub fn spawn(
+        &mut self,
+        map: &RoadMap,
+        cars: usize,
+        parked: usize,
+        avoid: &[(f64, f64)],
+        rng: &mut impl Rng,
+    ) {
         self.cars.clear();
         self.parked.clear();
         let mut taken: Vec<(f64, f64)> = avoid.to_vec();
         for _ in 0..cars {
-            let Some((lane, d)) = Self::random_place(map, rng, &taken, 12.0) else { break };
+            let Some((lane, d)) = Self::random_place(map, rng, &taken, 12.0) else {
+                break;
+            };
             let p = map.pose_along(lane, d);
             taken.push((p.x, p.y));
             let spread = self.params.speed_spread;
-            let desired = self.params.idm.desired_speed * rng.gen_range(1.0 - spread..=1.0 + spread);
+            let desired =
+                self.params.idm.desired_speed * rng.gen_range(1.0 - spread..=1.0 + spread);
             let mut route = vec![lane];
             while route.len() < 4 {
                 match next_lane(map, *route.last().unwrap(), rng) {
@@ -306,7 +352,9 @@ impl Traffic {
             });
         }
         for _ in 0..parked {
-            let Some((lane, d)) = Self::random_place(map, rng, &taken, 15.0) else { break };
+            let Some((lane, d)) = Self::random_place(map, rng, &taken, 15.0) else {
+                break;
+            };
             let gl = &map.graph.lanes[lane];
             if d < 15.0 || d > gl.length() - 15.0 {
                 continue;
@@ -343,7 +391,12 @@ impl Traffic {
         let half = 0.5 * self.vehicle.length;
         let mut marks = Vec::with_capacity(self.cars.len() * 2 + 2);
         for (i, c) in self.cars.iter().enumerate() {
-            let o = Occupant { d: c.d, speed: c.state.speed, half_len: half, who: i };
+            let o = Occupant {
+                d: c.d,
+                speed: c.state.speed,
+                half_len: half,
+                who: i,
+            };
             marks.push((c.route[0], o));
             // A car across the end of its lane is on the next one too.
             let len = map.graph.lanes[c.route[0]].length();
@@ -351,14 +404,31 @@ impl Traffic {
                 marks.push((c.route[1], Occupant { d: c.d - len, ..o }));
             }
             if let Some(r) = c.reserved {
-                marks.push((r, Occupant { d: f64::NEG_INFINITY, ..o }));
+                marks.push((
+                    r,
+                    Occupant {
+                        d: f64::NEG_INFINITY,
+                        ..o
+                    },
+                ));
             }
         }
         if let Some(e) = ego {
-            let o = Occupant { d: e.d, speed: e.speed, half_len: e.half_len, who: EGO };
+            let o = Occupant {
+                d: e.d,
+                speed: e.speed,
+                half_len: e.half_len,
+                who: EGO,
+            };
             marks.push((e.lane, o));
             if let Some(r) = e.reserved.filter(|&r| r != e.lane) {
-                marks.push((r, Occupant { d: f64::NEG_INFINITY, ..o }));
+                marks.push((
+                    r,
+                    Occupant {
+                        d: f64::NEG_INFINITY,
+                        ..o
+                    },
+                ));
             }
         }
         for (lane, o) in marks {
@@ -379,7 +449,14 @@ impl Traffic {
     }
 
     /// Nearest someone ahead of travel distance `d` on `route`: (gap, speed).
-    pub fn leader(&self, map: &RoadMap, route: &[usize], d: f64, half_len: f64, who: usize) -> Option<(f64, f64)> {
+    pub fn leader(
+        &self,
+        map: &RoadMap,
+        route: &[usize],
+        d: f64,
+        half_len: f64,
+        who: usize,
+    ) -> Option<(f64, f64)> {
         let mut base = 0.0;
         for (k, &lane) in route.iter().enumerate() {
             let from = if k == 0 { d } else { f64::NEG_INFINITY };
@@ -420,7 +497,10 @@ impl Traffic {
         let mut entry = None;
         for k in 0..route.len() {
             to_entry += g.lanes[route[k]].length();
-            if k + 1 < route.len() && g.lanes[route[k]].junction.is_none() && g.lanes[route[k + 1]].junction.is_some() {
+            if k + 1 < route.len()
+                && g.lanes[route[k]].junction.is_none()
+                && g.lanes[route[k + 1]].junction.is_some()
+            {
                 entry = Some((route[k], route[k + 1]));
                 break;
             }
@@ -447,7 +527,15 @@ impl Traffic {
         if light_says_go && self.junction_clear(rules, jlane, who) {
             if to_entry < braking + 4.0 + half_len {
                 *reserved = Some(jlane);
-                self.occupy(jlane, Occupant { d: f64::NEG_INFINITY, speed, half_len, who });
+                self.occupy(
+                    jlane,
+                    Occupant {
+                        d: f64::NEG_INFINITY,
+                        speed,
+                        half_len,
+                        who,
+                    },
+                );
                 self.busy[jlane] += 1;
             }
             return None;
@@ -478,13 +566,27 @@ impl Traffic {
                 (c.d, c.state.speed, c.reserved)
             };
             let mut lead = self.leader(map, &route, d, half, i);
-            if let Some(stop) = self.junction_stop(map, lights, rules, &route, d, speed, half, i, time, &mut reserved) {
+            if let Some(stop) = self.junction_stop(
+                map,
+                lights,
+                rules,
+                &route,
+                d,
+                speed,
+                half,
+                i,
+                time,
+                &mut reserved,
+            ) {
                 if lead.is_none_or(|l| stop.0 < l.0) {
                     lead = Some(stop);
                 }
             }
             let cap = rules.speed_cap(map, &route, d, 0.8 * self.params.idm.decel, 40.0);
-            let idm = IdmParams { desired_speed: self.cars[i].desired_speed.min(cap), ..self.params.idm };
+            let idm = IdmParams {
+                desired_speed: self.cars[i].desired_speed.min(cap),
+                ..self.params.idm
+            };
             let a = idm_accel(&idm, speed, lead);
             let (throttle, brake) = pedals_for(&self.vehicle, a, speed);
             let look = self.params.lookahead_min + self.params.lookahead_gain * speed;
@@ -493,7 +595,15 @@ impl Traffic {
             let car = &mut self.cars[i];
             car.route = route;
             let steer = pure_pursuit(&car.state, &self.vehicle, tx, ty);
-            vehicle::step(&mut car.state, &self.vehicle, steer, throttle, brake, mu, dt);
+            vehicle::step(
+                &mut car.state,
+                &self.vehicle,
+                steer,
+                throttle,
+                brake,
+                mu,
+                dt,
+            );
             car.reserved = reserved;
             // Where the centre now is along the lane: one Newton step from the guess.
             let (cx, cy) = car.state.centre(&self.vehicle);
@@ -524,7 +634,11 @@ impl Traffic {
     }
 
     fn respawn(&mut self, map: &RoadMap, i: usize, rng: &mut impl Rng) {
-        let taken: Vec<(f64, f64)> = self.cars.iter().map(|c| c.state.centre(&self.vehicle)).collect();
+        let taken: Vec<(f64, f64)> = self
+            .cars
+            .iter()
+            .map(|c| c.state.centre(&self.vehicle))
+            .collect();
         if let Some((lane, d)) = Self::random_place(map, rng, &taken, 12.0) {
             let p = map.pose_along(lane, d);
             let c = &mut self.cars[i];
@@ -543,7 +657,12 @@ impl Traffic {
 
     /// Pairs of traffic cars (moving or parked) whose boxes overlap.
     pub fn collisions(&self) -> Vec<(usize, usize)> {
-        let boxes: Vec<OBox> = self.cars.iter().map(|c| self.car_box(c)).chain(self.parked.iter().copied()).collect();
+        let boxes: Vec<OBox> = self
+            .cars
+            .iter()
+            .map(|c| self.car_box(c))
+            .chain(self.parked.iter().copied())
+            .collect();
         let mut out = vec![];
         for i in 0..boxes.len() {
             for j in i + 1..boxes.len() {

@@ -88,7 +88,11 @@ impl VehicleState {
 
 /// Longitudinal acceleration for throttle and brake in [0, 1] at speed v, before grip.
 pub fn commanded_accel(p: &VehicleParams, throttle: f64, brake: f64, v: f64) -> f64 {
-    let drag = if v > 0.0 { p.rolling + p.aero * v * v } else { 0.0 };
+    let drag = if v > 0.0 {
+        p.rolling + p.aero * v * v
+    } else {
+        0.0
+    };
     throttle * p.max_accel - brake * p.max_brake - drag
 }
 
@@ -157,8 +161,15 @@ mod tests {
 
     #[test]
     fn straight_constant_speed() {
-        let p = VehicleParams { rolling: 0.0, aero: 0.0, ..Default::default() };
-        let mut s = VehicleState { speed: 10.0, ..Default::default() };
+        let p = VehicleParams {
+            rolling: 0.0,
+            aero: 0.0,
+            ..Default::default()
+        };
+        let mut s = VehicleState {
+            speed: 10.0,
+            ..Default::default()
+        };
         step(&mut s, &p, 0.0, 0.0, 0.0, 1.0, 0.1);
         close(s.x, 1.0, 1e-12);
         close(s.y, 0.0, 1e-12);
@@ -178,8 +189,15 @@ mod tests {
     #[test]
     fn steady_turn_follows_the_bicycle_circle() {
         // Steer half (17.5 deg) at 5 m/s: radius L / tan(17.5 deg) = 2.9 / 0.31530 = 9.1975 m.
-        let p = VehicleParams { rolling: 0.0, aero: 0.0, ..Default::default() };
-        let mut s = VehicleState { speed: 5.0, ..Default::default() };
+        let p = VehicleParams {
+            rolling: 0.0,
+            aero: 0.0,
+            ..Default::default()
+        };
+        let mut s = VehicleState {
+            speed: 5.0,
+            ..Default::default()
+        };
         let r = p.wheelbase / (0.5 * p.max_steer).tan();
         close(r, 9.1975, 1e-3);
         // One step: arc of length 0.5 m, turn 0.5 / r rad.
@@ -189,7 +207,10 @@ mod tests {
         close(s.x, r * th.sin(), 1e-12);
         close(s.y, r * (1.0 - th.cos()), 1e-12);
         // A full lap returns to the start.
-        let mut s = VehicleState { speed: 5.0, ..Default::default() };
+        let mut s = VehicleState {
+            speed: 5.0,
+            ..Default::default()
+        };
         let steps = (2.0 * PI * r / 0.5).round() as usize;
         for _ in 0..steps {
             step(&mut s, &p, 0.5, 0.0, 0.0, 1.0, 0.1);
@@ -200,8 +221,15 @@ mod tests {
     #[test]
     fn braking_stops_within_the_step() {
         // From 0.4 m/s full brake (8 m/s^2 + drag) stops after ~0.05 s, ~1 cm.
-        let p = VehicleParams { rolling: 0.0, aero: 0.0, ..Default::default() };
-        let mut s = VehicleState { speed: 0.4, ..Default::default() };
+        let p = VehicleParams {
+            rolling: 0.0,
+            aero: 0.0,
+            ..Default::default()
+        };
+        let mut s = VehicleState {
+            speed: 0.4,
+            ..Default::default()
+        };
         step(&mut s, &p, 0.0, 0.0, 1.0, 1.0, 0.1);
         assert_eq!(s.speed, 0.0);
         close(s.x, 0.5 * 0.4 * 0.05, 1e-12);
@@ -209,15 +237,25 @@ mod tests {
 
     #[test]
     fn grip_limits_braking_and_cornering() {
-        let p = VehicleParams { rolling: 0.0, aero: 0.0, ..Default::default() };
+        let p = VehicleParams {
+            rolling: 0.0,
+            aero: 0.0,
+            ..Default::default()
+        };
         // Wet road mu 0.5: braking capped at 4.905 m/s^2.
-        let mut s = VehicleState { speed: 10.0, ..Default::default() };
+        let mut s = VehicleState {
+            speed: 10.0,
+            ..Default::default()
+        };
         let r = step(&mut s, &p, 0.0, 0.0, 1.0, 0.5, 0.1);
         assert!(r.skidding);
         close(s.speed, 10.0 - 0.4905, 1e-12);
         // Full lock at 15 m/s wants v^2 k = 225 * 0.2415 = 54 m/s^2: the car slides on
         // k = mu g / v^2 instead.
-        let mut s = VehicleState { speed: 15.0, ..Default::default() };
+        let mut s = VehicleState {
+            speed: 15.0,
+            ..Default::default()
+        };
         let r = step(&mut s, &p, 1.0, 0.0, 0.0, 1.0, 0.1);
         assert!(r.skidding);
         close(s.yaw, GRAVITY / 225.0 * 1.5, 1e-12);
@@ -226,7 +264,10 @@ mod tests {
     #[test]
     fn drag_slows_a_coasting_car() {
         let p = VehicleParams::default();
-        let mut s = VehicleState { speed: 20.0, ..Default::default() };
+        let mut s = VehicleState {
+            speed: 20.0,
+            ..Default::default()
+        };
         step(&mut s, &p, 0.0, 0.0, 0.0, 1.0, 0.1);
         close(s.speed, 20.0 - 0.1 * (0.15 + 0.0005 * 400.0), 1e-12);
     }

@@ -13,7 +13,13 @@ pub enum Weather {
 }
 
 impl Weather {
-    pub const ALL: [Weather; 5] = [Weather::Clear, Weather::Wet, Weather::Rain, Weather::Fog, Weather::Night];
+    pub const ALL: [Weather; 5] = [
+        Weather::Clear,
+        Weather::Wet,
+        Weather::Rain,
+        Weather::Fog,
+        Weather::Night,
+    ];
 
     /// Tyre-road friction coefficient (dry asphalt 1.0, wet 0.7, heavy rain 0.55).
     pub fn grip(self) -> f64 {
