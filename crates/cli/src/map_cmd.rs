@@ -93,17 +93,8 @@ enum MapCommand {
 
 /// Loads MAP: a built-in town by name, otherwise an .xodr path.
 pub fn load_map(spec: &str) -> Result<RoadMap> {
-    if let Some(town) = towns::builtin(spec) {
-        return Ok(town?);
-    }
-    let path = Path::new(spec);
-    if !path.exists() {
-        bail!(
-            "map '{spec}' is neither a file nor a built-in town (built-in: {})",
-            towns::NAMES.join(", ")
-        );
-    }
-    Ok(RoadMap::load(path)?)
+    let (text, name, _) = map_text(spec)?;
+    Ok(RoadMap::from_xodr(&text, &name)?)
 }
 
 /// The OpenDRIVE text of MAP, its name, and its path when it is a file.

@@ -17,6 +17,8 @@ use super::lights::{LightState, TrafficLights};
 use super::vehicle::{self, VehicleParams, VehicleState};
 use crate::map::RoadMap;
 
+/// Lanes a car keeps planned, its own included.
+const ROUTE_LANES: usize = 4;
 /// How far ahead a car looks for a leader, metres.
 const LEADER_HORIZON: f64 = 60.0;
 /// Clearance between two junction paths below which they conflict, metres.
@@ -199,6 +201,16 @@ fn next_lane(map: &RoadMap, lane: usize, rng: &mut impl Rng) -> Option<usize> {
     }
 }
 
+/// Appends random successors to `route` until it holds `len` lanes (or meets a dead end).
+fn plan(map: &RoadMap, route: &mut Vec<usize>, len: usize, rng: &mut impl Rng) {
+    while route.len() < len {
+        match next_lane(map, *route.last().expect("a route has a lane"), rng) {
+            Some(n) => route.push(n),
+            None => break,
+        }
+    }
+}
+
 /// A point at travel distance `d` along `route` (walking into later lanes).
 pub fn point_along(map: &RoadMap, route: &[usize], mut d: f64) -> (f64, f64, f64) {
     for (k, &lane) in route.iter().enumerate() {
@@ -337,12 +349,7 @@ impl Traffic {
             let desired =
                 self.params.idm.desired_speed * rng.gen_range(1.0 - spread..=1.0 + spread);
             let mut route = vec![lane];
-            while route.len() < 4 {
-                match next_lane(map, *route.last().unwrap(), rng) {
-                    Some(n) => route.push(n),
-                    None => break,
-                }
-            }
+            plan(map, &mut route, ROUTE_LANES, rng);
             self.cars.push(Car {
                 state: VehicleState::from_centre(p.x, p.y, p.heading, 0.5 * desired, &self.vehicle),
                 route,
@@ -623,12 +630,7 @@ impl Traffic {
                 if car.reserved == Some(left) {
                     car.reserved = None;
                 }
-                while car.route.len() < 4 {
-                    match next_lane(map, *car.route.last().unwrap(), rng) {
-                        Some(n) => car.route.push(n),
-                        None => break,
-                    }
-                }
+                plan(map, &mut car.route, ROUTE_LANES, rng);
             }
         }
     }
@@ -646,12 +648,7 @@ impl Traffic {
             c.route = vec![lane];
             c.d = d;
             c.reserved = None;
-            while c.route.len() < 4 {
-                match next_lane(map, *c.route.last().unwrap(), rng) {
-                    Some(n) => c.route.push(n),
-                    None => break,
-                }
-            }
+            plan(map, &mut c.route, ROUTE_LANES, rng);
         }
     }
 

@@ -1,0 +1,122 @@
+//! The `indrive` binary: JSON on the last line, clear errors with non-zero exits.
+
+use std::process::Command;
+
+fn indrive(args: &[&str]) -> (i32, String, String) {
+    let out = Command::new(env!("CARGO_BIN_EXE_indrive"))
+        .args(args)
+        .output()
+        .expect("runs");
+    (
+        out.status.code().unwrap_or(-1),
+        String::from_utf8_lossy(&out.stdout).into_owned(),
+        String::from_utf8_lossy(&out.stderr).into_owned(),
+    )
+}
+
+fn last_json(stdout: &str) -> serde_json::Value {
+    serde_json::from_str(stdout.lines().last().expect("output")).expect("last line is JSON")
+}
+
+#[test]
+fn map_commands_report_json() {
+    let (code, out, _) = indrive(&["map", "list", "--json"]);
+    assert_eq!(code, 0);
+    assert_eq!(last_json(&out)["towns"][0], "town-seen");
+    let (code, out, _) = indrive(&["map", "info", "town-unseen", "--json"]);
+    assert_eq!(code, 0);
+    let v = last_json(&out);
+    assert_eq!(v["junctions"], 8);
+    assert!(v["driving_length_m"].as_f64().unwrap() > 2000.0);
+}
+
+#[test]
+fn waypoints_follow_the_reading_schema() {
+    let dir = std::env::temp_dir().join(format!("indrive-cli-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let q = dir.join("q.json");
+    std::fs::write(&q, r#"[{"qx": 10.0, "qy": 0.0}, {"qx": 50.0, "qy": 62.0}]"#).unwrap();
+    let out = dir.join("w.json");
+    let (code, _, err) = indrive(&[
+        "map",
+        "waypoints",
+        "town-unseen",
+        "--project",
+        q.to_str().unwrap(),
+        "-o",
+        out.to_str().unwrap(),
+    ]);
+    assert_eq!(code, 0, "{err}");
+    let r: indrive_world::map::reading::Reading =
+        serde_json::from_str(&std::fs::read_to_string(&out).unwrap()).unwrap();
+    assert!(r.waypoints.len() > 1000 && !r.topology.is_empty());
+    assert_eq!(r.projections.len(), 2);
+    // Our own reading agrees with itself through `map compare`.
+    let (code, out, _) = indrive(&[
+        "map",
+        "compare",
+        "town-unseen",
+        out.to_str().unwrap(),
+        "--json",
+    ]);
+    assert_eq!(code, 0);
+    assert_eq!(last_json(&out)["position_failures"], 0);
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+#[test]
+fn bad_maps_and_arguments_fail_clearly() {
+    let dir = std::env::temp_dir().join(format!("indrive-cli-bad-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let bad = dir.join("bad.xodr");
+    std::fs::write(
+        &bad,
+        "<OpenDRIVE>\n<road id=\"1\" length=\"-3\"/>\n</OpenDRIVE>\n",
+    )
+    .unwrap();
+    let (code, _, err) = indrive(&["map", "info", bad.to_str().unwrap()]);
+    assert_eq!(code, 1);
+    assert!(
+        err.contains("bad.xodr:2: road 1: length must be positive"),
+        "{err}"
+    );
+    let (code, _, err) = indrive(&["map", "info", "no-such-town"]);
+    assert_eq!(code, 1);
+    assert!(err.contains("neither a file nor a built-in town"), "{err}");
+    let (code, _, err) = indrive(&["sim", "run", "town-unseen", "--task", "parking"]);
+    assert_eq!(code, 1);
+    assert!(err.contains("--task must be lf, ca or lfca"), "{err}");
+    let (code, _, err) = indrive(&["sim", "run", "town-unseen", "--density", "rush-hour"]);
+    assert_eq!(code, 1);
+    assert!(err.contains("--density"), "{err}");
+    let (code, _, _) = indrive(&["map", "waypoints", "town-unseen", "--spacing", "0"]);
+    assert_eq!(code, 1);
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+#[test]
+fn sim_run_reports_rates() {
+    let (code, out, err) = indrive(&[
+        "sim",
+        "run",
+        "town-unseen",
+        "--episodes",
+        "2",
+        "--episode-steps",
+        "200",
+        "--json",
+    ]);
+    assert_eq!(code, 0, "{err}");
+    let v = last_json(&out);
+    assert_eq!(v["episodes"], 2);
+    let s = v["success_rate"].as_f64().unwrap();
+    let i = v["infraction_rate"].as_f64().unwrap();
+    assert!((0.0..=100.0).contains(&s) && (0.0..=100.0).contains(&i) && s + i <= 100.0);
+    let total: u64 = v["end_causes"]
+        .as_object()
+        .unwrap()
+        .values()
+        .map(|c| c.as_u64().unwrap())
+        .sum();
+    assert_eq!(total, 2);
+}
