@@ -1,0 +1,3 @@
+//! The learner: DreamerV3 (and DreamerV2 as a configuration of it) on libtorch.
+
+pub mod nn;

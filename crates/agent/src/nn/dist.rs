@@ -1,0 +1,324 @@
+//! Distributions as DreamerV3 uses them.
+
+use tch::{Kind, Tensor};
+
+/// sign(x) ln(1 + |x|): compresses large magnitudes, keeps small ones.
+pub fn symlog(x: &Tensor) -> Tensor {
+    x.sign() * (x.abs() + 1.0).log()
+}
+
+/// The inverse of symlog: sign(x) (exp(|x|) - 1).
+pub fn symexp(x: &Tensor) -> Tensor {
+    x.sign() * (x.abs().exp() - 1.0)
+}
+
+/// Two-hot encoding over bins evenly spaced in symlog space: a scalar target becomes
+/// weights on the two bins around it, so a categorical head can regress it.
+#[derive(Debug)]
+pub struct TwoHot {
+    /// Bin centres in symlog space, ascending.
+    pub bins: Tensor,
+    n: i64,
+    lo: f64,
+    hi: f64,
+}
+
+impl TwoHot {
+    /// `n` bins on [lo, hi] (DreamerV3: 255 on [-20, 20]).
+    pub fn new(n: i64, lo: f64, hi: f64, device: tch::Device) -> Self {
+        TwoHot {
+            bins: Tensor::linspace(lo, hi, n, (Kind::Float, device)),
+            n,
+            lo,
+            hi,
+        }
+    }
+
+    pub fn bins(&self) -> i64 {
+        self.n
+    }
+
+    /// Weights over the bins for targets `x` (raw values, symlog applied here): shape
+    /// x.shape + [n].
+    pub fn encode(&self, x: &Tensor) -> Tensor {
+        let y = symlog(x).clamp(self.lo, self.hi);
+        let step = (self.hi - self.lo) / (self.n - 1) as f64;
+        // Index of the bin at or below y, and the share of the one above.
+        let pos = (&y - self.lo) / step;
+        let below = pos.floor().clamp(0.0, (self.n - 2) as f64);
+        let frac = (&pos - &below).clamp(0.0, 1.0).unsqueeze(-1);
+        let below = below.to_kind(Kind::Int64);
+        let lo_hot = below.onehot(self.n);
+        let hi_hot = (&below + 1).onehot(self.n);
+        lo_hot * (1.0 - &frac) + hi_hot * frac
+    }
+
+    /// The expected value of logits over the bins, mapped back by symexp.
+    pub fn mean(&self, logits: &Tensor) -> Tensor {
+        let probs = logits.softmax(-1, Kind::Float);
+        symexp(&(probs * &self.bins).sum_dim_intlist(-1, false, Kind::Float))
+    }
+
+    /// Cross-entropy of logits against the two-hot encoding of targets `x`.
+    pub fn loss(&self, logits: &Tensor, x: &Tensor) -> Tensor {
+        let target = self.encode(x).detach();
+        -(target * logits.log_softmax(-1, Kind::Float)).sum_dim_intlist(-1, false, Kind::Float)
+    }
+}
+
+/// Groups of one-hot categoricals (the RSSM's stochastic state), with a uniform mix.
+/// Shapes: logits [..., groups, classes].
+#[derive(Debug)]
+pub struct OneHot {
+    pub probs: Tensor,
+    pub log_probs: Tensor,
+}
+
+impl OneHot {
+    /// probs = (1 - unimix) softmax(logits) + unimix / classes.
+    pub fn new(logits: &Tensor, unimix: f64) -> Self {
+        let classes = *logits.size().last().expect("logits have a class dimension") as f64;
+        let mut probs = logits.softmax(-1, Kind::Float);
+        if unimix > 0.0 {
+            probs = probs * (1.0 - unimix) + unimix / classes;
+        }
+        let log_probs = probs.log();
+        OneHot { probs, log_probs }
+    }
+
+    /// A one-hot sample whose gradient is that of the probabilities (straight-through).
+    pub fn sample(&self) -> Tensor {
+        let size = self.probs.size();
+        let classes = *size.last().unwrap();
+        let flat = self.probs.detach().reshape([-1, classes]);
+        let idx = flat.multinomial(1, true).squeeze_dim(-1);
+        let hot = idx.onehot(classes).reshape(size.as_slice());
+        &hot + &self.probs - self.probs.detach()
+    }
+
+    /// The most likely class of each group, one-hot, with straight-through gradient.
+    pub fn mode(&self) -> Tensor {
+        let classes = *self.probs.size().last().unwrap();
+        let hot = self.probs.argmax(-1, false).onehot(classes);
+        &hot + &self.probs - self.probs.detach()
+    }
+
+    /// Entropy summed over groups.
+    pub fn entropy(&self) -> Tensor {
+        -(&self.probs * &self.log_probs).sum_dim_intlist([-1, -2].as_slice(), false, Kind::Float)
+    }
+}
+
+/// KL(p || q) of two grouped categoricals, summed over groups.
+pub fn kl(p: &OneHot, q: &OneHot) -> Tensor {
+    (&p.probs * (&p.log_probs - &q.log_probs)).sum_dim_intlist(
+        [-1, -2].as_slice(),
+        false,
+        Kind::Float,
+    )
+}
+
+/// The world model's KL terms (DreamerV3): dynamics KL(sg(post) || prior) and
+/// representation KL(post || sg(prior)), each summed over groups and clipped below at
+/// `free` nats per step, then averaged. Returns (dyn, rep) losses.
+pub fn kl_losses(
+    post_logits: &Tensor,
+    prior_logits: &Tensor,
+    unimix: f64,
+    free: f64,
+) -> (Tensor, Tensor) {
+    let post = OneHot::new(post_logits, unimix);
+    let prior = OneHot::new(prior_logits, unimix);
+    let post_sg = OneHot::new(&post_logits.detach(), unimix);
+    let prior_sg = OneHot::new(&prior_logits.detach(), unimix);
+    let dyn_ = kl(&post_sg, &prior).clamp_min(free).mean(Kind::Float);
+    let rep = kl(&post, &prior_sg).clamp_min(free).mean(Kind::Float);
+    (dyn_, rep)
+}
+
+/// The actor's bounded normal: mean tanh(x), std (max - min) sigmoid(raw + 2) + min.
+#[derive(Debug)]
+pub struct BoundedNormal {
+    pub mean: Tensor,
+    pub std: Tensor,
+}
+
+impl BoundedNormal {
+    pub fn new(mean_raw: &Tensor, std_raw: &Tensor, min_std: f64, max_std: f64) -> Self {
+        BoundedNormal {
+            mean: mean_raw.tanh(),
+            std: (std_raw + 2.0).sigmoid() * (max_std - min_std) + min_std,
+        }
+    }
+
+    /// A reparameterised sample (gradients flow to mean and std).
+    pub fn rsample(&self) -> Tensor {
+        &self.mean + &self.std * self.mean.randn_like()
+    }
+
+    /// Log density summed over action dimensions.
+    pub fn log_prob(&self, x: &Tensor) -> Tensor {
+        let z = (x - &self.mean) / &self.std;
+        (-(&z * &z) * 0.5 - self.std.log() - 0.5 * (2.0 * std::f64::consts::PI).ln())
+            .sum_dim_intlist(-1, false, Kind::Float)
+    }
+
+    /// Entropy summed over action dimensions.
+    pub fn entropy(&self) -> Tensor {
+        (self.std.log() + 0.5 + 0.5 * (2.0 * std::f64::consts::PI).ln()).sum_dim_intlist(
+            -1,
+            false,
+            Kind::Float,
+        )
+    }
+}
+
+/// Bernoulli continue flag from a logit: loss is binary cross-entropy to the target.
+pub fn bernoulli_loss(logits: &Tensor, target: &Tensor) -> Tensor {
+    logits.binary_cross_entropy_with_logits::<Tensor>(target, None, None, tch::Reduction::None)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use tch::Device;
+
+    fn t(v: &[f32]) -> Tensor {
+        Tensor::from_slice(v)
+    }
+
+    fn close(a: &Tensor, b: &[f32], tol: f64) {
+        let a: Vec<f32> = Vec::<f32>::try_from(a.flatten(0, -1)).unwrap();
+        assert_eq!(a.len(), b.len(), "{a:?} vs {b:?}");
+        for (x, y) in a.iter().zip(b) {
+            assert!((x - y).abs() as f64 <= tol, "{a:?} vs {b:?}");
+        }
+    }
+
+    #[test]
+    fn symlog_hand_values_and_inverse() {
+        let e = std::f32::consts::E;
+        close(
+            &symlog(&t(&[0.0, e - 1.0, -(e * e - 1.0)])),
+            &[0.0, 1.0, -2.0],
+            1e-6,
+        );
+        let x = t(&[-1000.0, -3.5, 0.0, 0.25, 77.0]);
+        close(
+            &symexp(&symlog(&x)),
+            &[-1000.0, -3.5, 0.0, 0.25, 77.0],
+            1e-3,
+        );
+    }
+
+    #[test]
+    fn twohot_weights_and_expected_value() {
+        // 5 bins on [-2, 2]: -2, -1, 0, 1, 2 in symlog space.
+        let th = TwoHot::new(5, -2.0, 2.0, Device::Cpu);
+        // symlog(e^0.5 - 1) = 0.5: half on bin 0 (index 2), half on bin 1 (index 3).
+        let x = t(&[(0.5f32).exp() - 1.0, 0.0, 1000.0]);
+        let w = th.encode(&x);
+        close(&w.get(0), &[0.0, 0.0, 0.5, 0.5, 0.0], 1e-6);
+        close(&w.get(1), &[0.0, 0.0, 1.0, 0.0, 0.0], 1e-6);
+        // Beyond the last bin: all weight on it.
+        close(&w.get(2), &[0.0, 0.0, 0.0, 0.0, 1.0], 1e-6);
+        // The expected value of logits equal to log(weights) gives x back.
+        let logits = (w.get(0) + 1e-12).log();
+        close(&th.mean(&logits), &[(0.5f32).exp() - 1.0], 1e-5);
+        // The DreamerV3 bins: 255 on [-20, 20] reproduce any value in range.
+        let th = TwoHot::new(255, -20.0, 20.0, Device::Cpu);
+        let x = t(&[-12.3, 0.0, 0.7, 4321.0]);
+        let logits = (th.encode(&x) + 1e-12).log();
+        close(&th.mean(&logits), &[-12.3, 0.0, 0.7, 4321.0], 4321.0 * 1e-4);
+    }
+
+    #[test]
+    fn twohot_loss_is_cross_entropy() {
+        let th = TwoHot::new(5, -2.0, 2.0, Device::Cpu);
+        let logits = t(&[0.0, 0.0, 0.0, 0.0, 0.0]).unsqueeze(0);
+        // Uniform logits: -sum w log(1/5) = ln 5 for any target weights.
+        close(&th.loss(&logits, &t(&[0.3])), &[5f32.ln()], 1e-6);
+    }
+
+    #[test]
+    fn unimix_probabilities_by_hand() {
+        // Logits [0, ln 3]: softmax 0.25 / 0.75; mixed 0.99 * p + 0.005.
+        let logits = t(&[0.0, 3f32.ln()]).reshape([1, 1, 2]);
+        let d = OneHot::new(&logits, 0.01);
+        close(&d.probs, &[0.2525, 0.7475], 1e-6);
+        // Entropy of the mixed distribution.
+        let h = -(0.2525f32 * 0.2525f32.ln() + 0.7475 * 0.7475f32.ln());
+        close(&d.entropy(), &[h], 1e-6);
+    }
+
+    #[test]
+    fn straight_through_gradient_is_the_probabilities_gradient() {
+        tch::manual_seed(0);
+        let logits = Tensor::randn([3, 4, 5], (Kind::Float, Device::Cpu)).set_requires_grad(true);
+        let w = Tensor::randn([3, 4, 5], (Kind::Float, Device::Cpu));
+        let d = OneHot::new(&logits, 0.01);
+        let sample = d.sample();
+        // The sample is one-hot in value ...
+        let sums = sample.sum_dim_intlist(-1, false, Kind::Float);
+        close(&sums, &[1.0; 12], 1e-6);
+        let maxes = sample.amax(-1, false);
+        close(&maxes, &[1.0; 12], 1e-6);
+        // ... and its gradient is exactly that of the probabilities.
+        let g1 = Tensor::run_backward(&[(&sample * &w).sum(Kind::Float)], &[&logits], false, false)
+            .remove(0);
+        let d2 = OneHot::new(&logits, 0.01);
+        let g2 = Tensor::run_backward(
+            &[(&d2.probs * &w).sum(Kind::Float)],
+            &[&logits],
+            false,
+            false,
+        )
+        .remove(0);
+        assert!(f64::try_from((&g1 - &g2).abs().max()).unwrap() < 1e-6);
+        assert!(f64::try_from(g1.abs().sum(Kind::Float)).unwrap() > 1e-3);
+    }
+
+    #[test]
+    fn kl_free_nats_and_split() {
+        let a = t(&[0.0, 1.0, 2.0, 0.5]).reshape([1, 2, 2]);
+        // Identical distributions: KL 0, clipped to 1 nat each.
+        let (d, r) = kl_losses(&a, &a, 0.01, 1.0);
+        close(&d, &[1.0], 1e-6);
+        close(&r, &[1.0], 1e-6);
+        // KL by hand for two 2-class groups, no unimix, no free nats.
+        let p = t(&[0.0, 0.0]).reshape([1, 1, 2]);
+        let q = t(&[0.0, 3f32.ln()]).reshape([1, 1, 2]);
+        let (d, r) = kl_losses(&p, &q, 0.0, 0.0);
+        let want = 0.5 * (0.5f32 / 0.25).ln() + 0.5 * (0.5f32 / 0.75).ln();
+        close(&d, &[want], 1e-6);
+        close(&r, &[want], 1e-6);
+        // The split: dynamics moves only the prior, representation only the posterior.
+        let p = p.set_requires_grad(true);
+        let q = q.set_requires_grad(true);
+        let (d, _) = kl_losses(&p, &q, 0.0, 0.0);
+        let g = Tensor::run_backward(&[d], &[&p, &q], false, true);
+        // No path from the dynamics loss to the posterior: no gradient at all.
+        assert!(!g[0].defined() || f64::try_from(g[0].abs().sum(Kind::Float)).unwrap() == 0.0);
+        assert!(f64::try_from(g[1].abs().sum(Kind::Float)).unwrap() > 0.0);
+    }
+
+    #[test]
+    fn bounded_normal_by_hand() {
+        let d = BoundedNormal::new(&t(&[0.0, 10.0]), &t(&[0.0, -100.0]), 0.1, 1.0);
+        let s0 = 0.9 * (1.0 / (1.0 + (-2.0f32).exp())) + 0.1;
+        close(&d.mean, &[0.0, 10f32.tanh()], 1e-6);
+        close(&d.std, &[s0, 0.1], 1e-6);
+        let lp = -s0.ln() - 0.1f32.ln() - (2.0 * std::f32::consts::PI).ln();
+        close(&d.log_prob(&d.mean), &[lp], 1e-5);
+    }
+
+    #[test]
+    fn bernoulli_loss_by_hand() {
+        // logit 0: p = 0.5, BCE = ln 2 for either target.
+        close(
+            &bernoulli_loss(&t(&[0.0, 0.0]), &t(&[1.0, 0.0])),
+            &[2f32.ln(), 2f32.ln()],
+            1e-6,
+        );
+    }
+}

@@ -1,0 +1,105 @@
+//! Returns of imagined trajectories and their normalisation.
+
+use tch::{Kind, Tensor};
+
+/// lambda-returns over a horizon. `rewards`, `conts`: [H, ...] for steps 1..H; `values`:
+/// [H + 1, ...] for steps 0..H. Returns [H, ...]:
+/// R_{H} = V_H, R_t = r_{t+1} + gamma c_{t+1} ((1 - lambda) V_{t+1} + lambda R_{t+1}).
+pub fn lambda_returns(
+    rewards: &Tensor,
+    values: &Tensor,
+    conts: &Tensor,
+    gamma: f64,
+    lambda: f64,
+) -> Tensor {
+    let h = rewards.size()[0];
+    let mut next = values.get(h);
+    let mut out = Vec::with_capacity(h as usize);
+    for t in (0..h).rev() {
+        let r = rewards.get(t)
+            + conts.get(t) * gamma * (values.get(t + 1) * (1.0 - lambda) + &next * lambda);
+        out.push(r.shallow_clone());
+        next = r;
+    }
+    out.reverse();
+    Tensor::stack(&out, 0)
+}
+
+/// Exponential moving averages of the 5th and 95th percentile of returns; returns are
+/// scaled by max(1, P95 - P5) (DreamerV3's return normalisation).
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct PercentileNormalizer {
+    pub low: f64,
+    pub high: f64,
+    pub decay: f64,
+    pub lo_q: f64,
+    pub hi_q: f64,
+}
+
+impl Default for PercentileNormalizer {
+    fn default() -> Self {
+        PercentileNormalizer {
+            low: 0.0,
+            high: 0.0,
+            decay: 0.99,
+            lo_q: 0.05,
+            hi_q: 0.95,
+        }
+    }
+}
+
+impl PercentileNormalizer {
+    /// Updates the averages with a batch of returns.
+    pub fn update(&mut self, returns: &Tensor) {
+        let flat = returns.detach().flatten(0, -1).to_kind(Kind::Float);
+        let q = Tensor::from_slice(&[self.lo_q as f32, self.hi_q as f32]).to_device(flat.device());
+        let qs =
+            Vec::<f32>::try_from(flat.quantile(&q, None, false, "linear")).expect("two quantiles");
+        self.low = self.decay * self.low + (1.0 - self.decay) * qs[0] as f64;
+        self.high = self.decay * self.high + (1.0 - self.decay) * qs[1] as f64;
+    }
+
+    /// The divisor of advantages: max(1, high - low).
+    pub fn scale(&self) -> f64 {
+        (self.high - self.low).max(1.0)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn lambda_returns_by_hand() {
+        // H = 2, gamma 0.5, lambda 0.5, no terminals.
+        // R_2 = V_2 = 4. R_1 = r_2 + 0.5 (0.5 V_2 + 0.5 R_2) = 1 + 0.5 * 4 = 3.
+        // R_0 = r_1 + 0.5 (0.5 V_1 + 0.5 R_1) = 1 + 0.5 (1 + 1.5) = 2.25.
+        let r = Tensor::from_slice(&[1.0f32, 1.0]);
+        let v = Tensor::from_slice(&[0.0f32, 2.0, 4.0]);
+        let c = Tensor::from_slice(&[1.0f32, 1.0]);
+        let ret = Vec::<f32>::try_from(lambda_returns(&r, &v, &c, 0.5, 0.5)).unwrap();
+        assert_eq!(ret, vec![2.25, 3.0]);
+        // A terminal at step 1 cuts everything after it: R_0 = r_1 = 1.
+        let c = Tensor::from_slice(&[0.0f32, 1.0]);
+        let ret = Vec::<f32>::try_from(lambda_returns(&r, &v, &c, 0.5, 0.5)).unwrap();
+        assert_eq!(ret[0], 1.0);
+        // lambda = 1, gamma = 1: plain sums of rewards plus the last value.
+        let c = Tensor::from_slice(&[1.0f32, 1.0]);
+        let ret = Vec::<f32>::try_from(lambda_returns(&r, &v, &c, 1.0, 1.0)).unwrap();
+        assert_eq!(ret, vec![6.0, 5.0]);
+    }
+
+    #[test]
+    fn percentile_normalizer_tracks_the_spread() {
+        let mut n = PercentileNormalizer::default();
+        // Returns 0..=100: P5 = 5, P95 = 95. One update moves 1% of the way.
+        let x = Tensor::arange(101, (Kind::Float, tch::Device::Cpu));
+        n.update(&x);
+        assert!((n.low - 0.05).abs() < 1e-9 && (n.high - 0.95).abs() < 1e-9);
+        assert_eq!(n.scale(), 1.0, "small spreads are not blown up");
+        for _ in 0..2000 {
+            n.update(&x);
+        }
+        assert!((n.scale() - 90.0).abs() < 0.01, "{}", n.scale());
+    }
+}
