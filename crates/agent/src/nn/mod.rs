@@ -3,5 +3,6 @@
 //! optimiser with global-norm clipping, and layers.
 
 pub mod dist;
+pub mod layers;
 pub mod optim;
 pub mod returns;

@@ -1,0 +1,345 @@
+//! Every hyperparameter, in one tree read from TOML presets (`presets/*.toml`, built into
+//! the binary) and overridden from the command line with `--set section.key=value`.
+
+use serde::{Deserialize, Serialize};
+
+use crate::nn::layers::Act;
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Algo {
+    Dreamerv3,
+    Dreamerv2,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum ActorGrad {
+    Dynamics,
+    Reinforce,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ModelConfig {
+    pub deter: i64,
+    /// Groups of the stochastic state, and classes per group.
+    pub stoch: i64,
+    pub classes: i64,
+    /// Width and depth of the MLPs.
+    pub units: i64,
+    pub layers: usize,
+    pub cnn_depth: i64,
+    pub norm: bool,
+    pub act: Act,
+    pub unimix: f64,
+    pub free_nats: f64,
+    pub dyn_scale: f64,
+    pub rep_scale: f64,
+    /// Symlog the vector inputs and targets; two-hot reward and value heads (DreamerV3).
+    pub symlog: bool,
+    pub twohot: bool,
+    pub bins: i64,
+}
+
+impl Default for ModelConfig {
+    fn default() -> Self {
+        ModelConfig {
+            deter: 512,
+            stoch: 32,
+            classes: 32,
+            units: 512,
+            layers: 2,
+            cnn_depth: 32,
+            norm: true,
+            act: Act::Silu,
+            unimix: 0.01,
+            free_nats: 1.0,
+            dyn_scale: 0.5,
+            rep_scale: 0.1,
+            symlog: true,
+            twohot: true,
+            bins: 255,
+        }
+    }
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ActorCriticConfig {
+    pub horizon: i64,
+    pub gamma: f64,
+    pub lambda: f64,
+    pub entropy: f64,
+    pub min_std: f64,
+    pub max_std: f64,
+    pub actor_grad: ActorGrad,
+    /// Percentile return normalisation (DreamerV3); off: advantages as they are.
+    pub return_norm: bool,
+    /// Slow critic: EMA mix per update and weight of the regulariser toward it (DreamerV3),
+    /// or a hard copy every `target_every` updates used for the returns (DreamerV2).
+    pub slow_mix: f64,
+    pub slow_reg: f64,
+    pub target_every: u64,
+}
+
+impl Default for ActorCriticConfig {
+    fn default() -> Self {
+        ActorCriticConfig {
+            horizon: 15,
+            gamma: 0.99,
+            lambda: 0.95,
+            entropy: 3e-4,
+            min_std: 0.1,
+            max_std: 1.0,
+            actor_grad: ActorGrad::Dynamics,
+            return_norm: true,
+            slow_mix: 0.02,
+            slow_reg: 1.0,
+            target_every: 0,
+        }
+    }
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct OptimConfig {
+    pub model_lr: f64,
+    pub model_eps: f64,
+    pub model_clip: f64,
+    pub actor_lr: f64,
+    pub actor_eps: f64,
+    pub actor_clip: f64,
+    pub critic_lr: f64,
+    pub critic_eps: f64,
+    pub critic_clip: f64,
+}
+
+impl Default for OptimConfig {
+    fn default() -> Self {
+        OptimConfig {
+            model_lr: 1e-4,
+            model_eps: 1e-8,
+            model_clip: 1000.0,
+            actor_lr: 3e-5,
+            actor_eps: 1e-5,
+            actor_clip: 100.0,
+            critic_lr: 3e-5,
+            critic_eps: 1e-5,
+            critic_clip: 100.0,
+        }
+    }
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct TrainConfig {
+    pub batch: i64,
+    pub seq: i64,
+    /// Replayed steps per environment step.
+    pub train_ratio: f64,
+    /// Environment steps before the first update (at least batch x seq).
+    pub prefill: u64,
+    pub envs: usize,
+    pub replay_capacity: usize,
+    pub eval_every: u64,
+    pub eval_episodes: u64,
+    pub checkpoint_minutes: f64,
+    pub log_every: u64,
+    pub seed: u64,
+}
+
+impl Default for TrainConfig {
+    fn default() -> Self {
+        TrainConfig {
+            batch: 16,
+            seq: 64,
+            train_ratio: 512.0,
+            prefill: 2048,
+            envs: 1,
+            replay_capacity: 100_000,
+            eval_every: 10_000,
+            eval_episodes: 5,
+            checkpoint_minutes: 10.0,
+            log_every: 1000,
+            seed: 0,
+        }
+    }
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct EnvConfig {
+    /// Side of the bird's-eye view in pixels (32 m across at any size) and frames stacked.
+    pub image: usize,
+    pub frames: usize,
+    pub density: String,
+    pub episode_steps: u64,
+    /// Every this many env steps the next episode redraws weather and traffic (0: never).
+    pub schedule_every: u64,
+}
+
+impl Default for EnvConfig {
+    fn default() -> Self {
+        EnvConfig { image: 64, frames: 1, density: "moderate".into(), episode_steps: 1000, schedule_every: 0 }
+    }
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Config {
+    pub algo: Algo,
+    pub model: ModelConfig,
+    pub actor_critic: ActorCriticConfig,
+    pub optim: OptimConfig,
+    pub train: TrainConfig,
+    pub env: EnvConfig,
+}
+
+impl Default for Config {
+    fn default() -> Self {
+        Config {
+            algo: Algo::Dreamerv3,
+            model: ModelConfig::default(),
+            actor_critic: ActorCriticConfig::default(),
+            optim: OptimConfig::default(),
+            train: TrainConfig::default(),
+            env: EnvConfig::default(),
+        }
+    }
+}
+
+/// The presets shipped with indrive, by name.
+pub const PRESETS: [(&str, &str); 4] = [
+    ("tiny", include_str!("../../../presets/tiny.toml")),
+    ("cpu", include_str!("../../../presets/cpu.toml")),
+    ("paper", include_str!("../../../presets/paper.toml")),
+    ("dreamerv2", include_str!("../../../presets/dreamerv2.toml")),
+];
+
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum ConfigError {
+    #[error("unknown preset '{0}' (presets: tiny, cpu, paper)")]
+    UnknownPreset(String),
+    #[error("{origin}: {message}")]
+    Bad { origin: String, message: String },
+}
+
+fn merge(base: &mut toml::Value, over: toml::Value) {
+    match (base, over) {
+        (toml::Value::Table(b), toml::Value::Table(o)) => {
+            for (k, v) in o {
+                match b.get_mut(&k) {
+                    Some(slot) => merge(slot, v),
+                    None => {
+                        b.insert(k, v);
+                    }
+                }
+            }
+        }
+        (b, o) => *b = o,
+    }
+}
+
+fn parse_value(text: &str) -> toml::Value {
+    // A bare word that is not a TOML value is a string: --set model.act=elu.
+    toml::from_str::<toml::Table>(&format!("v = {text}"))
+        .ok()
+        .and_then(|mut t| t.remove("v"))
+        .unwrap_or_else(|| toml::Value::String(text.to_string()))
+}
+
+impl Config {
+    /// A preset, DreamerV2's changes on top when `algo` is dreamerv2, then each
+    /// `key.path=value` override. Unknown keys and bad values are errors that name them.
+    pub fn build(preset: &str, algo: Algo, sets: &[String]) -> Result<Config, ConfigError> {
+        let text = PRESETS
+            .iter()
+            .find(|(n, _)| *n == preset && *n != "dreamerv2")
+            .map(|(_, t)| *t)
+            .ok_or_else(|| ConfigError::UnknownPreset(preset.to_string()))?;
+        let mut value = toml::Value::try_from(Config::default()).expect("defaults serialise");
+        let origin = format!("presets/{preset}.toml");
+        let bad = |origin: &str, e: String| ConfigError::Bad { origin: origin.to_string(), message: e };
+        let over: toml::Value = toml::from_str(text).map_err(|e| bad(&origin, e.to_string()))?;
+        merge(&mut value, over);
+        if algo == Algo::Dreamerv2 {
+            let v2: toml::Value = toml::from_str(PRESETS[3].1).map_err(|e| bad("presets/dreamerv2.toml", e.to_string()))?;
+            merge(&mut value, v2);
+        }
+        for s in sets {
+            let (path, raw) = s.split_once('=').ok_or_else(|| bad("--set", format!("'{s}' is not key.path=value")))?;
+            let mut over = parse_value(raw.trim());
+            for key in path.trim().rsplit('.') {
+                let mut t = toml::Table::new();
+                t.insert(key.to_string(), over);
+                over = toml::Value::Table(t);
+            }
+            // The key must already exist: presets name every key.
+            let mut probe = &value;
+            for key in path.trim().split('.') {
+                probe = probe.get(key).ok_or_else(|| bad("--set", format!("unknown key '{path}'")))?;
+            }
+            merge(&mut value, over);
+        }
+        let cfg: Config = value.try_into().map_err(|e: toml::de::Error| bad("configuration", e.to_string()))?;
+        cfg.check()?;
+        Ok(cfg)
+    }
+
+    pub fn check(&self) -> Result<(), ConfigError> {
+        let bad = |m: String| Err(ConfigError::Bad { origin: "configuration".into(), message: m });
+        let img = self.env.image;
+        if !(16..=256).contains(&img) || !img.is_power_of_two() {
+            return bad(format!("env.image must be a power of two from 16 to 256, got {img}"));
+        }
+        if self.train.batch < 1 || self.train.seq < 2 {
+            return bad(format!("train.batch must be >= 1 and train.seq >= 2, got {} and {}", self.train.batch, self.train.seq));
+        }
+        if !(self.train.train_ratio > 0.0) {
+            return bad(format!("train.train_ratio must be positive, got {}", self.train.train_ratio));
+        }
+        if self.model.deter < 1 || self.model.stoch < 1 || self.model.classes < 2 || self.model.units < 1 {
+            return bad("model sizes must be positive (classes at least 2)".into());
+        }
+        if self.train.envs == 0 {
+            return bad("train.envs must be at least 1".into());
+        }
+        Ok(())
+    }
+
+    pub fn to_toml(&self) -> String {
+        toml::to_string_pretty(self).expect("config serialises")
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn presets_load_and_differ() {
+        let tiny = Config::build("tiny", Algo::Dreamerv3, &[]).unwrap();
+        let cpu = Config::build("cpu", Algo::Dreamerv3, &[]).unwrap();
+        let paper = Config::build("paper", Algo::Dreamerv3, &[]).unwrap();
+        assert!(tiny.model.deter < cpu.model.deter);
+        assert_eq!(paper.env.image, 128);
+        assert_eq!(paper.env.frames, 4);
+        let v2 = Config::build("cpu", Algo::Dreamerv2, &[]).unwrap();
+        assert!(!v2.model.twohot && !v2.model.symlog && v2.model.unimix == 0.0);
+        assert_eq!(v2.model.act, Act::Elu);
+    }
+
+    #[test]
+    fn overrides_and_their_errors() {
+        let c = Config::build("tiny", Algo::Dreamerv3, &["model.deter=96".into(), "model.act=elu".into()]).unwrap();
+        assert_eq!((c.model.deter, c.model.act), (96, Act::Elu));
+        let e = Config::build("tiny", Algo::Dreamerv3, &["model.detr=96".into()]).unwrap_err();
+        assert!(e.to_string().contains("unknown key 'model.detr'"), "{e}");
+        let e = Config::build("tiny", Algo::Dreamerv3, &["model.deter=big".into()]).unwrap_err();
+        assert!(e.to_string().contains("deter"), "{e}");
+        let e = Config::build("tiny", Algo::Dreamerv3, &["env.image=48".into()]).unwrap_err();
+        assert!(e.to_string().contains("env.image must be a power of two"), "{e}");
+        assert!(Config::build("huge", Algo::Dreamerv3, &[]).is_err());
+    }
+}

@@ -1,0 +1,264 @@
+//! Layers: dense blocks with LayerNorm and SiLU (or ELU), the GRU cell with a normalised
+//! gate projection, and the convolutional encoder and decoder.
+
+use tch::nn::{self, Module};
+use tch::Tensor;
+
+/// Activation and normalisation of hidden layers (DreamerV3: LayerNorm + SiLU; DreamerV2:
+/// no norm, ELU).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Act {
+    Silu,
+    Elu,
+}
+
+impl Act {
+    pub fn apply(self, x: &Tensor) -> Tensor {
+        match self {
+            Act::Silu => x.silu(),
+            Act::Elu => x.elu(),
+        }
+    }
+}
+
+/// Linear, optional LayerNorm, activation.
+#[derive(Debug)]
+pub struct Dense {
+    lin: nn::Linear,
+    norm: Option<nn::LayerNorm>,
+    act: Act,
+}
+
+impl Dense {
+    pub fn new(p: nn::Path, i: i64, o: i64, norm: bool, act: Act) -> Self {
+        let lin = nn::linear(&p / "lin", i, o, nn::LinearConfig { bias: !norm, ..Default::default() });
+        let norm = norm.then(|| nn::layer_norm(&p / "norm", vec![o], Default::default()));
+        Dense { lin, norm, act }
+    }
+    pub fn forward(&self, x: &Tensor) -> Tensor {
+        let y = self.lin.forward(x);
+        let y = match &self.norm {
+            Some(n) => n.forward(&y),
+            None => y,
+        };
+        self.act.apply(&y)
+    }
+}
+
+/// `layers` dense blocks of `units`, then (optionally) a linear output.
+#[derive(Debug)]
+pub struct Mlp {
+    blocks: Vec<Dense>,
+    out: Option<nn::Linear>,
+}
+
+impl Mlp {
+    /// `zero_out`: the output layer starts at zero (DreamerV3's reward and critic heads).
+    #[allow(clippy::too_many_arguments)]
+    pub fn new(p: nn::Path, i: i64, units: i64, layers: usize, out: Option<i64>, norm: bool, act: Act, zero_out: bool) -> Self {
+        let mut blocks = Vec::new();
+        let mut d = i;
+        for k in 0..layers {
+            blocks.push(Dense::new(&p / format!("h{k}"), d, units, norm, act));
+            d = units;
+        }
+        let out = out.map(|o| {
+            let cfg = if zero_out {
+                nn::LinearConfig { ws_init: nn::Init::Const(0.0), bs_init: Some(nn::Init::Const(0.0)), bias: true }
+            } else {
+                Default::default()
+            };
+            nn::linear(&p / "out", d, o, cfg)
+        });
+        Mlp { blocks, out }
+    }
+    pub fn forward(&self, x: &Tensor) -> Tensor {
+        let mut y = x.shallow_clone();
+        for b in &self.blocks {
+            y = b.forward(&y);
+        }
+        match &self.out {
+            Some(o) => o.forward(&y),
+            None => y,
+        }
+    }
+}
+
+/// GRU cell with LayerNorm on the 3 x deter gate projection and update-gate bias -1
+/// (DreamerV3's RSSM core).
+#[derive(Debug)]
+pub struct NormGru {
+    lin: nn::Linear,
+    norm: Option<nn::LayerNorm>,
+    deter: i64,
+}
+
+impl NormGru {
+    pub fn new(p: nn::Path, input: i64, deter: i64, norm: bool) -> Self {
+        let lin = nn::linear(&p / "lin", input + deter, 3 * deter, nn::LinearConfig { bias: !norm, ..Default::default() });
+        let norm = norm.then(|| nn::layer_norm(&p / "norm", vec![3 * deter], Default::default()));
+        NormGru { lin, norm, deter }
+    }
+    pub fn forward(&self, x: &Tensor, h: &Tensor) -> Tensor {
+        let parts = self.lin.forward(&Tensor::cat(&[x, h], -1));
+        let parts = match &self.norm {
+            Some(n) => n.forward(&parts),
+            None => parts,
+        };
+        let chunks = parts.split(self.deter, -1);
+        let reset = chunks[0].sigmoid();
+        let cand = (&reset * &chunks[1]).tanh();
+        let update = (&chunks[2] - 1.0).sigmoid();
+        &update * cand + (1.0 - &update) * h
+    }
+}
+
+/// Channels-last LayerNorm for [N, C, H, W] maps.
+fn norm_channels(n: &nn::LayerNorm, x: &Tensor) -> Tensor {
+    n.forward(&x.permute([0, 2, 3, 1])).permute([0, 3, 1, 2])
+}
+
+/// Stride-2 kernel-4 convolutions from `size` down to 4 x 4, channels depth * (1, 2, 4, ...).
+#[derive(Debug)]
+pub struct ConvEncoder {
+    convs: Vec<nn::Conv2D>,
+    norms: Vec<Option<nn::LayerNorm>>,
+    act: Act,
+    pub out_dim: i64,
+}
+
+impl ConvEncoder {
+    pub fn new(p: nn::Path, channels: i64, size: i64, depth: i64, norm: bool, act: Act) -> Self {
+        let stages = (size as f64 / 4.0).log2().round() as i64;
+        let mut convs = Vec::new();
+        let mut norms = Vec::new();
+        let mut c = channels;
+        for k in 0..stages {
+            let o = depth << k;
+            let cfg = nn::ConvConfig { stride: 2, padding: 1, bias: !norm, ..Default::default() };
+            convs.push(nn::conv2d(&p / format!("conv{k}"), c, o, 4, cfg));
+            norms.push(norm.then(|| nn::layer_norm(&p / format!("norm{k}"), vec![o], Default::default())));
+            c = o;
+        }
+        ConvEncoder { convs, norms, act, out_dim: c * 16 }
+    }
+    /// [N, C, S, S] -> [N, out_dim]
+    pub fn forward(&self, x: &Tensor) -> Tensor {
+        let mut y = x.shallow_clone();
+        for (conv, norm) in self.convs.iter().zip(&self.norms) {
+            y = conv.forward(&y);
+            if let Some(n) = norm {
+                y = norm_channels(n, &y);
+            }
+            y = self.act.apply(&y);
+        }
+        y.flatten(1, -1)
+    }
+}
+
+/// The encoder mirrored: linear to 4 x 4 x C, transposed convolutions up to `size`.
+#[derive(Debug)]
+pub struct ConvDecoder {
+    lin: nn::Linear,
+    convs: Vec<nn::ConvTranspose2D>,
+    norms: Vec<Option<nn::LayerNorm>>,
+    act: Act,
+    first: i64,
+}
+
+impl ConvDecoder {
+    pub fn new(p: nn::Path, input: i64, channels: i64, size: i64, depth: i64, norm: bool, act: Act) -> Self {
+        let stages = (size as f64 / 4.0).log2().round() as i64;
+        let first = depth << (stages - 1);
+        let lin = nn::linear(&p / "lin", input, first * 16, Default::default());
+        let mut convs = Vec::new();
+        let mut norms = Vec::new();
+        let mut c = first;
+        for k in 0..stages {
+            let last = k == stages - 1;
+            let o = if last { channels } else { depth << (stages - 2 - k) };
+            let cfg = nn::ConvTransposeConfig { stride: 2, padding: 1, bias: last || !norm, ..Default::default() };
+            convs.push(nn::conv_transpose2d(&p / format!("deconv{k}"), c, o, 4, cfg));
+            norms.push((norm && !last).then(|| nn::layer_norm(&p / format!("norm{k}"), vec![o], Default::default())));
+            c = o;
+        }
+        ConvDecoder { lin, convs, norms, act, first }
+    }
+    /// [N, input] -> [N, channels, size, size]
+    pub fn forward(&self, x: &Tensor) -> Tensor {
+        let n = x.size()[0];
+        let mut y = self.lin.forward(x).reshape([n, self.first, 4, 4]);
+        let last = self.convs.len() - 1;
+        for (k, (conv, norm)) in self.convs.iter().zip(&self.norms).enumerate() {
+            y = conv.forward(&y);
+            if k < last {
+                if let Some(nm) = norm {
+                    y = norm_channels(nm, &y);
+                }
+                y = self.act.apply(&y);
+            }
+        }
+        y
+    }
+}
+
+/// Flattens leading [B, T] into one batch dimension and back.
+pub fn bt_apply(x: &Tensor, f: impl Fn(&Tensor) -> Tensor) -> Tensor {
+    let s = x.size();
+    let (b, t) = (s[0], s[1]);
+    let mut flat = vec![b * t];
+    flat.extend_from_slice(&s[2..]);
+    let y = f(&x.reshape(flat.as_slice()));
+    let ys = y.size();
+    let mut back = vec![b, t];
+    back.extend_from_slice(&ys[1..]);
+    y.reshape(back.as_slice())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use tch::{Device, Kind};
+
+    #[test]
+    fn encoder_decoder_shapes_for_every_power_of_two() {
+        for size in [16i64, 32, 64, 128] {
+            let vs = nn::VarStore::new(Device::Cpu);
+            let enc = ConvEncoder::new(vs.root() / "e", 11, size, 8, true, Act::Silu);
+            let dec = ConvDecoder::new(vs.root() / "d", 20, 11, size, 8, true, Act::Silu);
+            let x = Tensor::zeros([2, 11, size, size], (Kind::Float, Device::Cpu));
+            let e = enc.forward(&x);
+            let stages = (size / 4).ilog2() as i64;
+            assert_eq!(e.size(), vec![2, (8 << (stages - 1)) * 16], "size {size}");
+            let y = dec.forward(&Tensor::zeros([2, 20], (Kind::Float, Device::Cpu)));
+            assert_eq!(y.size(), vec![2, 11, size, size]);
+        }
+    }
+
+    #[test]
+    fn gru_update_gate_starts_mostly_closed() {
+        // With zero weights the update gate is sigmoid(-1) = 0.269 and the candidate 0:
+        // h' = 0.731 h.
+        let vs = nn::VarStore::new(Device::Cpu);
+        let gru = NormGru::new(vs.root(), 3, 4, false);
+        tch::no_grad(|| {
+            for (_, mut v) in vs.variables() {
+                let _ = v.zero_();
+            }
+        });
+        let h = Tensor::ones([1, 4], (Kind::Float, Device::Cpu));
+        let x = Tensor::ones([1, 3], (Kind::Float, Device::Cpu));
+        let h2 = gru.forward(&x, &h);
+        let want = 1.0 - 1.0 / (1.0 + 1f64.exp());
+        assert!((f64::try_from(h2.mean(Kind::Float)).unwrap() - want).abs() < 1e-6);
+    }
+
+    #[test]
+    fn zero_initialised_heads_output_zero() {
+        let vs = nn::VarStore::new(Device::Cpu);
+        let head = Mlp::new(vs.root(), 5, 8, 2, Some(255), true, Act::Silu, true);
+        let y = head.forward(&Tensor::randn([3, 5], (Kind::Float, Device::Cpu)));
+        assert_eq!(f64::try_from(y.abs().sum(Kind::Float)).unwrap(), 0.0);
+    }
+}
