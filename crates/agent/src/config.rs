@@ -181,7 +181,13 @@ pub struct EnvConfig {
 
 impl Default for EnvConfig {
     fn default() -> Self {
-        EnvConfig { image: 64, frames: 1, density: "moderate".into(), episode_steps: 1000, schedule_every: 0 }
+        EnvConfig {
+            image: 64,
+            frames: 1,
+            density: "moderate".into(),
+            episode_steps: 1000,
+            schedule_every: 0,
+        }
     }
 }
 
@@ -260,15 +266,21 @@ impl Config {
             .ok_or_else(|| ConfigError::UnknownPreset(preset.to_string()))?;
         let mut value = toml::Value::try_from(Config::default()).expect("defaults serialise");
         let origin = format!("presets/{preset}.toml");
-        let bad = |origin: &str, e: String| ConfigError::Bad { origin: origin.to_string(), message: e };
+        let bad = |origin: &str, e: String| ConfigError::Bad {
+            origin: origin.to_string(),
+            message: e,
+        };
         let over: toml::Value = toml::from_str(text).map_err(|e| bad(&origin, e.to_string()))?;
         merge(&mut value, over);
         if algo == Algo::Dreamerv2 {
-            let v2: toml::Value = toml::from_str(PRESETS[3].1).map_err(|e| bad("presets/dreamerv2.toml", e.to_string()))?;
+            let v2: toml::Value = toml::from_str(PRESETS[3].1)
+                .map_err(|e| bad("presets/dreamerv2.toml", e.to_string()))?;
             merge(&mut value, v2);
         }
         for s in sets {
-            let (path, raw) = s.split_once('=').ok_or_else(|| bad("--set", format!("'{s}' is not key.path=value")))?;
+            let (path, raw) = s
+                .split_once('=')
+                .ok_or_else(|| bad("--set", format!("'{s}' is not key.path=value")))?;
             let mut over = parse_value(raw.trim());
             for key in path.trim().rsplit('.') {
                 let mut t = toml::Table::new();
@@ -278,28 +290,49 @@ impl Config {
             // The key must already exist: presets name every key.
             let mut probe = &value;
             for key in path.trim().split('.') {
-                probe = probe.get(key).ok_or_else(|| bad("--set", format!("unknown key '{path}'")))?;
+                probe = probe
+                    .get(key)
+                    .ok_or_else(|| bad("--set", format!("unknown key '{path}'")))?;
             }
             merge(&mut value, over);
         }
-        let cfg: Config = value.try_into().map_err(|e: toml::de::Error| bad("configuration", e.to_string()))?;
+        let cfg: Config = value
+            .try_into()
+            .map_err(|e: toml::de::Error| bad("configuration", e.to_string()))?;
         cfg.check()?;
         Ok(cfg)
     }
 
     pub fn check(&self) -> Result<(), ConfigError> {
-        let bad = |m: String| Err(ConfigError::Bad { origin: "configuration".into(), message: m });
+        let bad = |m: String| {
+            Err(ConfigError::Bad {
+                origin: "configuration".into(),
+                message: m,
+            })
+        };
         let img = self.env.image;
         if !(16..=256).contains(&img) || !img.is_power_of_two() {
-            return bad(format!("env.image must be a power of two from 16 to 256, got {img}"));
+            return bad(format!(
+                "env.image must be a power of two from 16 to 256, got {img}"
+            ));
         }
         if self.train.batch < 1 || self.train.seq < 2 {
-            return bad(format!("train.batch must be >= 1 and train.seq >= 2, got {} and {}", self.train.batch, self.train.seq));
+            return bad(format!(
+                "train.batch must be >= 1 and train.seq >= 2, got {} and {}",
+                self.train.batch, self.train.seq
+            ));
         }
-        if !(self.train.train_ratio > 0.0) {
-            return bad(format!("train.train_ratio must be positive, got {}", self.train.train_ratio));
+        if self.train.train_ratio.is_nan() || self.train.train_ratio <= 0.0 {
+            return bad(format!(
+                "train.train_ratio must be positive, got {}",
+                self.train.train_ratio
+            ));
         }
-        if self.model.deter < 1 || self.model.stoch < 1 || self.model.classes < 2 || self.model.units < 1 {
+        if self.model.deter < 1
+            || self.model.stoch < 1
+            || self.model.classes < 2
+            || self.model.units < 1
+        {
             return bad("model sizes must be positive (classes at least 2)".into());
         }
         if self.train.envs == 0 {
@@ -332,14 +365,22 @@ mod tests {
 
     #[test]
     fn overrides_and_their_errors() {
-        let c = Config::build("tiny", Algo::Dreamerv3, &["model.deter=96".into(), "model.act=elu".into()]).unwrap();
+        let c = Config::build(
+            "tiny",
+            Algo::Dreamerv3,
+            &["model.deter=96".into(), "model.act=elu".into()],
+        )
+        .unwrap();
         assert_eq!((c.model.deter, c.model.act), (96, Act::Elu));
         let e = Config::build("tiny", Algo::Dreamerv3, &["model.detr=96".into()]).unwrap_err();
         assert!(e.to_string().contains("unknown key 'model.detr'"), "{e}");
         let e = Config::build("tiny", Algo::Dreamerv3, &["model.deter=big".into()]).unwrap_err();
         assert!(e.to_string().contains("deter"), "{e}");
         let e = Config::build("tiny", Algo::Dreamerv3, &["env.image=48".into()]).unwrap_err();
-        assert!(e.to_string().contains("env.image must be a power of two"), "{e}");
+        assert!(
+            e.to_string().contains("env.image must be a power of two"),
+            "{e}"
+        );
         assert!(Config::build("huge", Algo::Dreamerv3, &[]).is_err());
     }
 }

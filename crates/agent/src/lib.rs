@@ -1,5 +1,10 @@
 //! The learner: DreamerV3 (and DreamerV2 as a configuration of it) on libtorch.
 
+pub mod behavior;
 pub mod config;
 pub mod nn;
+pub mod replay;
+pub mod tb;
+pub mod toy;
+pub mod train;
 pub mod world_model;

@@ -24,10 +24,16 @@ impl State {
         Tensor::cat(&[&self.h, &self.z], -1)
     }
     pub fn detach(&self) -> State {
-        State { h: self.h.detach(), z: self.z.detach() }
+        State {
+            h: self.h.detach(),
+            z: self.z.detach(),
+        }
     }
     pub fn copy(&self) -> State {
-        State { h: self.h.shallow_clone(), z: self.z.shallow_clone() }
+        State {
+            h: self.h.shallow_clone(),
+            z: self.z.shallow_clone(),
+        }
     }
 }
 
@@ -79,23 +85,109 @@ impl WorldModel {
         let (n, a) = (cfg.norm, cfg.act);
         let zdim = cfg.stoch * cfg.classes;
         let feat = cfg.deter + zdim;
-        let enc = ConvEncoder::new(&p / "enc", shapes.image_channels, shapes.image_size, cfg.cnn_depth, n, a);
-        let vec_enc = Mlp::new(&p / "vec_enc", shapes.vector, cfg.units, cfg.layers.max(1), None, n, a, false);
+        let enc = ConvEncoder::new(
+            &p / "enc",
+            shapes.image_channels,
+            shapes.image_size,
+            cfg.cnn_depth,
+            n,
+            a,
+        );
+        let vec_enc = Mlp::new(
+            &p / "vec_enc",
+            shapes.vector,
+            cfg.units,
+            cfg.layers.max(1),
+            None,
+            n,
+            a,
+            false,
+        );
         let embed = enc.out_dim + cfg.units;
         let img_in = Dense::new(&p / "img_in", zdim + shapes.action, cfg.units, n, a);
         let gru = NormGru::new(&p / "gru", cfg.units, cfg.deter, true);
-        let prior = Mlp::new(&p / "prior", cfg.deter, cfg.units, 1, Some(zdim), n, a, false);
-        let post = Mlp::new(&p / "post", cfg.deter + embed, cfg.units, 1, Some(zdim), n, a, false);
-        let dec = ConvDecoder::new(&p / "dec", feat, shapes.image_channels, shapes.image_size, cfg.cnn_depth, n, a);
-        let vec_dec = Mlp::new(&p / "vec_dec", feat, cfg.units, cfg.layers, Some(shapes.vector), n, a, false);
+        let prior = Mlp::new(
+            &p / "prior",
+            cfg.deter,
+            cfg.units,
+            1,
+            Some(zdim),
+            n,
+            a,
+            false,
+        );
+        let post = Mlp::new(
+            &p / "post",
+            cfg.deter + embed,
+            cfg.units,
+            1,
+            Some(zdim),
+            n,
+            a,
+            false,
+        );
+        let dec = ConvDecoder::new(
+            &p / "dec",
+            feat,
+            shapes.image_channels,
+            shapes.image_size,
+            cfg.cnn_depth,
+            n,
+            a,
+        );
+        let vec_dec = Mlp::new(
+            &p / "vec_dec",
+            feat,
+            cfg.units,
+            cfg.layers,
+            Some(shapes.vector),
+            n,
+            a,
+            false,
+        );
         let out = if cfg.twohot { cfg.bins } else { 1 };
-        let reward = Mlp::new(&p / "reward", feat, cfg.units, cfg.layers, Some(out), n, a, cfg.twohot);
-        let cont = Mlp::new(&p / "cont", feat, cfg.units, cfg.layers, Some(1), n, a, false);
+        let reward = Mlp::new(
+            &p / "reward",
+            feat,
+            cfg.units,
+            cfg.layers,
+            Some(out),
+            n,
+            a,
+            cfg.twohot,
+        );
+        let cont = Mlp::new(
+            &p / "cont",
+            feat,
+            cfg.units,
+            cfg.layers,
+            Some(1),
+            n,
+            a,
+            false,
+        );
         let h0 = p.zeros("h0", &[cfg.deter]);
         let twohot = TwoHot::new(cfg.bins, -20.0, 20.0, device);
         let params = named_params(&vs);
         let opt = Adam::new(params, optim.model_lr, optim.model_eps, optim.model_clip);
-        WorldModel { vs, cfg: cfg.clone(), shapes, enc, vec_enc, img_in, gru, prior, post, dec, vec_dec, reward, cont, h0, twohot, opt }
+        WorldModel {
+            vs,
+            cfg: cfg.clone(),
+            shapes,
+            enc,
+            vec_enc,
+            img_in,
+            gru,
+            prior,
+            post,
+            dec,
+            vec_dec,
+            reward,
+            cont,
+            h0,
+            twohot,
+            opt,
+        }
     }
 
     fn groups(&self, logits: &Tensor) -> Tensor {
@@ -114,7 +206,11 @@ impl WorldModel {
 
     /// The learned initial state of `n` sequences.
     pub fn initial(&self, n: i64) -> State {
-        let h = self.h0.tanh().unsqueeze(0).expand([n, self.cfg.deter], false);
+        let h = self
+            .h0
+            .tanh()
+            .unsqueeze(0)
+            .expand([n, self.cfg.deter], false);
         let logits = self.groups(&self.prior.forward(&h));
         let z = self.flat_z(&OneHot::new(&logits, self.cfg.unimix).mode());
         State { h, z }
@@ -133,41 +229,82 @@ impl WorldModel {
 
     /// The posterior step: reset where `first`, predict, correct with the embedding.
     /// Returns (posterior state, posterior logits, prior logits).
-    pub fn obs_step(&self, s: &State, action: &Tensor, embed: &Tensor, first: &Tensor) -> (State, Tensor, Tensor) {
+    pub fn obs_step(
+        &self,
+        s: &State,
+        action: &Tensor,
+        embed: &Tensor,
+        first: &Tensor,
+    ) -> (State, Tensor, Tensor) {
         let m = first.unsqueeze(-1);
         let init = self.initial(first.size()[0]);
         let keep = 1.0 - &m;
-        let s = State { h: &s.h * &keep + &init.h * &m, z: &s.z * &keep + &init.z * &m };
+        let s = State {
+            h: &s.h * &keep + &init.h * &m,
+            z: &s.z * &keep + &init.z * &m,
+        };
         let action = action * &keep;
         let (prior_state, prior_logits) = self.img_step(&s, &action);
-        let post_logits = self.groups(&self.post.forward(&Tensor::cat(&[&prior_state.h, embed], -1)));
+        let post_logits = self.groups(
+            &self
+                .post
+                .forward(&Tensor::cat(&[&prior_state.h, embed], -1)),
+        );
         let z = self.flat_z(&OneHot::new(&post_logits, self.cfg.unimix).sample());
-        (State { h: prior_state.h, z }, post_logits, prior_logits)
+        (
+            State {
+                h: prior_state.h,
+                z,
+            },
+            post_logits,
+            prior_logits,
+        )
     }
 
     /// Embeddings of observations [B, T, ...] -> [B, T, E].
     pub fn encode(&self, image: &Tensor, vector: &Tensor) -> Tensor {
         let e_img = bt_apply(&(image - 0.5), |x| self.enc.forward(x));
-        let v = if self.cfg.symlog { symlog(vector) } else { vector.shallow_clone() };
+        let v = if self.cfg.symlog {
+            symlog(vector)
+        } else {
+            vector.shallow_clone()
+        };
         let e_vec = self.vec_enc.forward(&v);
         Tensor::cat(&[e_img, e_vec], -1)
     }
 
     /// Runs the posterior over sequences: states h [B, T, D], z [B, T, Z], posterior and
     /// prior logits [B, T, G, C], and the last state.
-    pub fn observe(&self, embed: &Tensor, action: &Tensor, first: &Tensor, start: Option<State>) -> (Tensor, Tensor, Tensor, Tensor, State) {
+    pub fn observe(
+        &self,
+        embed: &Tensor,
+        action: &Tensor,
+        first: &Tensor,
+        start: Option<State>,
+    ) -> (Tensor, Tensor, Tensor, Tensor, State) {
         let (b, t) = (embed.size()[0], embed.size()[1]);
         let mut s = start.unwrap_or_else(|| self.initial(b));
         let (mut hs, mut zs, mut posts, mut priors) = (vec![], vec![], vec![], vec![]);
         for k in 0..t {
-            let (ns, post, prior) = self.obs_step(&s, &action.select(1, k), &embed.select(1, k), &first.select(1, k));
+            let (ns, post, prior) = self.obs_step(
+                &s,
+                &action.select(1, k),
+                &embed.select(1, k),
+                &first.select(1, k),
+            );
             hs.push(ns.h.shallow_clone());
             zs.push(ns.z.shallow_clone());
             posts.push(post);
             priors.push(prior);
             s = ns;
         }
-        (Tensor::stack(&hs, 1), Tensor::stack(&zs, 1), Tensor::stack(&posts, 1), Tensor::stack(&priors, 1), s)
+        (
+            Tensor::stack(&hs, 1),
+            Tensor::stack(&zs, 1),
+            Tensor::stack(&posts, 1),
+            Tensor::stack(&priors, 1),
+            s,
+        )
     }
 
     /// Predicted reward of features [..., F].
@@ -200,19 +337,40 @@ impl WorldModel {
         let flat = feat.reshape([b * t, -1]);
         let s = &self.shapes;
         let img_pred = self.decode_image(&flat);
-        let img_target = batch.image.reshape([b * t, s.image_channels, s.image_size, s.image_size]);
-        let img_loss = (img_pred - img_target).square().sum_dim_intlist([1, 2, 3].as_slice(), false, Kind::Float).mean(Kind::Float);
-        let vec_target = if self.cfg.symlog { symlog(&batch.vector) } else { batch.vector.shallow_clone() };
-        let vec_loss = (self.vec_dec.forward(&feat) - vec_target).square().sum_dim_intlist(-1, false, Kind::Float).mean(Kind::Float);
+        let img_target = batch
+            .image
+            .reshape([b * t, s.image_channels, s.image_size, s.image_size]);
+        let img_loss = (img_pred - img_target)
+            .square()
+            .sum_dim_intlist([1, 2, 3].as_slice(), false, Kind::Float)
+            .mean(Kind::Float);
+        let vec_target = if self.cfg.symlog {
+            symlog(&batch.vector)
+        } else {
+            batch.vector.shallow_clone()
+        };
+        let vec_loss = (self.vec_dec.forward(&feat) - vec_target)
+            .square()
+            .sum_dim_intlist(-1, false, Kind::Float)
+            .mean(Kind::Float);
         let rew_out = self.reward.forward(&feat);
         let rew_loss = if self.cfg.twohot {
             self.twohot.loss(&rew_out, &batch.reward).mean(Kind::Float)
         } else {
-            (rew_out.squeeze_dim(-1) - &batch.reward).square().mean(Kind::Float) * 0.5
+            (rew_out.squeeze_dim(-1) - &batch.reward)
+                .square()
+                .mean(Kind::Float)
+                * 0.5
         };
-        let cont_loss = bernoulli_loss(&self.cont.forward(&feat).squeeze_dim(-1), &batch.cont).mean(Kind::Float);
+        let cont_loss = bernoulli_loss(&self.cont.forward(&feat).squeeze_dim(-1), &batch.cont)
+            .mean(Kind::Float);
         let (dyn_loss, rep_loss) = kl_losses(&post, &prior, self.cfg.unimix, self.cfg.free_nats);
-        let loss = &img_loss + &vec_loss + &rew_loss + &cont_loss + &dyn_loss * self.cfg.dyn_scale + &rep_loss * self.cfg.rep_scale;
+        let loss = &img_loss
+            + &vec_loss
+            + &rew_loss
+            + &cont_loss
+            + &dyn_loss * self.cfg.dyn_scale
+            + &rep_loss * self.cfg.rep_scale;
         let grad_norm = self.opt.step(&loss, false);
         let mut m = BTreeMap::new();
         for (k, v) in [
@@ -227,14 +385,21 @@ impl WorldModel {
             m.insert(k.to_string(), f64::try_from(v.detach()).unwrap_or(f64::NAN));
         }
         m.insert("wm/grad_norm".into(), grad_norm);
-        let starts = State { h: h.reshape([b * t, -1]).detach(), z: z.reshape([b * t, -1]).detach() };
+        let starts = State {
+            h: h.reshape([b * t, -1]).detach(),
+            z: z.reshape([b * t, -1]).detach(),
+        };
         (m, starts)
     }
 }
 
 /// Trainable variables of a store, sorted by name (a fixed order for optimiser state).
 pub fn named_params(vs: &nn::VarStore) -> Vec<(String, Tensor)> {
-    let mut v: Vec<(String, Tensor)> = vs.variables().into_iter().filter(|(_, t)| t.requires_grad()).collect();
+    let mut v: Vec<(String, Tensor)> = vs
+        .variables()
+        .into_iter()
+        .filter(|(_, t)| t.requires_grad())
+        .collect();
     v.sort_by(|a, b| a.0.cmp(&b.0));
     v
 }
@@ -244,8 +409,24 @@ mod tests {
     use super::*;
 
     fn tiny() -> (ModelConfig, Shapes) {
-        let cfg = ModelConfig { deter: 32, stoch: 4, classes: 4, units: 32, layers: 1, cnn_depth: 4, ..Default::default() };
-        (cfg, Shapes { image_channels: 3, image_size: 16, vector: 2, action: 2 })
+        let cfg = ModelConfig {
+            deter: 32,
+            stoch: 4,
+            classes: 4,
+            units: 32,
+            layers: 1,
+            cnn_depth: 4,
+            ..Default::default()
+        };
+        (
+            cfg,
+            Shapes {
+                image_channels: 3,
+                image_size: 16,
+                vector: 2,
+                action: 2,
+            },
+        )
     }
 
     fn batch(b: i64, t: i64, s: &Shapes) -> Batch {
@@ -275,7 +456,9 @@ mod tests {
         assert_eq!(prior.size(), post.size());
         assert_eq!(last.h.size(), vec![3, 32]);
         // z is one-hot per group.
-        let sums = z.reshape([3, 5, 4, 4]).sum_dim_intlist(-1, false, Kind::Float);
+        let sums = z
+            .reshape([3, 5, 4, 4])
+            .sum_dim_intlist(-1, false, Kind::Float);
         assert!(f64::try_from((sums - 1.0).abs().max()).unwrap() < 1e-5);
     }
 
@@ -285,14 +468,18 @@ mod tests {
         let (cfg, s) = tiny();
         let wm = WorldModel::new(&cfg, &OptimConfig::default(), s, Device::Cpu);
         let o = (Kind::Float, Device::Cpu);
-        let state = State { h: Tensor::ones([2, 32], o), z: Tensor::zeros([2, 16], o) };
+        let state = State {
+            h: Tensor::ones([2, 32], o),
+            z: Tensor::zeros([2, 16], o),
+        };
         let e = Tensor::randn([2, wm.enc.out_dim + cfg.units], o);
         let a = Tensor::ones([2, 2], o);
         let first = Tensor::from_slice(&[1.0f32, 0.0]);
         let (_, post_reset, _) = wm.obs_step(&state, &a, &e, &first);
         // The reset row equals a step from the initial state with a zero action.
         let init = wm.initial(2);
-        let (_, post_init, _) = wm.obs_step(&init, &Tensor::zeros([2, 2], o), &e, &Tensor::zeros([2], o));
+        let (_, post_init, _) =
+            wm.obs_step(&init, &Tensor::zeros([2, 2], o), &e, &Tensor::zeros([2], o));
         let d0 = f64::try_from((post_reset.get(0) - post_init.get(0)).abs().max()).unwrap();
         let d1 = f64::try_from((post_reset.get(1) - post_init.get(1)).abs().max()).unwrap();
         assert!(d0 < 1e-5, "reset row differs by {d0}");
@@ -303,7 +490,10 @@ mod tests {
     fn training_lowers_the_loss_on_a_fixed_batch() {
         tch::manual_seed(2);
         let (cfg, s) = tiny();
-        let optim = OptimConfig { model_lr: 1e-3, ..Default::default() };
+        let optim = OptimConfig {
+            model_lr: 1e-3,
+            ..Default::default()
+        };
         let mut wm = WorldModel::new(&cfg, &optim, s, Device::Cpu);
         let bt = batch(4, 8, &s);
         let (first, _) = wm.train_step(&bt);
@@ -311,7 +501,12 @@ mod tests {
         for _ in 0..60 {
             last = wm.train_step(&bt).0;
         }
-        assert!(last["wm/loss"] < 0.7 * first["wm/loss"], "{} -> {}", first["wm/loss"], last["wm/loss"]);
+        assert!(
+            last["wm/loss"] < 0.7 * first["wm/loss"],
+            "{} -> {}",
+            first["wm/loss"],
+            last["wm/loss"]
+        );
         assert!(last["wm/image"] < first["wm/image"]);
     }
 }

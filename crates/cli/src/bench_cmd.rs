@@ -37,6 +37,40 @@ enum BenchCommand {
         #[arg(long)]
         json: bool,
     },
+    /// One whole learner update (world model and actor-critic) on random 64 x 64 data, at
+    /// the sizes of shared/bench/README.md, beside sheeprl when it is installed
+    Learner {
+        #[arg(long, value_enum, default_value = "small")]
+        size: LearnerSize,
+        /// Updates to time (after two to warm up); the median is reported
+        #[arg(long, default_value_t = 8)]
+        updates: usize,
+        /// A Python with sheeprl 0.8.4, to time its DreamerV3 in the same run
+        #[arg(long)]
+        sheeprl_python: Option<PathBuf>,
+        #[arg(long, value_enum, default_value = "cpu")]
+        device: crate::train_cmd::DeviceArg,
+        #[arg(long)]
+        json: bool,
+    },
+}
+
+#[derive(Clone, Copy, clap::ValueEnum)]
+enum LearnerSize {
+    Small,
+    Xs,
+    S,
+}
+
+impl LearnerSize {
+    /// dense units, MLP layers, CNN multiplier, recurrent size, sequence length (batch 16).
+    fn dims(self) -> (i64, usize, i64, i64, i64, &'static str) {
+        match self {
+            LearnerSize::Small => (256, 1, 16, 256, 32, "small"),
+            LearnerSize::Xs => (256, 1, 24, 256, 64, "xs"),
+            LearnerSize::S => (512, 2, 32, 512, 64, "s"),
+        }
+    }
 }
 
 pub fn run(args: BenchArgs) -> Result<()> {
@@ -48,7 +82,108 @@ pub fn run(args: BenchArgs) -> Result<()> {
             carla_python,
             json,
         } => bench_map(&map, repeats.max(1), queries.max(1), carla_python, json),
+        BenchCommand::Learner {
+            size,
+            updates,
+            sheeprl_python,
+            device,
+            json,
+        } => bench_learner(size, updates.max(1), sheeprl_python, device.device()?, json),
     }
+}
+
+fn bench_learner(
+    size: LearnerSize,
+    updates: usize,
+    sheeprl: Option<PathBuf>,
+    device: tch::Device,
+    json: bool,
+) -> Result<()> {
+    use indrive_agent::behavior::{head_reward, ActorCritic};
+    use indrive_agent::config::Config;
+    use indrive_agent::world_model::{Batch, Shapes, WorldModel};
+    use tch::{Kind, Tensor};
+    let (dense, layers, cnn, rec, seq, name) = size.dims();
+    let mut cfg = Config::default();
+    cfg.model.units = dense;
+    cfg.model.layers = layers;
+    cfg.model.cnn_depth = cnn;
+    cfg.model.deter = rec;
+    // Two threads, as the peer is run with OMP_NUM_THREADS=2.
+    tch::set_num_threads(2);
+    tch::manual_seed(0);
+    let shapes = Shapes {
+        image_channels: 3,
+        image_size: 64,
+        vector: 4,
+        action: 2,
+    };
+    let mut wm = WorldModel::new(&cfg.model, &cfg.optim, shapes, device);
+    let mut ac = ActorCritic::new(&cfg.model, &cfg.actor_critic, &cfg.optim, 2, device);
+    let o = (Kind::Float, device);
+    let (b, t) = (16i64, seq);
+    let batch = Batch {
+        image: Tensor::rand([b, t, 3, 64, 64], o),
+        vector: Tensor::randn([b, t, 4], o),
+        action: Tensor::rand([b, t, 2], o) * 2.0 - 1.0,
+        reward: Tensor::randn([b, t], o),
+        cont: Tensor::ones([b, t], o),
+        first: Tensor::zeros([b, t], o),
+    };
+    let mut times = Vec::new();
+    for k in 0..updates + 2 {
+        let t0 = Instant::now();
+        let (_, starts) = wm.train_step(&batch);
+        let _ = ac.train(&wm, &starts, &head_reward);
+        if k >= 2 {
+            times.push(t0.elapsed().as_secs_f64() * 1e3);
+        }
+    }
+    let ours = median(times);
+    let peer = match sheeprl {
+        Some(py) => {
+            let script = PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+                .join("../../../shared/bench/sheeprl_step_time.py");
+            let out = Command::new(&py)
+                .arg(&script)
+                .args([name, "dreamer_v3"])
+                .env("OMP_NUM_THREADS", "2")
+                .env("MKL_NUM_THREADS", "2")
+                .output()
+                .with_context(|| format!("running {}", script.display()))?;
+            if !out.status.success() {
+                bail!(
+                    "sheeprl failed: {}",
+                    String::from_utf8_lossy(&out.stderr)
+                        .lines()
+                        .last()
+                        .unwrap_or("")
+                );
+            }
+            let text = String::from_utf8_lossy(&out.stdout);
+            let v: serde_json::Value = serde_json::from_str(text.lines().last().unwrap_or(""))
+                .context("reading sheeprl's JSON")?;
+            v["update_s_median"].as_f64().map(|s| s * 1e3)
+        }
+        None => None,
+    };
+    let mut v = serde_json::json!({"size": name, "batch": b, "seq": t, "update_ms": ours, "device": format!("{device:?}")});
+    if let Some(p) = peer {
+        v["sheeprl_update_ms"] = p.into();
+        v["ratio_vs_sheeprl"] = (ours / p).into();
+    }
+    if !json {
+        println!("learner update, size {name} (B {b} x T {t}, 64x64x3, stoch 32x32): {ours:.0} ms (median of {updates})");
+        match peer {
+            Some(p) => println!(
+                "sheeprl DreamerV3 same size: {p:.0} ms; ours / sheeprl = {:.2}",
+                ours / p
+            ),
+            None => println!("sheeprl not run (see shared/bench/README.md; --sheeprl-python PY)"),
+        }
+    }
+    json_line(&v);
+    Ok(())
 }
 
 fn median(mut v: Vec<f64>) -> f64 {

@@ -3,6 +3,7 @@
 mod bench_cmd;
 mod map_cmd;
 mod sim_cmd;
+mod train_cmd;
 
 use clap::{Parser, Subcommand};
 
@@ -23,6 +24,10 @@ enum Command {
     Map(map_cmd::MapArgs),
     /// The driving world: episodes with a driver, videos, speed
     Sim(sim_cmd::SimArgs),
+    /// Trains DreamerV3 (or DreamerV2) on a task in a town
+    Train(train_cmd::TrainArgs),
+    /// Evaluates a trained agent: success and infraction rates, a video
+    Eval(train_cmd::EvalArgs),
     /// Speed figures, beside the peer's where one is installed
     Bench(bench_cmd::BenchArgs),
 }
@@ -39,6 +44,8 @@ fn main() {
     let result = match cli.command {
         Command::Map(args) => map_cmd::run(args),
         Command::Sim(args) => sim_cmd::run(args),
+        Command::Train(args) => train_cmd::run_train(args),
+        Command::Eval(args) => train_cmd::run_eval(args),
         Command::Bench(args) => bench_cmd::run(args),
     };
     if let Err(e) = result {

@@ -32,7 +32,15 @@ pub struct Dense {
 
 impl Dense {
     pub fn new(p: nn::Path, i: i64, o: i64, norm: bool, act: Act) -> Self {
-        let lin = nn::linear(&p / "lin", i, o, nn::LinearConfig { bias: !norm, ..Default::default() });
+        let lin = nn::linear(
+            &p / "lin",
+            i,
+            o,
+            nn::LinearConfig {
+                bias: !norm,
+                ..Default::default()
+            },
+        );
         let norm = norm.then(|| nn::layer_norm(&p / "norm", vec![o], Default::default()));
         Dense { lin, norm, act }
     }
@@ -56,7 +64,16 @@ pub struct Mlp {
 impl Mlp {
     /// `zero_out`: the output layer starts at zero (DreamerV3's reward and critic heads).
     #[allow(clippy::too_many_arguments)]
-    pub fn new(p: nn::Path, i: i64, units: i64, layers: usize, out: Option<i64>, norm: bool, act: Act, zero_out: bool) -> Self {
+    pub fn new(
+        p: nn::Path,
+        i: i64,
+        units: i64,
+        layers: usize,
+        out: Option<i64>,
+        norm: bool,
+        act: Act,
+        zero_out: bool,
+    ) -> Self {
         let mut blocks = Vec::new();
         let mut d = i;
         for k in 0..layers {
@@ -65,7 +82,11 @@ impl Mlp {
         }
         let out = out.map(|o| {
             let cfg = if zero_out {
-                nn::LinearConfig { ws_init: nn::Init::Const(0.0), bs_init: Some(nn::Init::Const(0.0)), bias: true }
+                nn::LinearConfig {
+                    ws_init: nn::Init::Const(0.0),
+                    bs_init: Some(nn::Init::Const(0.0)),
+                    bias: true,
+                }
             } else {
                 Default::default()
             };
@@ -96,7 +117,15 @@ pub struct NormGru {
 
 impl NormGru {
     pub fn new(p: nn::Path, input: i64, deter: i64, norm: bool) -> Self {
-        let lin = nn::linear(&p / "lin", input + deter, 3 * deter, nn::LinearConfig { bias: !norm, ..Default::default() });
+        let lin = nn::linear(
+            &p / "lin",
+            input + deter,
+            3 * deter,
+            nn::LinearConfig {
+                bias: !norm,
+                ..Default::default()
+            },
+        );
         let norm = norm.then(|| nn::layer_norm(&p / "norm", vec![3 * deter], Default::default()));
         NormGru { lin, norm, deter }
     }
@@ -136,12 +165,24 @@ impl ConvEncoder {
         let mut c = channels;
         for k in 0..stages {
             let o = depth << k;
-            let cfg = nn::ConvConfig { stride: 2, padding: 1, bias: !norm, ..Default::default() };
+            let cfg = nn::ConvConfig {
+                stride: 2,
+                padding: 1,
+                bias: !norm,
+                ..Default::default()
+            };
             convs.push(nn::conv2d(&p / format!("conv{k}"), c, o, 4, cfg));
-            norms.push(norm.then(|| nn::layer_norm(&p / format!("norm{k}"), vec![o], Default::default())));
+            norms.push(
+                norm.then(|| nn::layer_norm(&p / format!("norm{k}"), vec![o], Default::default())),
+            );
             c = o;
         }
-        ConvEncoder { convs, norms, act, out_dim: c * 16 }
+        ConvEncoder {
+            convs,
+            norms,
+            act,
+            out_dim: c * 16,
+        }
     }
     /// [N, C, S, S] -> [N, out_dim]
     pub fn forward(&self, x: &Tensor) -> Tensor {
@@ -168,7 +209,15 @@ pub struct ConvDecoder {
 }
 
 impl ConvDecoder {
-    pub fn new(p: nn::Path, input: i64, channels: i64, size: i64, depth: i64, norm: bool, act: Act) -> Self {
+    pub fn new(
+        p: nn::Path,
+        input: i64,
+        channels: i64,
+        size: i64,
+        depth: i64,
+        norm: bool,
+        act: Act,
+    ) -> Self {
         let stages = (size as f64 / 4.0).log2().round() as i64;
         let first = depth << (stages - 1);
         let lin = nn::linear(&p / "lin", input, first * 16, Default::default());
@@ -177,13 +226,37 @@ impl ConvDecoder {
         let mut c = first;
         for k in 0..stages {
             let last = k == stages - 1;
-            let o = if last { channels } else { depth << (stages - 2 - k) };
-            let cfg = nn::ConvTransposeConfig { stride: 2, padding: 1, bias: last || !norm, ..Default::default() };
-            convs.push(nn::conv_transpose2d(&p / format!("deconv{k}"), c, o, 4, cfg));
-            norms.push((norm && !last).then(|| nn::layer_norm(&p / format!("norm{k}"), vec![o], Default::default())));
+            let o = if last {
+                channels
+            } else {
+                depth << (stages - 2 - k)
+            };
+            let cfg = nn::ConvTransposeConfig {
+                stride: 2,
+                padding: 1,
+                bias: last || !norm,
+                ..Default::default()
+            };
+            convs.push(nn::conv_transpose2d(
+                &p / format!("deconv{k}"),
+                c,
+                o,
+                4,
+                cfg,
+            ));
+            norms.push(
+                (norm && !last)
+                    .then(|| nn::layer_norm(&p / format!("norm{k}"), vec![o], Default::default())),
+            );
             c = o;
         }
-        ConvDecoder { lin, convs, norms, act, first }
+        ConvDecoder {
+            lin,
+            convs,
+            norms,
+            act,
+            first,
+        }
     }
     /// [N, input] -> [N, channels, size, size]
     pub fn forward(&self, x: &Tensor) -> Tensor {

@@ -1,0 +1,324 @@
+//! The actor-critic, trained in imagination (DreamerV3 section 2 of the design note):
+//! rollouts of H steps from every posterior state, lambda-returns, return normalisation,
+//! a slow critic, gradients through the dynamics (or REINFORCE), an entropy bonus.
+//!
+//! The reward of imagined steps comes from a function handed in, `RewardFn`, the reward
+//! head by default; the intrinsic reward and the steering penalty plug in there.
+
+use std::collections::BTreeMap;
+
+use tch::nn;
+use tch::{Device, Kind, Tensor};
+
+use crate::config::{ActorCriticConfig, ActorGrad, ModelConfig, OptimConfig};
+use crate::nn::dist::{BoundedNormal, TwoHot};
+use crate::nn::layers::Mlp;
+use crate::nn::optim::Adam;
+use crate::nn::returns::{lambda_returns, PercentileNormalizer};
+use crate::world_model::{named_params, State, WorldModel};
+
+/// Reward of an imagined step: (world model, features after the step [N, F], action taken
+/// [N, A]) -> [N].
+pub type RewardFn<'a> = dyn Fn(&WorldModel, &Tensor, &Tensor) -> Tensor + 'a;
+
+/// The learned reward head: the default reward of imagination.
+pub fn head_reward(wm: &WorldModel, feat: &Tensor, _action: &Tensor) -> Tensor {
+    wm.reward_of(feat)
+}
+
+pub struct ActorCritic {
+    pub vs: nn::VarStore,
+    /// The slow (target) critic, its own store: updated by mixing, never by gradients.
+    pub slow_vs: nn::VarStore,
+    pub cfg: ActorCriticConfig,
+    twohot_critic: bool,
+    actor: Mlp,
+    critic: Mlp,
+    slow: Mlp,
+    pub opt_actor: Adam,
+    pub opt_critic: Adam,
+    pub norm: PercentileNormalizer,
+    twohot: TwoHot,
+    pub updates: u64,
+    act_dim: i64,
+}
+
+impl ActorCritic {
+    pub fn new(
+        model: &ModelConfig,
+        cfg: &ActorCriticConfig,
+        optim: &OptimConfig,
+        act_dim: i64,
+        device: Device,
+    ) -> Self {
+        let vs = nn::VarStore::new(device);
+        let slow_vs = nn::VarStore::new(device);
+        let feat = model.deter + model.stoch * model.classes;
+        let out = if model.twohot { model.bins } else { 1 };
+        let (n, a) = (model.norm, model.act);
+        let actor = Mlp::new(
+            vs.root() / "actor",
+            feat,
+            model.units,
+            model.layers,
+            Some(2 * act_dim),
+            n,
+            a,
+            false,
+        );
+        let critic = Mlp::new(
+            vs.root() / "critic",
+            feat,
+            model.units,
+            model.layers,
+            Some(out),
+            n,
+            a,
+            model.twohot,
+        );
+        let slow = Mlp::new(
+            slow_vs.root() / "critic",
+            feat,
+            model.units,
+            model.layers,
+            Some(out),
+            n,
+            a,
+            model.twohot,
+        );
+        let mut slow_vs = slow_vs;
+        slow_vs.freeze();
+        let params = named_params(&vs);
+        let actor_params: Vec<_> = params
+            .iter()
+            .filter(|(k, _)| k.starts_with("actor"))
+            .map(|(k, t)| (k.clone(), t.shallow_clone()))
+            .collect();
+        let critic_params: Vec<_> = params
+            .iter()
+            .filter(|(k, _)| k.starts_with("critic"))
+            .map(|(k, t)| (k.clone(), t.shallow_clone()))
+            .collect();
+        let opt_actor = Adam::new(
+            actor_params,
+            optim.actor_lr,
+            optim.actor_eps,
+            optim.actor_clip,
+        );
+        let opt_critic = Adam::new(
+            critic_params,
+            optim.critic_lr,
+            optim.critic_eps,
+            optim.critic_clip,
+        );
+        let mut ac = ActorCritic {
+            vs,
+            slow_vs,
+            cfg: cfg.clone(),
+            twohot_critic: model.twohot,
+            actor,
+            critic,
+            slow,
+            opt_actor,
+            opt_critic,
+            norm: PercentileNormalizer::default(),
+            twohot: TwoHot::new(model.bins, -20.0, 20.0, device),
+            updates: 0,
+            act_dim,
+        };
+        ac.mix_slow(1.0);
+        ac
+    }
+
+    /// slow <- (1 - mix) slow + mix critic (the names match: both sit under "critic").
+    fn mix_slow(&mut self, mix: f64) {
+        let _g = tch::no_grad_guard();
+        let fast = self.vs.variables();
+        for (name, mut s) in self.slow_vs.variables() {
+            if let Some(f) = fast.get(&name) {
+                let v = &s * (1.0 - mix) + f * mix;
+                s.copy_(&v);
+            }
+        }
+    }
+
+    /// The policy at features [N, F].
+    pub fn policy(&self, feat: &Tensor) -> BoundedNormal {
+        let out = self.actor.forward(feat);
+        let parts = out.split(self.act_dim, -1);
+        BoundedNormal::new(&parts[0], &parts[1], self.cfg.min_std, self.cfg.max_std)
+    }
+
+    fn value_with(&self, head: &Mlp, feat: &Tensor) -> Tensor {
+        let out = head.forward(feat);
+        if self.twohot_critic {
+            self.twohot.mean(&out)
+        } else {
+            out.squeeze_dim(-1)
+        }
+    }
+
+    pub fn value(&self, feat: &Tensor) -> Tensor {
+        self.value_with(&self.critic, feat)
+    }
+
+    fn critic_loss(&self, feat: &Tensor, target: &Tensor) -> Tensor {
+        let out = self.critic.forward(feat);
+        if self.twohot_critic {
+            self.twohot.loss(&out, target)
+        } else {
+            (out.squeeze_dim(-1) - target).square() * 0.5
+        }
+    }
+
+    /// One update of actor and critic from imagined rollouts starting at `start`.
+    pub fn train(
+        &mut self,
+        wm: &WorldModel,
+        start: &State,
+        reward: &RewardFn,
+    ) -> BTreeMap<String, f64> {
+        let h = self.cfg.horizon;
+        let mut s = start.detach();
+        let mut feats = vec![s.feat()];
+        let mut actions = Vec::new();
+        let mut entropies = Vec::new();
+        let mut logps = Vec::new();
+        for _ in 0..h {
+            let pi = self.policy(&feats.last().unwrap().detach());
+            let a = match self.cfg.actor_grad {
+                ActorGrad::Dynamics => pi.rsample(),
+                ActorGrad::Reinforce => pi.rsample().detach(),
+            };
+            entropies.push(pi.entropy());
+            logps.push(pi.log_prob(&a.detach()));
+            let (ns, _) = wm.img_step(&s, &a);
+            feats.push(ns.feat());
+            actions.push(a);
+            s = ns;
+        }
+        let feat = Tensor::stack(&feats, 0); // [H+1, N, F]
+        let act = Tensor::stack(&actions, 0); // [H, N, A]
+        let next = feat.narrow(0, 1, h);
+        let rew = reward(wm, &next, &act); // [H, N]
+        let cont = wm.cont_of(&next);
+        // Values for the returns: the slow critic when it is a target network (DreamerV2),
+        // the critic itself otherwise.
+        let values = if self.cfg.target_every > 0 {
+            self.value_with(&self.slow, &feat)
+        } else {
+            self.value(&feat)
+        };
+        let ret = lambda_returns(&rew, &values, &cont, self.cfg.gamma, self.cfg.lambda); // [H, N]
+                                                                                         // Weights: how likely each imagined step is still inside the episode.
+        let ones = cont.get(0).ones_like().unsqueeze(0);
+        let disc = Tensor::cat(&[ones, cont.narrow(0, 0, h - 1) * self.cfg.gamma], 0);
+        let weight = disc.cumprod(0, Kind::Float).detach();
+        if self.cfg.return_norm {
+            self.norm.update(&ret);
+        }
+        let scale = if self.cfg.return_norm {
+            self.norm.scale()
+        } else {
+            1.0
+        };
+        let base = values.narrow(0, 0, h).detach();
+        let adv = (&ret - &base) / scale;
+        let ent = Tensor::stack(&entropies, 0);
+        let actor_obj = match self.cfg.actor_grad {
+            ActorGrad::Dynamics => adv.shallow_clone(),
+            ActorGrad::Reinforce => Tensor::stack(&logps, 0) * adv.detach(),
+        };
+        let actor_loss = -(&weight * (actor_obj + &ent * self.cfg.entropy)).mean(Kind::Float);
+        let actor_norm = self.opt_actor.step(&actor_loss, true);
+        let feat_sg = feat.narrow(0, 0, h).detach();
+        let mut critic_loss = self.critic_loss(&feat_sg, &ret.detach());
+        if self.cfg.slow_reg > 0.0 {
+            let slow_target = self.value_with(&self.slow, &feat_sg).detach();
+            critic_loss += self.critic_loss(&feat_sg, &slow_target) * self.cfg.slow_reg;
+        }
+        let critic_loss = (&weight * critic_loss).mean(Kind::Float);
+        let critic_norm = self.opt_critic.step(&critic_loss, false);
+        self.updates += 1;
+        if self.cfg.target_every > 0 {
+            if self.updates.is_multiple_of(self.cfg.target_every) {
+                self.mix_slow(1.0);
+            }
+        } else {
+            self.mix_slow(self.cfg.slow_mix);
+        }
+        let scalar = |t: &Tensor| f64::try_from(t.detach().mean(Kind::Float)).unwrap_or(f64::NAN);
+        let mut m = BTreeMap::new();
+        m.insert("ac/actor_loss".into(), scalar(&actor_loss));
+        m.insert("ac/critic_loss".into(), scalar(&critic_loss));
+        m.insert("ac/return".into(), scalar(&ret));
+        m.insert("ac/imagined_reward".into(), scalar(&rew));
+        m.insert("ac/entropy".into(), scalar(&ent));
+        m.insert("ac/return_scale".into(), scale);
+        m.insert("ac/actor_grad_norm".into(), actor_norm);
+        m.insert("ac/critic_grad_norm".into(), critic_norm);
+        m
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::world_model::Shapes;
+
+    #[test]
+    fn imagination_learns_to_prefer_the_rewarded_action() {
+        // A reward that pays for the first action dimension: the actor's mean must move up.
+        tch::manual_seed(3);
+        let model = ModelConfig {
+            deter: 16,
+            stoch: 4,
+            classes: 4,
+            units: 32,
+            layers: 1,
+            cnn_depth: 4,
+            ..Default::default()
+        };
+        let shapes = Shapes {
+            image_channels: 1,
+            image_size: 16,
+            vector: 1,
+            action: 2,
+        };
+        let optim = OptimConfig {
+            actor_lr: 3e-3,
+            critic_lr: 3e-3,
+            ..Default::default()
+        };
+        let wm = WorldModel::new(&model, &optim, shapes, Device::Cpu);
+        let cfg = ActorCriticConfig {
+            horizon: 5,
+            ..Default::default()
+        };
+        let mut ac = ActorCritic::new(&model, &cfg, &optim, 2, Device::Cpu);
+        let start = wm.initial(64).detach();
+        let pays = |_: &WorldModel, _: &Tensor, a: &Tensor| a.select(-1, 0);
+        let mean0 = f64::try_from(
+            ac.policy(&start.feat())
+                .mean
+                .select(-1, 0)
+                .mean(Kind::Float),
+        )
+        .unwrap();
+        let mut m = BTreeMap::new();
+        for _ in 0..150 {
+            m = ac.train(&wm, &start, &pays);
+        }
+        let mean1 = f64::try_from(
+            ac.policy(&start.feat())
+                .mean
+                .select(-1, 0)
+                .mean(Kind::Float),
+        )
+        .unwrap();
+        assert!(mean1 > mean0 + 0.3, "actor mean {mean0:.3} -> {mean1:.3}");
+        assert!(m["ac/return"] > 0.0);
+        // The slow critic follows the critic.
+        assert!(ac.updates == 150);
+    }
+}

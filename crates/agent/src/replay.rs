@@ -1,0 +1,356 @@
+//! Replay: uniform sequences from per-world streams of steps, with is_first / is_last /
+//! is_terminal and the rewards of every task, bounded in capacity, and written to disk in
+//! chunks beside the checkpoint so that a restart loses nothing.
+
+use std::fs;
+use std::io::Read;
+use std::path::{Path, PathBuf};
+
+use rand::Rng;
+
+/// One environment step as stored: the observation, the action that led to it, the
+/// rewards of every task received on arriving, and the flags.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Stored {
+    pub image: Vec<u8>,
+    pub vector: [f32; 4],
+    pub action: [f32; 2],
+    pub rewards: [f32; 3],
+    pub first: bool,
+    pub last: bool,
+    pub terminal: bool,
+}
+
+const MAGIC: &[u8; 8] = b"IDRPLY01";
+/// Steps per chunk file.
+pub const CHUNK: usize = 1024;
+
+struct Stream {
+    steps: Vec<Stored>,
+    /// Index in `steps` of the first step not yet in a chunk file, and the next chunk number.
+    saved: usize,
+    next_chunk: u64,
+    /// Chunk numbers on disk, oldest first, with their step counts.
+    chunks: std::collections::VecDeque<(u64, usize)>,
+}
+
+pub struct Replay {
+    streams: Vec<Stream>,
+    capacity: usize,
+    image_len: usize,
+    dir: Option<PathBuf>,
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum ReplayError {
+    #[error("{path}: {message}")]
+    Bad { path: String, message: String },
+    #[error("{0}")]
+    Io(#[from] std::io::Error),
+}
+
+fn write_steps(path: &Path, steps: &[Stored], image_len: usize) -> std::io::Result<()> {
+    let mut buf = Vec::with_capacity(16 + steps.len() * (image_len + 40));
+    buf.extend_from_slice(MAGIC);
+    buf.extend_from_slice(&(steps.len() as u32).to_le_bytes());
+    buf.extend_from_slice(&(image_len as u32).to_le_bytes());
+    for s in steps {
+        buf.extend_from_slice(&s.image);
+        for v in s.vector.iter().chain(&s.action).chain(&s.rewards) {
+            buf.extend_from_slice(&v.to_le_bytes());
+        }
+        buf.push(s.first as u8 | (s.last as u8) << 1 | (s.terminal as u8) << 2);
+    }
+    indrive_world::atomic_write(path, &buf)
+}
+
+fn read_steps(path: &Path, image_len: usize) -> Result<Vec<Stored>, ReplayError> {
+    let bad = |m: &str| ReplayError::Bad {
+        path: path.display().to_string(),
+        message: m.to_string(),
+    };
+    let mut buf = Vec::new();
+    fs::File::open(path)?.read_to_end(&mut buf)?;
+    if buf.len() < 16 || &buf[..8] != MAGIC {
+        return Err(bad("not a replay chunk (bad magic)"));
+    }
+    let n = u32::from_le_bytes(buf[8..12].try_into().unwrap()) as usize;
+    let il = u32::from_le_bytes(buf[12..16].try_into().unwrap()) as usize;
+    if il != image_len {
+        return Err(bad(&format!(
+            "images of {il} bytes, this run uses {image_len}"
+        )));
+    }
+    let rec = il + 9 * 4 + 1;
+    if buf.len() != 16 + n * rec {
+        return Err(bad(&format!(
+            "holds {} bytes, {n} steps need {}",
+            buf.len(),
+            16 + n * rec
+        )));
+    }
+    let mut out = Vec::with_capacity(n);
+    for k in 0..n {
+        let b = &buf[16 + k * rec..16 + (k + 1) * rec];
+        let f = |i: usize| f32::from_le_bytes(b[il + 4 * i..il + 4 * i + 4].try_into().unwrap());
+        let flags = b[rec - 1];
+        out.push(Stored {
+            image: b[..il].to_vec(),
+            vector: [f(0), f(1), f(2), f(3)],
+            action: [f(4), f(5)],
+            rewards: [f(6), f(7), f(8)],
+            first: flags & 1 != 0,
+            last: flags & 2 != 0,
+            terminal: flags & 4 != 0,
+        });
+    }
+    Ok(out)
+}
+
+impl Replay {
+    /// A replay for `worlds` streams of steps with images of `image_len` bytes, holding at
+    /// most `capacity` steps, persisted under `dir` when given.
+    pub fn new(
+        worlds: usize,
+        capacity: usize,
+        image_len: usize,
+        dir: Option<PathBuf>,
+    ) -> Result<Self, ReplayError> {
+        if let Some(d) = &dir {
+            fs::create_dir_all(d)?;
+        }
+        let streams = (0..worlds)
+            .map(|_| Stream {
+                steps: vec![],
+                saved: 0,
+                next_chunk: 0,
+                chunks: Default::default(),
+            })
+            .collect();
+        Ok(Replay {
+            streams,
+            capacity,
+            image_len,
+            dir,
+        })
+    }
+
+    fn chunk_path(&self, w: usize, k: u64) -> Option<PathBuf> {
+        self.dir
+            .as_ref()
+            .map(|d| d.join(format!("world{w:02}-{k:08}.bin")))
+    }
+
+    fn tail_path(&self, w: usize) -> Option<PathBuf> {
+        self.dir
+            .as_ref()
+            .map(|d| d.join(format!("world{w:02}-tail.bin")))
+    }
+
+    pub fn len(&self) -> usize {
+        self.streams.iter().map(|s| s.steps.len()).sum()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+
+    /// Appends a step of world `w`, writing a chunk when one fills and dropping the
+    /// oldest chunk when the capacity is passed.
+    pub fn add(&mut self, w: usize, step: Stored) -> Result<(), ReplayError> {
+        assert_eq!(step.image.len(), self.image_len, "image size");
+        self.streams[w].steps.push(step);
+        if self.streams[w].steps.len() - self.streams[w].saved >= CHUNK {
+            let k = self.streams[w].next_chunk;
+            if let Some(p) = self.chunk_path(w, k) {
+                let s = &self.streams[w];
+                write_steps(&p, &s.steps[s.saved..s.saved + CHUNK], self.image_len)?;
+            }
+            let s = &mut self.streams[w];
+            s.saved += CHUNK;
+            s.chunks.push_back((k, CHUNK));
+            s.next_chunk += 1;
+        }
+        while self.len() > self.capacity {
+            // Evict a whole chunk from the longest stream that has one.
+            let Some(victim) = (0..self.streams.len())
+                .filter(|&i| !self.streams[i].chunks.is_empty())
+                .max_by_key(|&i| self.streams[i].steps.len())
+            else {
+                break;
+            };
+            let (k, n) = self.streams[victim].chunks.pop_front().unwrap();
+            if let Some(p) = self.chunk_path(victim, k) {
+                let _ = fs::remove_file(p);
+            }
+            let s = &mut self.streams[victim];
+            s.steps.drain(..n);
+            s.saved -= n;
+        }
+        Ok(())
+    }
+
+    /// Writes every stream's unsaved tail (at a checkpoint).
+    pub fn flush(&self) -> Result<(), ReplayError> {
+        for (w, s) in self.streams.iter().enumerate() {
+            if let Some(p) = self.tail_path(w) {
+                write_steps(&p, &s.steps[s.saved..], self.image_len)?;
+            }
+        }
+        Ok(())
+    }
+
+    /// Reads back what `add` and `flush` wrote under `dir`.
+    pub fn load(
+        worlds: usize,
+        capacity: usize,
+        image_len: usize,
+        dir: PathBuf,
+    ) -> Result<Self, ReplayError> {
+        let mut r = Replay::new(worlds, capacity, image_len, Some(dir.clone()))?;
+        let mut names: Vec<String> = fs::read_dir(&dir)?
+            .filter_map(|e| e.ok())
+            .map(|e| e.file_name().to_string_lossy().into_owned())
+            .collect();
+        names.sort();
+        for w in 0..worlds {
+            let prefix = format!("world{w:02}-");
+            for name in names.iter().filter(|n| {
+                n.starts_with(&prefix) && !n.ends_with("tail.bin") && n.ends_with(".bin")
+            }) {
+                let k: u64 =
+                    name[prefix.len()..name.len() - 4]
+                        .parse()
+                        .map_err(|_| ReplayError::Bad {
+                            path: dir.join(name).display().to_string(),
+                            message: "not a chunk name".into(),
+                        })?;
+                let steps = read_steps(&dir.join(name), image_len)?;
+                let s = &mut r.streams[w];
+                s.chunks.push_back((k, steps.len()));
+                s.steps.extend(steps);
+                s.saved = s.steps.len();
+                s.next_chunk = k + 1;
+            }
+            if let Some(p) = r.tail_path(w).filter(|p| p.exists()) {
+                let steps = read_steps(&p, image_len)?;
+                r.streams[w].steps.extend(steps);
+            }
+        }
+        Ok(r)
+    }
+
+    /// `batch` sequences of `seq` consecutive steps, uniformly over all starting points.
+    /// (The batch builder marks the first step of each as first, for a fresh model state.)
+    pub fn sample(
+        &self,
+        batch: usize,
+        seq: usize,
+        rng: &mut impl Rng,
+    ) -> Option<Vec<Vec<&Stored>>> {
+        let weights: Vec<usize> = self
+            .streams
+            .iter()
+            .map(|s| s.steps.len().saturating_sub(seq - 1))
+            .collect();
+        let total: usize = weights.iter().sum();
+        if total == 0 {
+            return None;
+        }
+        let mut out = Vec::with_capacity(batch);
+        for _ in 0..batch {
+            let mut pick = rng.gen_range(0..total);
+            let w = weights.iter().position(|&c| {
+                if pick < c {
+                    true
+                } else {
+                    pick -= c;
+                    false
+                }
+            })?;
+            let steps = &self.streams[w].steps;
+            out.push(steps[pick..pick + seq].iter().collect());
+        }
+        Some(out)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::SeedableRng;
+    use std::io::Write;
+
+    fn step(i: usize, first: bool) -> Stored {
+        Stored {
+            image: vec![(i % 251) as u8; 6],
+            vector: [i as f32, 0.0, 0.0, 0.0],
+            action: [0.5, -0.5],
+            rewards: [1.0, 2.0, 3.0],
+            first,
+            last: false,
+            terminal: i.is_multiple_of(97),
+        }
+    }
+
+    #[test]
+    fn sequences_stay_within_one_world_in_order() {
+        let mut r = Replay::new(2, 10_000, 6, None).unwrap();
+        for i in 0..500 {
+            r.add(0, step(i, i == 0)).unwrap();
+            r.add(1, step(10_000 + i, i == 0)).unwrap();
+        }
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(0);
+        let seqs = r.sample(32, 16, &mut rng).unwrap();
+        {
+            for s in seqs {
+                for w in s.windows(2) {
+                    assert_eq!(w[1].vector[0], w[0].vector[0] + 1.0);
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn capacity_evicts_whole_old_chunks() {
+        let mut r = Replay::new(1, 2 * CHUNK, 6, None).unwrap();
+        for i in 0..3 * CHUNK + 10 {
+            r.add(0, step(i, i == 0)).unwrap();
+        }
+        assert!(r.len() <= 2 * CHUNK);
+        // The oldest steps went first.
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(1);
+        let min = r
+            .sample(200, 4, &mut rng)
+            .unwrap()
+            .iter()
+            .map(|s| s[0].vector[0])
+            .fold(f32::MAX, f32::min);
+        assert!(min >= CHUNK as f32);
+    }
+
+    #[test]
+    fn written_and_read_back_exactly() {
+        let dir = std::env::temp_dir().join(format!("indrive-replay-{}", std::process::id()));
+        let _ = fs::remove_dir_all(&dir);
+        let mut r = Replay::new(2, 1 << 20, 6, Some(dir.clone())).unwrap();
+        for i in 0..CHUNK + 300 {
+            r.add(i % 2, step(i, i < 2)).unwrap();
+        }
+        r.flush().unwrap();
+        let back = Replay::load(2, 1 << 20, 6, dir.clone()).unwrap();
+        assert_eq!(back.len(), r.len());
+        for (a, b) in r.streams.iter().zip(&back.streams) {
+            assert_eq!(a.steps, b.steps);
+        }
+        // A damaged chunk is named in the error.
+        let chunk = dir.join("world00-00000000.bin");
+        if chunk.exists() {
+            let mut f = fs::OpenOptions::new().append(true).open(&chunk).unwrap();
+            f.write_all(b"junk").unwrap();
+            let e = Replay::load(2, 1 << 20, 6, dir.clone()).err().unwrap();
+            assert!(e.to_string().contains("world00-00000000.bin"), "{e}");
+        }
+        fs::remove_dir_all(&dir).ok();
+    }
+}

@@ -1,0 +1,94 @@
+//! A small environment of the learner's own, for tests: a car on a 1-D road seen from
+//! above. Its lateral position x shows as a column of the 16 x 16 view; steering moves it;
+//! every task pays 1 - |x| per step. A policy that steers back to the centre earns about
+//! twice what a random one does, within a few thousand steps of learning.
+
+use indrive_world::env::{Action, Env, EnvError, ObsSpec, Observation, Step, StepInfo};
+use indrive_world::sensor::classes::{Class, NUM_CLASSES};
+use indrive_world::task::{EndCause, TaskRewards};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+
+pub const SIZE: usize = 16;
+
+pub struct CentreEnv {
+    x: f64,
+    t: u64,
+    pub episode_steps: u64,
+    rng: ChaCha8Rng,
+    last: Action,
+}
+
+impl Default for CentreEnv {
+    fn default() -> Self {
+        CentreEnv {
+            x: 0.0,
+            t: 0,
+            episode_steps: 40,
+            rng: ChaCha8Rng::seed_from_u64(0),
+            last: Action::default(),
+        }
+    }
+}
+
+impl CentreEnv {
+    fn obs(&self) -> Observation {
+        let mut bev = vec![Class::OffRoad as u8; SIZE * SIZE];
+        let col = (((self.x + 1.0) / 2.0) * (SIZE as f64 - 1.0))
+            .round()
+            .clamp(0.0, SIZE as f64 - 1.0) as usize;
+        for r in 0..SIZE {
+            bev[r * SIZE + SIZE / 2] = Class::Road as u8;
+            bev[r * SIZE + col] = Class::Ego as u8;
+        }
+        Observation {
+            bev,
+            vector: [self.x as f32, self.last.steer as f32, 0.0, 0.0],
+        }
+    }
+}
+
+impl Env for CentreEnv {
+    fn spec(&self) -> ObsSpec {
+        ObsSpec {
+            frames: 1,
+            size: SIZE,
+            classes: NUM_CLASSES,
+            vector: 4,
+        }
+    }
+
+    fn reset(&mut self, seed: u64) -> Observation {
+        self.rng = ChaCha8Rng::seed_from_u64(seed);
+        self.x = self.rng.gen_range(-0.9..0.9);
+        self.t = 0;
+        self.last = Action::default();
+        self.obs()
+    }
+
+    fn step(&mut self, action: &Action) -> Result<Step, EnvError> {
+        let a = action.clipped()?;
+        self.last = a;
+        // Steering moves the car; a side wind pushes it out a little every step.
+        self.x = (self.x + 0.25 * a.steer + 0.05 * self.x.signum()).clamp(-1.0, 1.0);
+        self.t += 1;
+        let r = 1.0 - self.x.abs();
+        let done = self.t >= self.episode_steps;
+        Ok(Step {
+            obs: self.obs(),
+            rewards: TaskRewards {
+                lf: r,
+                ca: r,
+                lfca: 2.0 * r,
+            },
+            terminated: false,
+            truncated: done,
+            end: done.then_some(EndCause::Success),
+            info: StepInfo {
+                lateral_offset: self.x,
+                step: self.t,
+                ..Default::default()
+            },
+        })
+    }
+}

@@ -1,0 +1,631 @@
+//! The training loop: vectorised interaction, replay, updates at a train ratio after a
+//! prefill, periodic evaluation, progress, metrics (JSONL and TensorBoard), atomic
+//! checkpoints every N minutes and on Ctrl-C, and `resume` that continues where it stopped.
+//!
+//! Randomness is a function of the counters: torch is seeded from (seed, env step) before
+//! acting and from (seed, update) before updating, replay sampling likewise, so a resumed
+//! run draws what the uninterrupted one would have. Worlds restart with fresh episodes on
+//! resume (their inner state is not part of a checkpoint).
+
+use std::collections::{BTreeMap, HashMap};
+use std::io::Write;
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
+use std::time::Instant;
+
+use anyhow::{bail, Context, Result};
+use indrive_world::env::{Action, Env, Observation};
+use indrive_world::sensor::classes::NUM_CLASSES;
+use indrive_world::task::{EndCause, Task};
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use rayon::prelude::*;
+use tch::{Device, Kind, Tensor};
+
+use crate::behavior::ActorCritic;
+use crate::config::Config;
+use crate::replay::{Replay, Stored};
+use crate::tb::EventWriter;
+use crate::world_model::{Batch, Shapes, State, WorldModel};
+
+/// Actions of the policy: steer and acceleration (throttle when positive, brake when not).
+pub const ACTION_DIM: i64 = 2;
+
+pub fn to_env_action(a: &[f32]) -> Action {
+    let acc = a[1] as f64;
+    Action {
+        steer: a[0] as f64,
+        throttle: acc.max(0.0),
+        brake: (-acc).max(0.0),
+    }
+}
+
+fn task_index(task: Task) -> usize {
+    match task {
+        Task::LaneFollowing => 0,
+        Task::CollisionAvoidance => 1,
+        Task::Both => 2,
+    }
+}
+
+/// World model and actor-critic together, with what turns observations into tensors.
+pub struct Agent {
+    pub cfg: Config,
+    pub device: Device,
+    pub wm: WorldModel,
+    pub ac: ActorCritic,
+    frames: i64,
+    size: i64,
+}
+
+impl Agent {
+    pub fn new(cfg: &Config, frames: usize, size: usize, device: Device) -> Self {
+        let shapes = Shapes {
+            image_channels: frames as i64 * NUM_CLASSES as i64,
+            image_size: size as i64,
+            vector: 4,
+            action: ACTION_DIM,
+        };
+        let wm = WorldModel::new(&cfg.model, &cfg.optim, shapes, device);
+        let ac = ActorCritic::new(
+            &cfg.model,
+            &cfg.actor_critic,
+            &cfg.optim,
+            ACTION_DIM,
+            device,
+        );
+        Agent {
+            cfg: cfg.clone(),
+            device,
+            wm,
+            ac,
+            frames: frames as i64,
+            size: size as i64,
+        }
+    }
+
+    /// Class ids [N * frames * S * S] to one-hot images [N, frames * classes, S, S].
+    fn images(&self, ids: &[u8], n: i64) -> Tensor {
+        let (k, s, c) = (self.frames, self.size, NUM_CLASSES as i64);
+        Tensor::from_slice(ids)
+            .to_device(self.device)
+            .to_kind(Kind::Int64)
+            .onehot(c)
+            .reshape([n, k, s, s, c])
+            .permute([0, 1, 4, 2, 3])
+            .reshape([n, k * c, s, s])
+    }
+
+    /// One policy step for every world: posterior update from the observation, then an
+    /// action (a sample, or the mode when `greedy`). Returns the new state and actions.
+    pub fn act(
+        &self,
+        state: &State,
+        prev: &Tensor,
+        obs: &[Observation],
+        first: &[bool],
+        greedy: bool,
+    ) -> (State, Tensor) {
+        let _g = tch::no_grad_guard();
+        let n = obs.len() as i64;
+        let ids: Vec<u8> = obs.iter().flat_map(|o| o.bev.iter().copied()).collect();
+        let vec: Vec<f32> = obs.iter().flat_map(|o| o.vector).collect();
+        let image = self.images(&ids, n).unsqueeze(1);
+        let vector = Tensor::from_slice(&vec)
+            .to_device(self.device)
+            .reshape([n, 1, 4]);
+        let embed = self.wm.encode(&image, &vector).squeeze_dim(1);
+        let f: Vec<f32> = first.iter().map(|&b| b as u8 as f32).collect();
+        let first = Tensor::from_slice(&f).to_device(self.device);
+        let (s, _, _) = self.wm.obs_step(state, prev, &embed, &first);
+        let pi = self.ac.policy(&s.feat());
+        let a = if greedy {
+            pi.mean.shallow_clone()
+        } else {
+            pi.rsample().clamp(-1.0, 1.0)
+        };
+        (s, a)
+    }
+
+    /// Every variable and optimiser state, named for a checkpoint.
+    pub fn named_tensors(&self) -> Vec<(String, Tensor)> {
+        let mut out = Vec::new();
+        for (prefix, vs) in [
+            ("wm", &self.wm.vs),
+            ("ac", &self.ac.vs),
+            ("slow", &self.ac.slow_vs),
+        ] {
+            for (k, t) in vs.variables() {
+                out.push((format!("{prefix}/{k}"), t.detach()));
+            }
+        }
+        out.extend(self.wm.opt.state("opt_wm"));
+        out.extend(self.ac.opt_actor.state("opt_actor"));
+        out.extend(self.ac.opt_critic.state("opt_critic"));
+        out.push((
+            "norm".into(),
+            Tensor::from_slice(&[self.ac.norm.low, self.ac.norm.high]),
+        ));
+        out.push((
+            "ac_updates".into(),
+            Tensor::from_slice(&[self.ac.updates as i64]),
+        ));
+        out
+    }
+
+    /// Restores what `named_tensors` saved.
+    pub fn load_tensors(&mut self, named: &HashMap<String, Tensor>, origin: &str) -> Result<()> {
+        let _g = tch::no_grad_guard();
+        for (prefix, vs) in [
+            ("wm", &self.wm.vs),
+            ("ac", &self.ac.vs),
+            ("slow", &self.ac.slow_vs),
+        ] {
+            for (k, mut t) in vs.variables() {
+                let key = format!("{prefix}/{k}");
+                let src = named
+                    .get(&key)
+                    .with_context(|| format!("{origin}: {key} is missing"))?;
+                if src.size() != t.size() {
+                    bail!(
+                        "{origin}: {key} has shape {:?}, the model wants {:?}",
+                        src.size(),
+                        t.size()
+                    );
+                }
+                t.copy_(src);
+            }
+        }
+        let e = |m: String| anyhow::anyhow!("{origin}: {m}");
+        self.wm.opt.load_state("opt_wm", named).map_err(e)?;
+        self.ac
+            .opt_actor
+            .load_state("opt_actor", named)
+            .map_err(e)?;
+        self.ac
+            .opt_critic
+            .load_state("opt_critic", named)
+            .map_err(e)?;
+        let norm = named
+            .get("norm")
+            .with_context(|| format!("{origin}: norm is missing"))?;
+        let v = Vec::<f64>::try_from(norm.to_kind(Kind::Double)).map_err(|x| e(x.to_string()))?;
+        self.ac.norm.low = v[0];
+        self.ac.norm.high = v[1];
+        let u = named
+            .get("ac_updates")
+            .with_context(|| format!("{origin}: ac_updates is missing"))?;
+        self.ac.updates = i64::try_from(u.get(0)).map_err(|x| e(x.to_string()))? as u64;
+        Ok(())
+    }
+}
+
+/// Episode outcomes of an evaluation.
+#[derive(Debug, Clone, Default, serde::Serialize)]
+pub struct EvalResult {
+    pub episodes: u64,
+    pub success_rate: f64,
+    pub infraction_rate: f64,
+    pub mean_return: f64,
+    pub end_causes: BTreeMap<String, u64>,
+}
+
+/// Runs `episodes` episodes of `env` with the greedy policy; `record` sees every world
+/// after each step (for videos).
+pub fn evaluate<E: Env + ?Sized>(
+    agent: &Agent,
+    env: &mut E,
+    task: Task,
+    episodes: u64,
+    seed: u64,
+    record: &mut dyn FnMut(&E),
+) -> Result<EvalResult> {
+    let mut res = EvalResult {
+        episodes,
+        ..Default::default()
+    };
+    let mut total = 0.0;
+    for ep in 0..episodes {
+        tch::manual_seed((seed.wrapping_mul(31).wrapping_add(ep)) as i64);
+        let mut obs = env.reset(seed.wrapping_mul(1_000_033).wrapping_add(ep));
+        let mut state = agent.wm.initial(1);
+        let mut prev = Tensor::zeros([1, ACTION_DIM], (Kind::Float, agent.device));
+        let mut first = true;
+        loop {
+            let (s, a) = agent.act(&state, &prev, std::slice::from_ref(&obs), &[first], true);
+            let av = Vec::<f32>::try_from(a.flatten(0, -1).to_device(Device::Cpu))?;
+            let step = env.step(&to_env_action(&av))?;
+            record(&*env);
+            total += step.rewards.get(task);
+            state = s;
+            prev = a;
+            first = false;
+            obs = step.obs;
+            if let Some(end) = step.end {
+                *res.end_causes.entry(end.name().to_string()).or_default() += 1;
+                break;
+            }
+        }
+    }
+    let n = episodes.max(1) as f64;
+    res.success_rate =
+        *res.end_causes.get(EndCause::Success.name()).unwrap_or(&0) as f64 / n * 100.0;
+    let inf: u64 = EndCause::ALL
+        .iter()
+        .filter(|c| c.is_infraction())
+        .map(|c| *res.end_causes.get(c.name()).unwrap_or(&0))
+        .sum();
+    res.infraction_rate = inf as f64 / n * 100.0;
+    res.mean_return = total / n;
+    Ok(res)
+}
+
+pub struct TrainOptions {
+    pub task: Task,
+    /// Total environment steps to reach (a resumed run continues up to it).
+    pub steps: u64,
+    pub logdir: PathBuf,
+    pub resume: bool,
+    pub progress: bool,
+}
+
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct Summary {
+    pub env_steps: u64,
+    pub updates: u64,
+    pub resumed_from_step: u64,
+    pub seconds: f64,
+    pub recent_return: f64,
+    pub eval: Option<EvalResult>,
+}
+
+/// A factory of worlds: the learner knows the Env trait, not what is behind it.
+pub type MakeEnv<'a> = dyn Fn() -> Result<Box<dyn Env + Send>> + Sync + 'a;
+
+fn checkpoint_path(logdir: &Path) -> PathBuf {
+    logdir.join("checkpoint.safetensors")
+}
+
+fn save_checkpoint(
+    agent: &Agent,
+    counters: [i64; 3],
+    replay: &Replay,
+    logdir: &Path,
+) -> Result<()> {
+    replay.flush()?;
+    let mut named = agent.named_tensors();
+    named.push(("counters".into(), Tensor::from_slice(&counters)));
+    let path = checkpoint_path(logdir);
+    let tmp = logdir.join(".checkpoint.safetensors.tmp");
+    Tensor::write_safetensors(&named, &tmp)
+        .with_context(|| format!("writing {}", tmp.display()))?;
+    std::fs::File::open(&tmp)?.sync_all()?;
+    std::fs::rename(&tmp, &path)?;
+    Ok(())
+}
+
+fn seed_of(base: u64, salt: u64, k: u64) -> i64 {
+    (base.wrapping_mul(0x9E37_79B9_7F4A_7C15) ^ salt.wrapping_mul(0xD1B5_4A32_D192_ED03) ^ k) as i64
+        & i64::MAX
+}
+
+/// Trains an agent with `cfg` on worlds from `make_env`, under `opts.logdir`.
+pub fn train(
+    cfg: &Config,
+    make_env: &MakeEnv,
+    opts: &TrainOptions,
+    device: Device,
+    stop: Arc<AtomicBool>,
+) -> Result<Summary> {
+    let t0 = Instant::now();
+    std::fs::create_dir_all(&opts.logdir)
+        .with_context(|| format!("creating {}", opts.logdir.display()))?;
+    let cfg_path = opts.logdir.join("config.toml");
+    let cfg = if opts.resume {
+        let text = std::fs::read_to_string(&cfg_path)
+            .with_context(|| format!("--resume: reading {}", cfg_path.display()))?;
+        let c: Config = toml::from_str(&text)
+            .with_context(|| format!("{}: not a configuration", cfg_path.display()))?;
+        c.check()?;
+        c
+    } else {
+        if checkpoint_path(&opts.logdir).exists() {
+            bail!(
+                "{} holds a run already: pass --resume to continue it, or choose another --logdir",
+                opts.logdir.display()
+            );
+        }
+        indrive_world::atomic_write(&cfg_path, cfg.to_toml().as_bytes())?;
+        cfg.clone()
+    };
+    let tc = &cfg.train;
+    let mut envs: Vec<Box<dyn Env + Send>> =
+        (0..tc.envs).map(|_| make_env()).collect::<Result<_>>()?;
+    let spec = envs[0].spec();
+    if spec.size != cfg.env.image || spec.frames != cfg.env.frames {
+        bail!(
+            "the worlds give {}x{} views of {} frames, the configuration wants {}x{} of {}",
+            spec.size,
+            spec.size,
+            spec.frames,
+            cfg.env.image,
+            cfg.env.image,
+            cfg.env.frames
+        );
+    }
+    let image_len = spec.frames * spec.size * spec.size;
+    let mut agent = Agent::new(&cfg, spec.frames, spec.size, device);
+    let replay_dir = opts.logdir.join("replay");
+    let (mut env_steps, mut updates, mut episodes) = (0u64, 0u64, 0u64);
+    let mut replay = if opts.resume {
+        let path = checkpoint_path(&opts.logdir);
+        let named: HashMap<String, Tensor> = Tensor::read_safetensors(&path)
+            .with_context(|| format!("--resume: reading {}", path.display()))?
+            .into_iter()
+            .collect();
+        agent.load_tensors(&named, &path.display().to_string())?;
+        let c = Vec::<i64>::try_from(named.get("counters").context("checkpoint lacks counters")?)?;
+        (env_steps, updates, episodes) = (c[0] as u64, c[1] as u64, c[2] as u64);
+        Replay::load(tc.envs, tc.replay_capacity, image_len, replay_dir)?
+    } else {
+        Replay::new(tc.envs, tc.replay_capacity, image_len, Some(replay_dir))?
+    };
+    let resumed_from = env_steps;
+    let ti = task_index(opts.task);
+    let mut metrics_file = std::fs::OpenOptions::new()
+        .create(true)
+        .append(true)
+        .open(opts.logdir.join("metrics.jsonl"))?;
+    let mut tb = EventWriter::create(&opts.logdir.join("tb"))?;
+    let n = envs.len();
+    let mut obs: Vec<Observation> = envs
+        .iter_mut()
+        .enumerate()
+        .map(|(i, e)| e.reset(seed_of(tc.seed, 1, episodes + i as u64) as u64))
+        .collect();
+    episodes += n as u64;
+    for (i, o) in obs.iter().enumerate() {
+        replay.add(
+            i,
+            Stored {
+                image: o.bev.clone(),
+                vector: o.vector,
+                action: [0.0; 2],
+                rewards: [0.0; 3],
+                first: true,
+                last: false,
+                terminal: false,
+            },
+        )?;
+    }
+    let mut first = vec![true; n];
+    let mut state = agent.wm.initial(n as i64);
+    let mut prev = Tensor::zeros([n as i64, ACTION_DIM], (Kind::Float, device));
+    let mut running = vec![0.0f64; n];
+    let mut recent: Vec<f64> = Vec::new();
+    let mut last_metrics = BTreeMap::new();
+    let mut last_eval = None;
+    let mut last_ckpt = Instant::now();
+    let per_update = (tc.batch * tc.seq) as f64;
+    let prefill = tc.prefill.max((tc.batch * tc.seq) as u64);
+    let bar = if opts.progress {
+        indicatif::ProgressBar::new(opts.steps)
+    } else {
+        indicatif::ProgressBar::hidden()
+    };
+    bar.set_style(
+        indicatif::ProgressStyle::with_template(
+            "{elapsed_precise} [{bar:30}] {pos}/{len} steps {per_sec} ETA {eta} {msg}",
+        )
+        .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
+    );
+    bar.set_position(env_steps);
+    let mut next_eval = (env_steps / tc.eval_every.max(1) + 1) * tc.eval_every.max(1);
+    let mut next_log = (env_steps / tc.log_every.max(1) + 1) * tc.log_every.max(1);
+    let (mut log_steps, mut log_t) = (env_steps, Instant::now());
+    let mut log_updates = updates;
+    while env_steps < opts.steps && !stop.load(Ordering::SeqCst) {
+        tch::manual_seed(seed_of(tc.seed, 2, env_steps));
+        let (s, mut a) = agent.act(&state, &prev, &obs, &first, false);
+        if env_steps < prefill {
+            a = Tensor::rand([n as i64, ACTION_DIM], (Kind::Float, device)) * 2.0 - 1.0;
+        }
+        let av = Vec::<f32>::try_from(a.flatten(0, -1).to_device(Device::Cpu))?;
+        let actions: Vec<Action> = av.chunks(ACTION_DIM as usize).map(to_env_action).collect();
+        let steps: Vec<_> = envs
+            .par_iter_mut()
+            .zip(&actions)
+            .map(|(e, act)| e.step(act))
+            .collect();
+        let mut next_first = vec![false; n];
+        for (i, st) in steps.into_iter().enumerate() {
+            let st = st?;
+            let r = &st.rewards;
+            running[i] += r.get(opts.task);
+            let done = st.end.is_some();
+            replay.add(
+                i,
+                Stored {
+                    image: st.obs.bev.clone(),
+                    vector: st.obs.vector,
+                    action: [av[2 * i], av[2 * i + 1]],
+                    rewards: [r.lf as f32, r.ca as f32, r.lfca as f32],
+                    first: false,
+                    last: done,
+                    terminal: st.terminated,
+                },
+            )?;
+            obs[i] = st.obs;
+            if done {
+                recent.push(running[i]);
+                if recent.len() > 20 {
+                    recent.remove(0);
+                }
+                running[i] = 0.0;
+                obs[i] = envs[i].reset(seed_of(tc.seed, 1, episodes) as u64);
+                episodes += 1;
+                let o = &obs[i];
+                replay.add(
+                    i,
+                    Stored {
+                        image: o.bev.clone(),
+                        vector: o.vector,
+                        action: [0.0; 2],
+                        rewards: [0.0; 3],
+                        first: true,
+                        last: false,
+                        terminal: false,
+                    },
+                )?;
+                next_first[i] = true;
+            }
+        }
+        first = next_first;
+        state = s;
+        // The action that led to each world's observation; zero where a new episode began.
+        let keep: Vec<f32> = first.iter().map(|&f| if f { 0.0 } else { 1.0 }).collect();
+        prev = &a * Tensor::from_slice(&keep).to_device(device).unsqueeze(-1);
+        env_steps += n as u64;
+        bar.set_position(env_steps);
+        if env_steps >= prefill {
+            let due = ((env_steps - prefill) as f64 * tc.train_ratio / per_update) as u64 + 1;
+            while updates < due {
+                last_metrics = update(&mut agent, &replay, tc.seed, updates, ti)?;
+                updates += 1;
+            }
+        }
+        if env_steps >= next_eval && tc.eval_episodes > 0 {
+            next_eval += tc.eval_every.max(1);
+            let mut env = make_env()?;
+            let res = evaluate(
+                &agent,
+                env.as_mut(),
+                opts.task,
+                tc.eval_episodes,
+                seed_of(tc.seed, 3, env_steps) as u64,
+                &mut |_| {},
+            )?;
+            tb.scalars(
+                env_steps as i64,
+                [
+                    ("eval/success_rate", res.success_rate),
+                    ("eval/infraction_rate", res.infraction_rate),
+                    ("eval/return", res.mean_return),
+                ],
+            )?;
+            writeln!(
+                metrics_file,
+                "{}",
+                serde_json::json!({"env_steps": env_steps, "eval": res})
+            )?;
+            last_eval = Some(res);
+        }
+        if env_steps >= next_log {
+            next_log += tc.log_every.max(1);
+            let dt = log_t.elapsed().as_secs_f64().max(1e-9);
+            let fps = (env_steps - log_steps) as f64 / dt;
+            let ups = (updates - log_updates) as f64 / dt;
+            (log_steps, log_t, log_updates) = (env_steps, Instant::now(), updates);
+            let ret = if recent.is_empty() {
+                f64::NAN
+            } else {
+                recent.iter().sum::<f64>() / recent.len() as f64
+            };
+            let mut row = serde_json::json!({"env_steps": env_steps, "updates": updates, "episodes": episodes, "steps_per_s": fps, "updates_per_s": ups, "return": ret});
+            for (k, v) in &last_metrics {
+                row[k] = (*v).into();
+            }
+            writeln!(metrics_file, "{row}")?;
+            let mut scal: Vec<(&str, f64)> = vec![
+                ("train/return", ret),
+                ("train/steps_per_s", fps),
+                ("train/updates_per_s", ups),
+            ];
+            scal.extend(last_metrics.iter().map(|(k, v)| (k.as_str(), *v)));
+            tb.scalars(env_steps as i64, scal)?;
+            bar.set_message(format!("{ups:.2} upd/s, return {ret:.1}"));
+        }
+        if last_ckpt.elapsed().as_secs_f64() > tc.checkpoint_minutes * 60.0 {
+            save_checkpoint(
+                &agent,
+                [env_steps as i64, updates as i64, episodes as i64],
+                &replay,
+                &opts.logdir,
+            )?;
+            last_ckpt = Instant::now();
+        }
+    }
+    save_checkpoint(
+        &agent,
+        [env_steps as i64, updates as i64, episodes as i64],
+        &replay,
+        &opts.logdir,
+    )?;
+    bar.finish_and_clear();
+    let recent_return = if recent.is_empty() {
+        f64::NAN
+    } else {
+        recent.iter().sum::<f64>() / recent.len() as f64
+    };
+    Ok(Summary {
+        env_steps,
+        updates,
+        resumed_from_step: resumed_from,
+        seconds: t0.elapsed().as_secs_f64(),
+        recent_return,
+        eval: last_eval,
+    })
+}
+
+/// One update: a batch from the replay, the world model, then the actor-critic from the
+/// batch's posterior states.
+fn update(
+    agent: &mut Agent,
+    replay: &Replay,
+    seed: u64,
+    k: u64,
+    task: usize,
+) -> Result<BTreeMap<String, f64>> {
+    let tc = &agent.cfg.train;
+    let (b, t) = (tc.batch as usize, tc.seq as usize);
+    let mut rng = ChaCha8Rng::seed_from_u64(seed_of(seed, 4, k) as u64);
+    tch::manual_seed(seed_of(seed, 5, k));
+    let seqs = replay
+        .sample(b, t, &mut rng)
+        .context("the replay holds no full sequence yet")?;
+    let mut ids = Vec::with_capacity(b * t * seqs[0][0].image.len());
+    let (mut vec, mut act, mut rew, mut cont, mut first) = (vec![], vec![], vec![], vec![], vec![]);
+    for s in &seqs {
+        for (j, st) in s.iter().enumerate() {
+            ids.extend_from_slice(&st.image);
+            vec.extend_from_slice(&st.vector);
+            act.extend_from_slice(&st.action);
+            rew.push(st.rewards[task]);
+            cont.push(if st.terminal { 0.0 } else { 1.0 });
+            first.push(if j == 0 || st.first { 1.0f32 } else { 0.0 });
+        }
+    }
+    let d = agent.device;
+    let (bi, ti) = (b as i64, t as i64);
+    let image = agent.images(&ids, bi * ti);
+    let sz = image.size();
+    let batch = Batch {
+        image: image
+            .reshape([bi, ti, sz[1], sz[2], sz[3]])
+            .to_kind(Kind::Float),
+        vector: Tensor::from_slice(&vec).to_device(d).reshape([bi, ti, 4]),
+        action: Tensor::from_slice(&act)
+            .to_device(d)
+            .reshape([bi, ti, ACTION_DIM]),
+        reward: Tensor::from_slice(&rew).to_device(d).reshape([bi, ti]),
+        cont: Tensor::from_slice(&cont).to_device(d).reshape([bi, ti]),
+        first: Tensor::from_slice(&first).to_device(d).reshape([bi, ti]),
+    };
+    let (mut m, starts) = agent.wm.train_step(&batch);
+    let ac_m = agent
+        .ac
+        .train(&agent.wm, &starts, &crate::behavior::head_reward);
+    m.extend(ac_m);
+    Ok(m)
+}

@@ -1,0 +1,153 @@
+//! End to end: a tiny DreamerV3 learns the toy task, and a resumed run continues exactly.
+
+use std::sync::atomic::AtomicBool;
+use std::sync::Arc;
+
+use indrive_agent::config::{Algo, Config};
+use indrive_agent::toy::CentreEnv;
+use indrive_agent::train::{evaluate, train, Agent, TrainOptions};
+use indrive_world::env::Env;
+use indrive_world::task::Task;
+use tch::Device;
+
+fn cfg(sets: &[&str]) -> Config {
+    let sets: Vec<String> = sets.iter().map(|s| s.to_string()).collect();
+    Config::build("tiny", Algo::Dreamerv3, &sets).unwrap()
+}
+
+fn make() -> anyhow::Result<Box<dyn Env + Send>> {
+    Ok(Box::new(CentreEnv::default()))
+}
+
+fn logdir(name: &str) -> std::path::PathBuf {
+    let d = std::env::temp_dir().join(format!("indrive-learns-{name}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    d
+}
+
+#[test]
+fn tiny_dreamer_improves_the_return() {
+    tch::set_num_threads(2);
+    let c = cfg(&["train.envs=4", "train.eval_episodes=0", "train.prefill=400"]);
+    // The untrained policy's return, measured the same way as the trained one's.
+    let before = {
+        tch::manual_seed(0);
+        let agent = Agent::new(&c, 1, 16, Device::Cpu);
+        let mut env = CentreEnv::default();
+        evaluate(&agent, &mut env, Task::LaneFollowing, 20, 7, &mut |_| {})
+            .unwrap()
+            .mean_return
+    };
+    let dir = logdir("improves");
+    let opts = TrainOptions {
+        task: Task::LaneFollowing,
+        steps: 4000,
+        logdir: dir.clone(),
+        resume: false,
+        progress: false,
+    };
+    let s = train(
+        &c,
+        &make,
+        &opts,
+        Device::Cpu,
+        Arc::new(AtomicBool::new(false)),
+    )
+    .unwrap();
+    assert!(s.updates > 500, "{} updates", s.updates);
+    // Evaluate the saved agent.
+    let mut agent = Agent::new(&c, 1, 16, Device::Cpu);
+    let named = tch::Tensor::read_safetensors(dir.join("checkpoint.safetensors"))
+        .unwrap()
+        .into_iter()
+        .collect();
+    agent.load_tensors(&named, "checkpoint").unwrap();
+    let mut env = CentreEnv::default();
+    let after = evaluate(&agent, &mut env, Task::LaneFollowing, 20, 7, &mut |_| {})
+        .unwrap()
+        .mean_return;
+    eprintln!(
+        "return before {before:.1}, after {after:.1} ({} updates in {:.0} s)",
+        s.updates, s.seconds
+    );
+    assert!(
+        after > before + 10.0,
+        "return before {before:.1}, after {after:.1}"
+    );
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+#[test]
+fn resume_continues_counters_replay_and_weights() {
+    tch::set_num_threads(2);
+    let c = cfg(&[
+        "train.envs=2",
+        "train.eval_episodes=0",
+        "train.prefill=200",
+        "train.train_ratio=16.0",
+    ]);
+    let dir = logdir("resume");
+    let run = |steps: u64, resume: bool, stop: bool| {
+        let opts = TrainOptions {
+            task: Task::LaneFollowing,
+            steps,
+            logdir: dir.clone(),
+            resume,
+            progress: false,
+        };
+        train(
+            &c,
+            &make,
+            &opts,
+            Device::Cpu,
+            Arc::new(AtomicBool::new(stop)),
+        )
+        .unwrap()
+    };
+    let a = run(400, false, false);
+    assert_eq!((a.env_steps, a.resumed_from_step), (400, 0));
+    let saved = tch::Tensor::read_safetensors(dir.join("checkpoint.safetensors")).unwrap();
+    // A second start without --resume refuses to overwrite the run.
+    let opts = TrainOptions {
+        task: Task::LaneFollowing,
+        steps: 500,
+        logdir: dir.clone(),
+        resume: false,
+        progress: false,
+    };
+    assert!(train(
+        &c,
+        &make,
+        &opts,
+        Device::Cpu,
+        Arc::new(AtomicBool::new(false))
+    )
+    .is_err());
+    // A stop requested at once (Ctrl-C) writes the learner's state back untouched.
+    let b = run(800, true, true);
+    assert_eq!(
+        (b.env_steps, b.resumed_from_step, b.updates),
+        (400, 400, a.updates)
+    );
+    let again = tch::Tensor::read_safetensors(dir.join("checkpoint.safetensors")).unwrap();
+    let saved: std::collections::HashMap<_, _> = saved.into_iter().collect();
+    for (k, t) in again {
+        // The episode counter moves on: a resume starts fresh episodes in every world.
+        if k == "counters" {
+            continue;
+        }
+        let s = &saved[&k];
+        assert!(
+            t.to_kind(tch::Kind::Double)
+                .allclose(&s.to_kind(tch::Kind::Double), 0.0, 0.0, false),
+            "{k} changed across a resume"
+        );
+    }
+    let c2 = run(800, true, false);
+    assert_eq!((c2.env_steps, c2.resumed_from_step), (800, 400));
+    assert!(
+        c2.updates > a.updates,
+        "updates continue from the saved count"
+    );
+    std::fs::remove_dir_all(&dir).ok();
+}

@@ -1,0 +1,233 @@
+//! `indrive train`, `indrive eval`: the learner from the command line.
+
+use std::path::PathBuf;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
+
+use anyhow::{bail, Context, Result};
+use clap::{Args, ValueEnum};
+use indrive_agent::config::{Algo, Config};
+use indrive_agent::train::{evaluate, train, Agent, TrainOptions};
+use indrive_world::env::{Density, DrivingEnv, Env, Town, WorldConfig};
+use indrive_world::sensor::bev::BevConfig;
+use indrive_world::task::Task;
+use indrive_world::video::GifRecorder;
+
+use crate::map_cmd::{json_line, load_map};
+
+#[derive(Clone, Copy, ValueEnum)]
+pub enum AlgoArg {
+    Dreamerv3,
+    Dreamerv2,
+}
+
+#[derive(Clone, Copy, ValueEnum)]
+pub enum DeviceArg {
+    /// CUDA when a GPU is there, else the CPU
+    Auto,
+    Cpu,
+    Cuda,
+}
+
+impl DeviceArg {
+    pub fn device(self) -> Result<tch::Device> {
+        Ok(match self {
+            DeviceArg::Auto => tch::Device::cuda_if_available(),
+            DeviceArg::Cpu => tch::Device::Cpu,
+            DeviceArg::Cuda => {
+                if !tch::Cuda::is_available() {
+                    bail!("--device cuda: no CUDA device is available");
+                }
+                tch::Device::Cuda(0)
+            }
+        })
+    }
+}
+
+#[derive(Args)]
+pub struct TrainArgs {
+    #[arg(long, value_enum, default_value = "dreamerv3")]
+    algo: AlgoArg,
+    /// lf (lane following), ca (collision avoidance) or lfca (both)
+    #[arg(long, default_value = "lf")]
+    task: String,
+    /// An .xodr file or a built-in town
+    #[arg(long, default_value = "town-seen")]
+    map: String,
+    /// tiny, cpu or paper
+    #[arg(long, default_value = "cpu")]
+    preset: String,
+    /// Environment steps to reach in total
+    #[arg(long)]
+    steps: u64,
+    #[arg(long)]
+    logdir: PathBuf,
+    /// Continue the run in --logdir (its saved configuration is used)
+    #[arg(long)]
+    resume: bool,
+    /// Override a configuration key: --set model.deter=512 (repeatable)
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    sets: Vec<String>,
+    #[arg(long, value_enum, default_value = "auto")]
+    device: DeviceArg,
+    #[arg(long)]
+    json: bool,
+}
+
+#[derive(Args)]
+pub struct EvalArgs {
+    /// A --logdir of `indrive train`
+    #[arg(long)]
+    from: PathBuf,
+    #[arg(long, default_value = "lf")]
+    task: String,
+    #[arg(long, default_value = "town-seen")]
+    map: String,
+    #[arg(long, default_value_t = 10)]
+    episodes: u64,
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Write the first episode as an animated GIF
+    #[arg(long)]
+    video: Option<PathBuf>,
+    #[arg(long, value_enum, default_value = "auto")]
+    device: DeviceArg,
+    #[arg(long)]
+    json: bool,
+}
+
+pub fn parse_task(t: &str) -> Result<Task> {
+    Task::parse(t).with_context(|| format!("--task must be lf, ca or lfca, got '{t}'"))
+}
+
+/// The world the learner's configuration asks for: a view of `image` pixels across 32 m.
+pub fn world_config(cfg: &Config) -> Result<WorldConfig> {
+    let density = Density::parse(&cfg.env.density).with_context(|| {
+        format!(
+            "env.density must be empty, light, moderate or dense, got '{}'",
+            cfg.env.density
+        )
+    })?;
+    Ok(WorldConfig {
+        bev: BevConfig {
+            size: cfg.env.image,
+            res: 32.0 / cfg.env.image as f64,
+            ego_from_bottom: 12.0,
+            frames: cfg.env.frames,
+        },
+        density,
+        episode_steps: cfg.env.episode_steps,
+        schedule_every: cfg.env.schedule_every,
+        ..Default::default()
+    })
+}
+
+fn stop_flag() -> Arc<AtomicBool> {
+    let stop = Arc::new(AtomicBool::new(false));
+    let s = Arc::clone(&stop);
+    // Ctrl-C asks the loop to stop; it checkpoints before it exits.
+    let _ = ctrlc::set_handler(move || {
+        eprintln!("\nindrive: stopping after this step, writing a checkpoint");
+        s.store(true, Ordering::SeqCst);
+    });
+    stop
+}
+
+pub fn run_train(a: TrainArgs) -> Result<()> {
+    let task = parse_task(&a.task)?;
+    let algo = match a.algo {
+        AlgoArg::Dreamerv3 => Algo::Dreamerv3,
+        AlgoArg::Dreamerv2 => Algo::Dreamerv2,
+    };
+    let cfg = Config::build(&a.preset, algo, &a.sets)?;
+    let device = a.device.device()?;
+    // On resume the run's own configuration decides the world.
+    let run_cfg = if a.resume {
+        let p = a.logdir.join("config.toml");
+        let text = std::fs::read_to_string(&p)
+            .with_context(|| format!("--resume: reading {}", p.display()))?;
+        toml::from_str::<Config>(&text)
+            .with_context(|| format!("{}: not a configuration", p.display()))?
+    } else {
+        cfg.clone()
+    };
+    let wcfg = world_config(&run_cfg)?;
+    let town = Town::new(load_map(&a.map)?, wcfg.bev.res);
+    let make = |town: &Arc<Town>, wcfg: &WorldConfig| -> Result<Box<dyn Env + Send>> {
+        Ok(Box::new(DrivingEnv::new(Arc::clone(town), wcfg.clone())?))
+    };
+    let make_env = |()| make(&town, &wcfg);
+    let opts = TrainOptions {
+        task,
+        steps: a.steps,
+        logdir: a.logdir.clone(),
+        resume: a.resume,
+        progress: !a.json,
+    };
+    let s = train(&cfg, &|| make_env(()), &opts, device, stop_flag())?;
+    if !a.json {
+        println!(
+            "{} env steps ({} resumed), {} updates in {:.0} s; recent return {:.1}",
+            s.env_steps, s.resumed_from_step, s.updates, s.seconds, s.recent_return
+        );
+        if let Some(e) = &s.eval {
+            println!(
+                "last evaluation: success {:.0}%, infraction {:.0}%, return {:.1}",
+                e.success_rate, e.infraction_rate, e.mean_return
+            );
+        }
+        println!(
+            "checkpoint, metrics.jsonl and TensorBoard events in {}",
+            a.logdir.display()
+        );
+    }
+    json_line(&serde_json::to_value(&s)?);
+    Ok(())
+}
+
+pub fn run_eval(a: EvalArgs) -> Result<()> {
+    let task = parse_task(&a.task)?;
+    let p = a.from.join("config.toml");
+    let text = std::fs::read_to_string(&p).with_context(|| format!("reading {}", p.display()))?;
+    let cfg: Config =
+        toml::from_str(&text).with_context(|| format!("{}: not a configuration", p.display()))?;
+    cfg.check()?;
+    let device = a.device.device()?;
+    let wcfg = world_config(&cfg)?;
+    let town = Town::new(load_map(&a.map)?, wcfg.bev.res);
+    let mut env = DrivingEnv::new(town, wcfg)?;
+    let spec = env.spec();
+    let mut agent = Agent::new(&cfg, spec.frames, spec.size, device);
+    let ck = a.from.join("checkpoint.safetensors");
+    let named = tch::Tensor::read_safetensors(&ck)
+        .with_context(|| format!("reading {}", ck.display()))?
+        .into_iter()
+        .collect();
+    agent.load_tensors(&named, &ck.display().to_string())?;
+    let mut rec = a.video.as_ref().map(|_| GifRecorder::new(&env));
+    let mut episode_frames = 0usize;
+    let mut record = |e: &DrivingEnv| {
+        if let Some(r) = rec.as_mut() {
+            // The first episode only: its steps count up from 1.
+            if e.steps as usize == episode_frames + 1 {
+                r.push(e);
+                episode_frames += 1;
+            }
+        }
+    };
+    let res = evaluate(&agent, &mut env, task, a.episodes, a.seed, &mut record)?;
+    if let (Some(path), Some(r)) = (a.video.as_ref(), rec.as_ref()) {
+        r.write(path)
+            .with_context(|| format!("writing {}", path.display()))?;
+        eprintln!("wrote {} ({} frames)", path.display(), r.len());
+    }
+    if !a.json {
+        println!(
+            "{} episodes on {}: success {:.1}%, infraction {:.1}%, mean return {:.1}",
+            a.episodes, a.map, res.success_rate, res.infraction_rate, res.mean_return
+        );
+        println!("end causes: {:?}", res.end_causes);
+    }
+    json_line(&serde_json::to_value(&res)?);
+    Ok(())
+}
