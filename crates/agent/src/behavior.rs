@@ -162,10 +162,10 @@ impl ActorCritic {
         self.value_with(&self.critic, feat)
     }
 
-    fn critic_loss(&self, feat: &Tensor, target: &Tensor) -> Tensor {
-        let out = self.critic.forward(feat);
+    /// Loss of critic outputs `out` toward `target` values.
+    fn critic_loss_of(&self, out: &Tensor, target: &Tensor) -> Tensor {
         if self.twohot_critic {
-            self.twohot.loss(&out, target)
+            self.twohot.loss(out, target)
         } else {
             (out.squeeze_dim(-1) - target).square() * 0.5
         }
@@ -191,7 +191,9 @@ impl ActorCritic {
                 ActorGrad::Reinforce => pi.rsample().detach(),
             };
             entropies.push(pi.entropy());
-            logps.push(pi.log_prob(&a.detach()));
+            if self.cfg.actor_grad == ActorGrad::Reinforce {
+                logps.push(pi.log_prob(&a));
+            }
             let (ns, _) = wm.img_step(&s, &a);
             feats.push(ns.feat());
             actions.push(a);
@@ -230,12 +232,14 @@ impl ActorCritic {
             ActorGrad::Reinforce => Tensor::stack(&logps, 0) * adv.detach(),
         };
         let actor_loss = -(&weight * (actor_obj + &ent * self.cfg.entropy)).mean(Kind::Float);
-        let actor_norm = self.opt_actor.step(&actor_loss, true);
+        let actor_norm = self.opt_actor.step(&actor_loss, false);
         let feat_sg = feat.narrow(0, 0, h).detach();
-        let mut critic_loss = self.critic_loss(&feat_sg, &ret.detach());
+        // One forward of the critic serves both targets: the returns and the slow critic.
+        let out = self.critic.forward(&feat_sg);
+        let mut critic_loss = self.critic_loss_of(&out, &ret.detach());
         if self.cfg.slow_reg > 0.0 {
-            let slow_target = self.value_with(&self.slow, &feat_sg).detach();
-            critic_loss += self.critic_loss(&feat_sg, &slow_target) * self.cfg.slow_reg;
+            let slow_target = tch::no_grad(|| self.value_with(&self.slow, &feat_sg));
+            critic_loss += self.critic_loss_of(&out, &slow_target) * self.cfg.slow_reg;
         }
         let critic_loss = (&weight * critic_loss).mean(Kind::Float);
         let critic_norm = self.opt_critic.step(&critic_loss, false);

@@ -130,16 +130,19 @@ fn bench_learner(
         cont: Tensor::ones([b, t], o),
         first: Tensor::zeros([b, t], o),
     };
-    let mut times = Vec::new();
+    let (mut times, mut wm_times) = (Vec::new(), Vec::new());
     for k in 0..updates + 2 {
         let t0 = Instant::now();
         let (_, starts) = wm.train_step(&batch);
+        let t1 = Instant::now();
         let _ = ac.train(&wm, &starts, &head_reward);
         if k >= 2 {
             times.push(t0.elapsed().as_secs_f64() * 1e3);
+            wm_times.push((t1 - t0).as_secs_f64() * 1e3);
         }
     }
     let ours = median(times);
+    let wm_ms = median(wm_times);
     let peer = match sheeprl {
         Some(py) => {
             let script = PathBuf::from(env!("CARGO_MANIFEST_DIR"))
@@ -167,13 +170,13 @@ fn bench_learner(
         }
         None => None,
     };
-    let mut v = serde_json::json!({"size": name, "batch": b, "seq": t, "update_ms": ours, "device": format!("{device:?}")});
+    let mut v = serde_json::json!({"size": name, "batch": b, "seq": t, "update_ms": ours, "world_model_ms": wm_ms, "actor_critic_ms": ours - wm_ms, "device": format!("{device:?}")});
     if let Some(p) = peer {
         v["sheeprl_update_ms"] = p.into();
         v["ratio_vs_sheeprl"] = (ours / p).into();
     }
     if !json {
-        println!("learner update, size {name} (B {b} x T {t}, 64x64x3, stoch 32x32): {ours:.0} ms (median of {updates})");
+        println!("learner update, size {name} (B {b} x T {t}, 64x64x3, stoch 32x32): {ours:.0} ms (median of {updates}): world model {wm_ms:.0} ms, actor-critic {:.0} ms", ours - wm_ms);
         match peer {
             Some(p) => println!(
                 "sheeprl DreamerV3 same size: {p:.0} ms; ours / sheeprl = {:.2}",
