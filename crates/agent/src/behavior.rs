@@ -17,13 +17,13 @@ use crate::nn::optim::Adam;
 use crate::nn::returns::{lambda_returns, PercentileNormalizer};
 use crate::world_model::{named_params, State, WorldModel};
 
-/// Reward of an imagined step: (world model, features after the step [N, F], action taken
-/// [N, A]) -> [N].
-pub type RewardFn<'a> = dyn Fn(&WorldModel, &Tensor, &Tensor) -> Tensor + 'a;
+/// Reward of imagined steps: (world model, features before [H, N, F], actions taken
+/// [H, N, A], features after [H, N, F]) -> [H, N].
+pub type RewardFn<'a> = dyn Fn(&WorldModel, &Tensor, &Tensor, &Tensor) -> Tensor + 'a;
 
 /// The learned reward head: the default reward of imagination.
-pub fn head_reward(wm: &WorldModel, feat: &Tensor, _action: &Tensor) -> Tensor {
-    wm.reward_of(feat)
+pub fn head_reward(wm: &WorldModel, _before: &Tensor, _action: &Tensor, after: &Tensor) -> Tensor {
+    wm.reward_of(after)
 }
 
 pub struct ActorCritic {
@@ -202,7 +202,7 @@ impl ActorCritic {
         let feat = Tensor::stack(&feats, 0); // [H+1, N, F]
         let act = Tensor::stack(&actions, 0); // [H, N, A]
         let next = feat.narrow(0, 1, h);
-        let rew = reward(wm, &next, &act); // [H, N]
+        let rew = reward(wm, &feat.narrow(0, 0, h), &act, &next); // [H, N]
         let cont = wm.cont_of(&next);
         // Values for the returns: the slow critic when it is a target network (DreamerV2),
         // the critic itself otherwise.
@@ -301,7 +301,7 @@ mod tests {
         };
         let mut ac = ActorCritic::new(&model, &cfg, &optim, 2, Device::Cpu);
         let start = wm.initial(64).detach();
-        let pays = |_: &WorldModel, _: &Tensor, a: &Tensor| a.select(-1, 0);
+        let pays = |_: &WorldModel, _: &Tensor, a: &Tensor, _: &Tensor| a.select(-1, 0);
         let mean0 = f64::try_from(
             ac.policy(&start.feat())
                 .mean

@@ -45,6 +45,10 @@ enum BenchCommand {
         /// Updates to time (after two to warm up); the median is reported
         #[arg(long, default_value_t = 8)]
         updates: usize,
+        /// Add Plan2Explore's work: a K-member disagreement ensemble trained on the batch,
+        /// and an exploration actor-critic on its reward beside the task one
+        #[arg(long)]
+        ensemble: Option<usize>,
         /// A Python with sheeprl 0.8.4, to time its DreamerV3 in the same run
         #[arg(long)]
         sheeprl_python: Option<PathBuf>,
@@ -85,23 +89,36 @@ pub fn run(args: BenchArgs) -> Result<()> {
         BenchCommand::Learner {
             size,
             updates,
+            ensemble,
             sheeprl_python,
             device,
             json,
-        } => bench_learner(size, updates.max(1), sheeprl_python, device.device()?, json),
+        } => bench_learner(
+            size,
+            updates.max(1),
+            ensemble,
+            sheeprl_python,
+            device.device()?,
+            json,
+        ),
     }
 }
 
 fn bench_learner(
     size: LearnerSize,
     updates: usize,
+    ensemble: Option<usize>,
     sheeprl: Option<PathBuf>,
     device: tch::Device,
     json: bool,
 ) -> Result<()> {
     use indrive_agent::behavior::{head_reward, ActorCritic};
     use indrive_agent::config::Config;
+    use indrive_agent::explore::{Disagreement, DisagreementConfig};
     use indrive_agent::world_model::{Batch, Shapes, WorldModel};
+    if ensemble == Some(0) {
+        bail!("--ensemble must be at least 1");
+    }
     use tch::{Kind, Tensor};
     let (dense, layers, cnn, rec, seq, name) = size.dims();
     let mut cfg = Config::default();
@@ -120,6 +137,23 @@ fn bench_learner(
     };
     let mut wm = WorldModel::new(&cfg.model, &cfg.optim, shapes, device);
     let mut ac = ActorCritic::new(&cfg.model, &cfg.actor_critic, &cfg.optim, 2, device);
+    let zdim = cfg.model.stoch * cfg.model.classes;
+    let mut explore = ensemble.map(|k| {
+        let dc = DisagreementConfig {
+            members: k,
+            ..Default::default()
+        };
+        let ens = Disagreement::new(
+            &cfg.model,
+            &dc,
+            cfg.model.deter + zdim + 2,
+            zdim,
+            1000,
+            device,
+        );
+        let ac2 = ActorCritic::new(&cfg.model, &cfg.actor_critic, &cfg.optim, 2, device);
+        (ens, ac2)
+    });
     let o = (Kind::Float, device);
     let (b, t) = (16i64, seq);
     let batch = Batch {
@@ -135,6 +169,26 @@ fn bench_learner(
         let t0 = Instant::now();
         let (_, starts) = wm.train_step(&batch);
         let t1 = Instant::now();
+        if let Some((ens, ac2)) = explore.as_mut() {
+            // The ensemble learns z_{t+1} from (h_t, z_t, a_t) of the batch's posterior;
+            // the exploration actor-critic is trained on its disagreement.
+            let h = starts.h.reshape([b, t, -1]);
+            let z = starts.z.reshape([b, t, -1]);
+            let x = Tensor::cat(
+                &[
+                    h.narrow(1, 0, t - 1),
+                    z.narrow(1, 0, t - 1),
+                    batch.action.narrow(1, 1, t - 1),
+                ],
+                -1,
+            );
+            let y = z.narrow(1, 1, t - 1);
+            ens.train(&x.reshape([b * (t - 1), -1]), &y.reshape([b * (t - 1), -1]));
+            let intrinsic = |_: &WorldModel, before: &Tensor, a: &Tensor, _: &Tensor| {
+                ens.reward(&Tensor::cat(&[before, a], -1))
+            };
+            let _ = ac2.train(&wm, &starts, &intrinsic);
+        }
         let _ = ac.train(&wm, &starts, &head_reward);
         if k >= 2 {
             times.push(t0.elapsed().as_secs_f64() * 1e3);
@@ -147,9 +201,14 @@ fn bench_learner(
         Some(py) => {
             let script = PathBuf::from(env!("CARGO_MANIFEST_DIR"))
                 .join("../../../shared/bench/sheeprl_step_time.py");
+            let algo = if ensemble.is_some() {
+                "p2e_dv3"
+            } else {
+                "dreamer_v3"
+            };
             let out = Command::new(&py)
                 .arg(&script)
-                .args([name, "dreamer_v3"])
+                .args([name, algo])
                 .env("OMP_NUM_THREADS", "2")
                 .env("MKL_NUM_THREADS", "2")
                 .output()
@@ -170,7 +229,7 @@ fn bench_learner(
         }
         None => None,
     };
-    let mut v = serde_json::json!({"size": name, "batch": b, "seq": t, "update_ms": ours, "world_model_ms": wm_ms, "actor_critic_ms": ours - wm_ms, "device": format!("{device:?}")});
+    let mut v = serde_json::json!({"size": name, "batch": b, "seq": t, "ensemble": ensemble, "update_ms": ours, "world_model_ms": wm_ms, "rest_ms": ours - wm_ms, "device": format!("{device:?}")});
     if let Some(p) = peer {
         v["sheeprl_update_ms"] = p.into();
         v["ratio_vs_sheeprl"] = (ours / p).into();

@@ -1,0 +1,189 @@
+//! Latent disagreement (Plan2Explore, InDRiVE's intrinsic reward): K forward models on
+//! stop-gradient (h_t, z_t, a_t) predict z_{t+1}; the reward of an imagined step is the
+//! variance of their predictions across members, averaged over dimensions, times a scale.
+//! The reward is computed without building gradients.
+
+use tch::nn;
+use tch::{Device, Kind, Tensor};
+
+use crate::config::ModelConfig;
+use crate::nn::layers::Mlp;
+use crate::nn::optim::Adam;
+use crate::world_model::named_params;
+
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct DisagreementConfig {
+    pub members: usize,
+    pub scale: f64,
+    /// Standard deviation across members instead of variance.
+    pub use_std: bool,
+    pub lr: f64,
+    pub eps: f64,
+    pub clip: f64,
+}
+
+impl Default for DisagreementConfig {
+    fn default() -> Self {
+        DisagreementConfig {
+            members: 8,
+            scale: 1.0,
+            use_std: false,
+            lr: 1e-4,
+            eps: 1e-5,
+            clip: 100.0,
+        }
+    }
+}
+
+pub struct Disagreement {
+    pub vs: nn::VarStore,
+    members: Vec<Mlp>,
+    pub opt: Adam,
+    pub cfg: DisagreementConfig,
+}
+
+impl Disagreement {
+    /// `input`: size of (h, z, a); `output`: size of z. Member k is initialised from seed
+    /// `seed + k`, so the members start apart.
+    pub fn new(
+        model: &ModelConfig,
+        cfg: &DisagreementConfig,
+        input: i64,
+        output: i64,
+        seed: i64,
+        device: Device,
+    ) -> Self {
+        let vs = nn::VarStore::new(device);
+        let members = (0..cfg.members)
+            .map(|k| {
+                tch::manual_seed(seed.wrapping_add(k as i64));
+                Mlp::new(
+                    vs.root() / format!("m{k}"),
+                    input,
+                    model.units,
+                    model.layers.max(1),
+                    Some(output),
+                    model.norm,
+                    model.act,
+                    false,
+                )
+            })
+            .collect();
+        let opt = Adam::new(named_params(&vs), cfg.lr, cfg.eps, cfg.clip);
+        Disagreement {
+            vs,
+            members,
+            opt,
+            cfg: *cfg,
+        }
+    }
+
+    fn predict_all(&self, x: &Tensor) -> Tensor {
+        Tensor::stack(
+            &self
+                .members
+                .iter()
+                .map(|m| m.forward(x))
+                .collect::<Vec<_>>(),
+            0,
+        )
+    }
+
+    /// One update on inputs [N, I] toward targets [N, O] (both detached here): the mean
+    /// squared error of each member, summed over members. Returns the loss.
+    pub fn train(&mut self, inputs: &Tensor, targets: &Tensor) -> f64 {
+        let (x, y) = (inputs.detach(), targets.detach());
+        let pred = self.predict_all(&x);
+        let loss = (pred - y.unsqueeze(0))
+            .square()
+            .mean_dim(&[1i64, 2][..], false, Kind::Float)
+            .sum(Kind::Float);
+        self.opt.step(&loss, false);
+        f64::try_from(loss.detach()).unwrap_or(f64::NAN)
+    }
+
+    /// Intrinsic reward of inputs [..., I]: variance (or std) across members averaged over
+    /// output dimensions, times the scale. No gradients are built.
+    pub fn reward(&self, inputs: &Tensor) -> Tensor {
+        let _g = tch::no_grad_guard();
+        let pred = self.predict_all(&inputs.detach());
+        let var = pred.var_dim(&[0i64][..], false, false);
+        let spread = if self.cfg.use_std { var.sqrt() } else { var };
+        spread.mean_dim(&[-1i64][..], false, Kind::Float) * self.cfg.scale
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn disagreement_falls_where_trained_and_stays_high_elsewhere() {
+        tch::manual_seed(0);
+        let model = ModelConfig {
+            units: 64,
+            layers: 2,
+            ..Default::default()
+        };
+        let cfg = DisagreementConfig {
+            members: 5,
+            lr: 3e-3,
+            ..Default::default()
+        };
+        let mut ens = Disagreement::new(&model, &cfg, 6, 4, 100, Device::Cpu);
+        let o = (Kind::Float, Device::Cpu);
+        // Seen states use the first three dimensions, novel ones the last three (a shift
+        // alone would not do: the members' LayerNorm removes it).
+        let zeros = Tensor::zeros([256, 3], o);
+        let seen = Tensor::cat(&[Tensor::randn([256, 3], o), zeros.shallow_clone()], 1);
+        let unseen = Tensor::cat(&[zeros, Tensor::randn([256, 3], o)], 1);
+        // A fixed function to learn.
+        let w = Tensor::randn([6, 4], o);
+        let target = seen.matmul(&w).tanh();
+        let before = f64::try_from(ens.reward(&seen).mean(Kind::Float)).unwrap();
+        for _ in 0..400 {
+            ens.train(&seen, &target);
+        }
+        let after_seen = f64::try_from(ens.reward(&seen).mean(Kind::Float)).unwrap();
+        let after_unseen = f64::try_from(ens.reward(&unseen).mean(Kind::Float)).unwrap();
+        assert!(
+            after_seen < 0.2 * before,
+            "trained data: {before:.4} -> {after_seen:.5}"
+        );
+        assert!(
+            after_unseen > 10.0 * after_seen,
+            "unseen {after_unseen:.5} vs seen {after_seen:.5}"
+        );
+        // The reward carries no graph.
+        assert!(!ens.reward(&seen).requires_grad());
+    }
+
+    #[test]
+    fn variance_by_hand() {
+        // Two members predicting 0 and 2 everywhere: variance (population) 1, std 1;
+        // scaled by 3.
+        let model = ModelConfig {
+            units: 4,
+            layers: 1,
+            ..Default::default()
+        };
+        let cfg = DisagreementConfig {
+            members: 2,
+            scale: 3.0,
+            ..Default::default()
+        };
+        let ens = Disagreement::new(&model, &cfg, 2, 3, 0, Device::Cpu);
+        tch::no_grad(|| {
+            for (name, mut v) in ens.vs.variables() {
+                let _ = v.zero_();
+                if name.starts_with("m1") && name.ends_with("out.bias") {
+                    let _ = v.fill_(2.0);
+                }
+            }
+        });
+        let r = ens.reward(&Tensor::ones([5, 2], (Kind::Float, Device::Cpu)));
+        let v = Vec::<f32>::try_from(r).unwrap();
+        assert!(v.iter().all(|&x| (x - 3.0).abs() < 1e-6), "{v:?}");
+    }
+}
