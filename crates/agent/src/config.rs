@@ -191,6 +191,35 @@ impl Default for EnvConfig {
     }
 }
 
+/// Task-agnostic exploration (InDRiVE phase 1, design note section 4).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ExploreConfig {
+    pub ensemble: crate::explore::DisagreementConfig,
+    /// r = alpha r_ext + (1 - alpha) r_int (+ steering penalty); 0 in phase 1.
+    pub alpha: f64,
+    /// -steer_penalty whenever |steer| > steer_delta (paper eq. 5).
+    pub steer_penalty: f64,
+    pub steer_delta: f64,
+    /// Also train a task actor-critic in imagination on the reward head (zero-shot).
+    pub task_actor_critic: bool,
+    /// Environment steps collected between rounds of updates (the paper: 1000).
+    pub collect_chunk: u64,
+}
+
+impl Default for ExploreConfig {
+    fn default() -> Self {
+        ExploreConfig {
+            ensemble: Default::default(),
+            alpha: 0.0,
+            steer_penalty: 0.5,
+            steer_delta: 0.5,
+            task_actor_critic: true,
+            collect_chunk: 1000,
+        }
+    }
+}
+
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct Config {
@@ -200,6 +229,7 @@ pub struct Config {
     pub optim: OptimConfig,
     pub train: TrainConfig,
     pub env: EnvConfig,
+    pub explore: ExploreConfig,
 }
 
 impl Default for Config {
@@ -211,6 +241,7 @@ impl Default for Config {
             optim: OptimConfig::default(),
             train: TrainConfig::default(),
             env: EnvConfig::default(),
+            explore: ExploreConfig::default(),
         }
     }
 }

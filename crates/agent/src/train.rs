@@ -25,6 +25,7 @@ use tch::{Device, Kind, Tensor};
 
 use crate::behavior::ActorCritic;
 use crate::config::Config;
+use crate::explore::Disagreement;
 use crate::replay::{Replay, Stored};
 use crate::tb::EventWriter;
 use crate::world_model::{Batch, Shapes, State, WorldModel};
@@ -49,12 +50,23 @@ fn task_index(task: Task) -> usize {
     }
 }
 
-/// World model and actor-critic together, with what turns observations into tensors.
+/// Phase 1's extra parts: the disagreement ensemble and the exploration actor-critic.
+pub struct Explorer {
+    pub ens: Disagreement,
+    pub ac: ActorCritic,
+}
+
+/// World model and actor-critic together (and, exploring, the explorer), with what turns
+/// observations into tensors.
 pub struct Agent {
     pub cfg: Config,
     pub device: Device,
     pub wm: WorldModel,
+    /// The task actor-critic (on the reward head).
     pub ac: ActorCritic,
+    pub explorer: Option<Explorer>,
+    /// Act with the exploration policy (when there is one) instead of the task policy.
+    pub act_explore: bool,
     frames: i64,
     size: i64,
 }
@@ -80,8 +92,42 @@ impl Agent {
             device,
             wm,
             ac,
+            explorer: None,
+            act_explore: false,
             frames: frames as i64,
             size: size as i64,
+        }
+    }
+
+    /// Adds the explorer and acts with it.
+    pub fn with_explorer(mut self) -> Self {
+        let m = &self.cfg.model;
+        let z = m.stoch * m.classes;
+        let seed = seed_of(self.cfg.train.seed, 6, 0);
+        let ens = Disagreement::new(
+            m,
+            &self.cfg.explore.ensemble,
+            m.deter + z + ACTION_DIM,
+            z,
+            seed,
+            self.device,
+        );
+        let ac = ActorCritic::new(
+            m,
+            &self.cfg.actor_critic,
+            &self.cfg.optim,
+            ACTION_DIM,
+            self.device,
+        );
+        self.explorer = Some(Explorer { ens, ac });
+        self.act_explore = true;
+        self
+    }
+
+    fn acting(&self) -> &ActorCritic {
+        match (&self.explorer, self.act_explore) {
+            (Some(x), true) => &x.ac,
+            _ => &self.ac,
         }
     }
 
@@ -119,7 +165,7 @@ impl Agent {
         let f: Vec<f32> = first.iter().map(|&b| b as u8 as f32).collect();
         let first = Tensor::from_slice(&f).to_device(self.device);
         let (s, _, _) = self.wm.obs_step(state, prev, &embed, &first);
-        let pi = self.ac.policy(&s.feat());
+        let pi = self.acting().policy(&s.feat());
         let a = if greedy {
             pi.mean.shallow_clone()
         } else {
@@ -131,37 +177,49 @@ impl Agent {
     /// Every variable and optimiser state, named for a checkpoint.
     pub fn named_tensors(&self) -> Vec<(String, Tensor)> {
         let mut out = Vec::new();
-        for (prefix, vs) in [
+        let mut stores = vec![
             ("wm", &self.wm.vs),
             ("ac", &self.ac.vs),
             ("slow", &self.ac.slow_vs),
-        ] {
+        ];
+        if let Some(x) = &self.explorer {
+            stores.extend([
+                ("ens", &x.ens.vs),
+                ("xac", &x.ac.vs),
+                ("xslow", &x.ac.slow_vs),
+            ]);
+        }
+        for (prefix, vs) in stores {
             for (k, t) in vs.variables() {
                 out.push((format!("{prefix}/{k}"), t.detach()));
             }
         }
         out.extend(self.wm.opt.state("opt_wm"));
-        out.extend(self.ac.opt_actor.state("opt_actor"));
-        out.extend(self.ac.opt_critic.state("opt_critic"));
-        out.push((
-            "norm".into(),
-            Tensor::from_slice(&[self.ac.norm.low, self.ac.norm.high]),
-        ));
-        out.push((
-            "ac_updates".into(),
-            Tensor::from_slice(&[self.ac.updates as i64]),
-        ));
+        let mut acs = vec![("", &self.ac)];
+        if let Some(x) = &self.explorer {
+            out.extend(x.ens.opt.state("opt_ens"));
+            acs.push(("x", &x.ac));
+        }
+        for (p, ac) in acs {
+            out.extend(ac.opt_actor.state(&format!("opt_{p}actor")));
+            out.extend(ac.opt_critic.state(&format!("opt_{p}critic")));
+            out.push((
+                format!("{p}norm"),
+                Tensor::from_slice(&[ac.norm.low, ac.norm.high]),
+            ));
+            out.push((
+                format!("{p}ac_updates"),
+                Tensor::from_slice(&[ac.updates as i64]),
+            ));
+        }
         out
     }
 
     /// Restores what `named_tensors` saved.
     pub fn load_tensors(&mut self, named: &HashMap<String, Tensor>, origin: &str) -> Result<()> {
         let _g = tch::no_grad_guard();
-        for (prefix, vs) in [
-            ("wm", &self.wm.vs),
-            ("ac", &self.ac.vs),
-            ("slow", &self.ac.slow_vs),
-        ] {
+        let e = |m: String| anyhow::anyhow!("{origin}: {m}");
+        let load_vars = |prefix: &str, vs: &tch::nn::VarStore| -> Result<()> {
             for (k, mut t) in vs.variables() {
                 let key = format!("{prefix}/{k}");
                 let src = named
@@ -176,27 +234,41 @@ impl Agent {
                 }
                 t.copy_(src);
             }
-        }
-        let e = |m: String| anyhow::anyhow!("{origin}: {m}");
+            Ok(())
+        };
+        let load_ac = |ac: &mut ActorCritic, p: &str| -> Result<()> {
+            ac.opt_actor
+                .load_state(&format!("opt_{p}actor"), named)
+                .map_err(e)?;
+            ac.opt_critic
+                .load_state(&format!("opt_{p}critic"), named)
+                .map_err(e)?;
+            let key = format!("{p}norm");
+            let norm = named
+                .get(&key)
+                .with_context(|| format!("{origin}: {key} is missing"))?;
+            let v =
+                Vec::<f64>::try_from(norm.to_kind(Kind::Double)).map_err(|x| e(x.to_string()))?;
+            (ac.norm.low, ac.norm.high) = (v[0], v[1]);
+            let key = format!("{p}ac_updates");
+            let u = named
+                .get(&key)
+                .with_context(|| format!("{origin}: {key} is missing"))?;
+            ac.updates = i64::try_from(u.get(0)).map_err(|x| e(x.to_string()))? as u64;
+            Ok(())
+        };
+        load_vars("wm", &self.wm.vs)?;
+        load_vars("ac", &self.ac.vs)?;
+        load_vars("slow", &self.ac.slow_vs)?;
         self.wm.opt.load_state("opt_wm", named).map_err(e)?;
-        self.ac
-            .opt_actor
-            .load_state("opt_actor", named)
-            .map_err(e)?;
-        self.ac
-            .opt_critic
-            .load_state("opt_critic", named)
-            .map_err(e)?;
-        let norm = named
-            .get("norm")
-            .with_context(|| format!("{origin}: norm is missing"))?;
-        let v = Vec::<f64>::try_from(norm.to_kind(Kind::Double)).map_err(|x| e(x.to_string()))?;
-        self.ac.norm.low = v[0];
-        self.ac.norm.high = v[1];
-        let u = named
-            .get("ac_updates")
-            .with_context(|| format!("{origin}: ac_updates is missing"))?;
-        self.ac.updates = i64::try_from(u.get(0)).map_err(|x| e(x.to_string()))? as u64;
+        load_ac(&mut self.ac, "")?;
+        if let Some(x) = self.explorer.as_mut() {
+            load_vars("ens", &x.ens.vs)?;
+            load_vars("xac", &x.ac.vs)?;
+            load_vars("xslow", &x.ac.slow_vs)?;
+            x.ens.opt.load_state("opt_ens", named).map_err(e)?;
+            load_ac(&mut x.ac, "x")?;
+        }
         Ok(())
     }
 }
@@ -268,6 +340,9 @@ pub struct TrainOptions {
     pub logdir: PathBuf,
     pub resume: bool,
     pub progress: bool,
+    /// Phase 1: act with the exploration policy on the intrinsic reward; the task
+    /// actor-critic (if configured) learns in imagination beside it.
+    pub explore: bool,
 }
 
 #[derive(Debug, Clone, serde::Serialize)]
@@ -356,6 +431,9 @@ pub fn train(
     }
     let image_len = spec.frames * spec.size * spec.size;
     let mut agent = Agent::new(&cfg, spec.frames, spec.size, device);
+    if opts.explore {
+        agent = agent.with_explorer();
+    }
     let replay_dir = opts.logdir.join("replay");
     let (mut env_steps, mut updates, mut episodes) = (0u64, 0u64, 0u64);
     let mut replay = if opts.resume {
@@ -488,7 +566,14 @@ pub fn train(
         prev = &a * Tensor::from_slice(&keep).to_device(device).unsqueeze(-1);
         env_steps += n as u64;
         bar.set_position(env_steps);
-        if env_steps >= prefill {
+        // Exploring, data come in chunks: updates run after each chunk's steps.
+        let chunk = if opts.explore {
+            cfg.explore.collect_chunk.max(1)
+        } else {
+            1
+        };
+        let chunk_done = chunk == 1 || env_steps % chunk < n as u64 || env_steps >= opts.steps;
+        if env_steps >= prefill && chunk_done {
             let due = ((env_steps - prefill) as f64 * tc.train_ratio / per_update) as u64 + 1;
             while updates < due {
                 last_metrics = update(&mut agent, &replay, tc.seed, updates, ti)?;
@@ -536,6 +621,17 @@ pub fn train(
             for (k, v) in &last_metrics {
                 row[k] = (*v).into();
             }
+            // What the worlds report (coverage of the town), averaged over the worlds.
+            let mut stats: BTreeMap<&str, f64> = BTreeMap::new();
+            for e in &envs {
+                for (k, v) in e.stats() {
+                    *stats.entry(k).or_default() += v / n as f64;
+                }
+            }
+            for (k, v) in &stats {
+                row[*k] = (*v).into();
+            }
+            last_metrics.extend(stats.iter().map(|(k, v)| (k.to_string(), *v)));
             writeln!(metrics_file, "{row}")?;
             let mut scal: Vec<(&str, f64)> = vec![
                 ("train/return", ret),
@@ -623,6 +719,49 @@ fn update(
         first: Tensor::from_slice(&first).to_device(d).reshape([bi, ti]),
     };
     let (mut m, starts) = agent.wm.train_step(&batch);
+    let ex = agent.cfg.explore.clone();
+    if let Some(x) = agent.explorer.as_mut() {
+        // The ensemble learns z_{t+1} from (h_t, z_t, a_t): the action stored with step
+        // t + 1 is the one taken at t.
+        let h = starts.h.reshape([bi, ti, -1]);
+        let z = starts.z.reshape([bi, ti, -1]);
+        let inputs = Tensor::cat(
+            &[
+                h.narrow(1, 0, ti - 1),
+                z.narrow(1, 0, ti - 1),
+                batch.action.narrow(1, 1, ti - 1),
+            ],
+            -1,
+        );
+        let targets = z.narrow(1, 1, ti - 1);
+        let ens_loss = x.ens.train(
+            &inputs.reshape([bi * (ti - 1), -1]),
+            &targets.reshape([bi * (ti - 1), -1]),
+        );
+        m.insert("explore/ensemble_loss".into(), ens_loss);
+        let ens = &x.ens;
+        // Design note eq. 1 and 5: r = alpha r_ext + (1 - alpha) r_int + steering penalty.
+        let reward = |wm: &WorldModel, before: &Tensor, a: &Tensor, after: &Tensor| {
+            let r_int = ens.reward(&Tensor::cat(&[before, a], -1));
+            let steer = a
+                .select(-1, 0)
+                .abs()
+                .gt(ex.steer_delta)
+                .to_kind(Kind::Float)
+                * (-ex.steer_penalty);
+            let mut r = r_int * (1.0 - ex.alpha) + steer;
+            if ex.alpha > 0.0 {
+                r += wm.reward_of(after) * ex.alpha;
+            }
+            r
+        };
+        for (k, v) in x.ac.train(&agent.wm, &starts, &reward) {
+            m.insert(k.replace("ac/", "explore/"), v);
+        }
+        if !ex.task_actor_critic {
+            return Ok(m);
+        }
+    }
     let ac_m = agent
         .ac
         .train(&agent.wm, &starts, &crate::behavior::head_reward);

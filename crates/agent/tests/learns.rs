@@ -45,6 +45,7 @@ fn tiny_dreamer_improves_the_return() {
         logdir: dir.clone(),
         resume: false,
         progress: false,
+        explore: false,
     };
     let s = train(
         &c,
@@ -94,6 +95,7 @@ fn resume_continues_counters_replay_and_weights() {
             logdir: dir.clone(),
             resume,
             progress: false,
+            explore: false,
         };
         train(
             &c,
@@ -114,6 +116,7 @@ fn resume_continues_counters_replay_and_weights() {
         logdir: dir.clone(),
         resume: false,
         progress: false,
+        explore: false,
     };
     assert!(train(
         &c,
@@ -149,5 +152,61 @@ fn resume_continues_counters_replay_and_weights() {
         c2.updates > a.updates,
         "updates continue from the saved count"
     );
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+#[test]
+fn exploration_trains_the_ensemble_and_resumes() {
+    tch::set_num_threads(2);
+    let c = cfg(&[
+        "train.envs=2",
+        "train.eval_episodes=0",
+        "train.prefill=200",
+        "train.train_ratio=32.0",
+        "explore.collect_chunk=100",
+        "explore.ensemble.members=3",
+    ]);
+    let dir = logdir("explore");
+    let run = |steps: u64, resume: bool| {
+        let opts = TrainOptions {
+            task: Task::LaneFollowing,
+            steps,
+            logdir: dir.clone(),
+            resume,
+            progress: false,
+            explore: true,
+        };
+        train(
+            &c,
+            &make,
+            &opts,
+            Device::Cpu,
+            Arc::new(AtomicBool::new(false)),
+        )
+        .unwrap()
+    };
+    let a = run(600, false);
+    assert!(a.updates > 50);
+    let named: std::collections::HashMap<String, tch::Tensor> =
+        tch::Tensor::read_safetensors(dir.join("checkpoint.safetensors"))
+            .unwrap()
+            .into_iter()
+            .collect();
+    assert!(
+        named.keys().any(|k| k.starts_with("ens/")) && named.keys().any(|k| k.starts_with("xac/"))
+    );
+    // The ensemble learned: its loss, logged every 100 steps, fell.
+    let text = std::fs::read_to_string(dir.join("metrics.jsonl")).unwrap();
+    let losses: Vec<f64> = text
+        .lines()
+        .filter_map(|l| serde_json::from_str::<serde_json::Value>(l).ok())
+        .filter_map(|v| v["explore/ensemble_loss"].as_f64())
+        .collect();
+    assert!(
+        losses.len() >= 2 && losses.last().unwrap() < losses.first().unwrap(),
+        "{losses:?}"
+    );
+    let b = run(800, true);
+    assert_eq!((b.env_steps, b.resumed_from_step), (800, 600));
     std::fs::remove_dir_all(&dir).ok();
 }

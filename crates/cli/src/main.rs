@@ -28,6 +28,8 @@ enum Command {
     Train(train_cmd::TrainArgs),
     /// Evaluates a trained agent: success and infraction rates, a video
     Eval(train_cmd::EvalArgs),
+    /// InDRiVE phase 1: explores a town by curiosity alone (latent disagreement)
+    Explore(train_cmd::ExploreArgs),
     /// Speed figures, beside the peer's where one is installed
     Bench(bench_cmd::BenchArgs),
 }
@@ -46,6 +48,7 @@ fn main() {
         Command::Sim(args) => sim_cmd::run(args),
         Command::Train(args) => train_cmd::run_train(args),
         Command::Eval(args) => train_cmd::run_eval(args),
+        Command::Explore(args) => train_cmd::run_explore(args),
         Command::Bench(args) => bench_cmd::run(args),
     };
     if let Err(e) = result {

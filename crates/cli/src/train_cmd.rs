@@ -163,6 +163,7 @@ pub fn run_train(a: TrainArgs) -> Result<()> {
         logdir: a.logdir.clone(),
         resume: a.resume,
         progress: !a.json,
+        explore: false,
     };
     let s = train(&cfg, &|| make_env(()), &opts, device, stop_flag())?;
     if !a.json {
@@ -230,4 +231,133 @@ pub fn run_eval(a: EvalArgs) -> Result<()> {
     }
     json_line(&serde_json::to_value(&res)?);
     Ok(())
+}
+
+#[derive(Args)]
+pub struct ExploreArgs {
+    /// An .xodr file or a built-in town
+    #[arg(long, default_value = "town-seen")]
+    map: String,
+    /// Environment steps to reach in total
+    #[arg(long)]
+    steps: u64,
+    #[arg(long)]
+    logdir: PathBuf,
+    /// tiny, cpu or paper
+    #[arg(long, default_value = "cpu")]
+    preset: String,
+    /// The task whose logged rewards the task actor-critic learns in imagination (the
+    /// exploration policy never sees them)
+    #[arg(long, default_value = "lf")]
+    task: String,
+    #[arg(long)]
+    resume: bool,
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    sets: Vec<String>,
+    #[arg(long, value_enum, default_value = "auto")]
+    device: DeviceArg,
+    #[arg(long)]
+    json: bool,
+}
+
+/// Phase 1: curiosity only. Then the same number of steps by a random driver, for the
+/// coverage beside it.
+pub fn run_explore(a: ExploreArgs) -> Result<()> {
+    let task = parse_task(&a.task)?;
+    // The paper's schedule: weather and traffic redrawn every 10k steps, unless set.
+    let mut sets = vec!["env.schedule_every=10000".to_string()];
+    sets.extend(a.sets.iter().cloned());
+    let cfg = Config::build(&a.preset, Algo::Dreamerv3, &sets)?;
+    let device = a.device.device()?;
+    let run_cfg = if a.resume {
+        let p = a.logdir.join("config.toml");
+        let text = std::fs::read_to_string(&p)
+            .with_context(|| format!("--resume: reading {}", p.display()))?;
+        toml::from_str::<Config>(&text)
+            .with_context(|| format!("{}: not a configuration", p.display()))?
+    } else {
+        cfg.clone()
+    };
+    let wcfg = world_config(&run_cfg)?;
+    let town = Town::new(load_map(&a.map)?, wcfg.bev.res);
+    let make_env = || -> Result<Box<dyn Env + Send>> {
+        Ok(Box::new(DrivingEnv::new(Arc::clone(&town), wcfg.clone())?))
+    };
+    let opts = TrainOptions {
+        task,
+        steps: a.steps,
+        logdir: a.logdir.clone(),
+        resume: a.resume,
+        progress: !a.json,
+        explore: true,
+    };
+    let s = train(&cfg, &make_env, &opts, device, stop_flag())?;
+    // The random driver on the same number of steps, same town, same schedule.
+    let mut env = DrivingEnv::new(Arc::clone(&town), wcfg.clone())?;
+    let mut rng = <rand_chacha::ChaCha8Rng as rand::SeedableRng>::seed_from_u64(run_cfg.train.seed);
+    let mut ep = 0;
+    env.reset(ep);
+    for _ in 0..s.env_steps {
+        let act = indrive_world::driver::random_action(&mut rng);
+        if env.step(&act)?.end.is_some() {
+            ep += 1;
+            env.reset(ep);
+        }
+    }
+    let random: std::collections::BTreeMap<&str, f64> = env.stats().into_iter().collect();
+    let explored = read_last_coverage(&a.logdir.join("metrics.jsonl"));
+    let v = serde_json::json!({
+        "env_steps": s.env_steps,
+        "updates": s.updates,
+        "resumed_from_step": s.resumed_from_step,
+        "seconds": s.seconds,
+        "explore": explored,
+        "random": random,
+    });
+    indrive_world::atomic_write(
+        &a.logdir.join("coverage.json"),
+        serde_json::to_string_pretty(&v)?.as_bytes(),
+    )?;
+    if !a.json {
+        let share =
+            |m: &serde_json::Value| m["coverage/lane_share"].as_f64().unwrap_or(f64::NAN) * 100.0;
+        let turns =
+            |m: &serde_json::Value| m["coverage/junction_turns"].as_f64().unwrap_or(f64::NAN);
+        let rv = serde_json::to_value(&random)?;
+        println!(
+            "{} env steps, {} updates in {:.0} s",
+            s.env_steps, s.updates, s.seconds
+        );
+        println!(
+            "coverage, curiosity: {:.1}% of lane length, {:.0} junction turns",
+            share(&explored),
+            turns(&explored)
+        );
+        println!(
+            "coverage, random:    {:.1}% of lane length, {:.0} junction turns",
+            share(&rv),
+            turns(&rv)
+        );
+    }
+    json_line(&v);
+    Ok(())
+}
+
+/// The last coverage figures the training loop logged.
+fn read_last_coverage(path: &std::path::Path) -> serde_json::Value {
+    let text = std::fs::read_to_string(path).unwrap_or_default();
+    for line in text.lines().rev() {
+        if let Ok(v) = serde_json::from_str::<serde_json::Value>(line) {
+            if v.get("coverage/lane_share").is_some() {
+                let mut out = serde_json::Map::new();
+                for (k, x) in v.as_object().into_iter().flatten() {
+                    if k.starts_with("coverage/") {
+                        out.insert(k.clone(), x.clone());
+                    }
+                }
+                return serde_json::Value::Object(out);
+            }
+        }
+    }
+    serde_json::Value::Null
 }

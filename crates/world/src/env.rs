@@ -119,6 +119,10 @@ pub trait Env {
     fn spec(&self) -> ObsSpec;
     fn reset(&mut self, seed: u64) -> Observation;
     fn step(&mut self, action: &Action) -> Result<Step, EnvError>;
+    /// Figures about the world worth logging (coverage of the town, say), by name.
+    fn stats(&self) -> Vec<(&'static str, f64)> {
+        Vec::new()
+    }
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
@@ -290,6 +294,8 @@ pub struct DrivingEnv {
     /// A junction lane reserved by the rule-based driver.
     pub(crate) ego_reserved: Option<usize>,
     skidding: bool,
+    /// What of the town the ego has driven, over all episodes of this world.
+    pub coverage: crate::coverage::Coverage,
 }
 
 impl DrivingEnv {
@@ -325,6 +331,7 @@ impl DrivingEnv {
             done: true,
             ego_reserved: None,
             skidding: false,
+            coverage: crate::coverage::Coverage::new(&town.map),
             town,
             cfg,
         })
@@ -692,6 +699,7 @@ impl Env for DrivingEnv {
         self.wrong_for = 0.0;
         self.ego_reserved = None;
         self.done = false;
+        self.coverage.restart();
         for _ in 0..self.frames.len() {
             self.render_frame();
         }
@@ -751,6 +759,8 @@ impl Env for DrivingEnv {
         self.time += DT;
         self.steps += 1;
         self.total_steps += 1;
+        let (lane, d) = (self.route.lanes[self.route.idx], self.route.d);
+        self.coverage.visit(&town.map, lane, d);
         self.extend_route();
         self.render_frame();
 
@@ -815,6 +825,15 @@ impl Env for DrivingEnv {
             end,
             info,
         })
+    }
+
+    fn stats(&self) -> Vec<(&'static str, f64)> {
+        let (turns, all) = self.coverage.turns();
+        vec![
+            ("coverage/lane_share", self.coverage.share()),
+            ("coverage/junction_turns", turns as f64),
+            ("coverage/junction_turns_all", all as f64),
+        ]
     }
 }
 

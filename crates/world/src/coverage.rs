@@ -1,0 +1,126 @@
+//! How much of a town a driver has covered: the share of driving-lane length driven (in
+//! 5 m bins of every lane) and the distinct junction turns taken (entering a junction
+//! lane from a given lane).
+
+use std::collections::HashSet;
+
+use crate::RoadMap;
+
+/// Length of the bins lanes are cut into, metres.
+pub const BIN_M: f64 = 5.0;
+
+#[derive(Debug, Clone)]
+pub struct Coverage {
+    visited: Vec<Vec<bool>>,
+    lengths: Vec<f64>,
+    driven: f64,
+    total: f64,
+    turns: HashSet<(usize, usize)>,
+    all_turns: usize,
+    last: Option<usize>,
+}
+
+impl Coverage {
+    pub fn new(map: &RoadMap) -> Self {
+        let g = &map.graph;
+        let visited = g
+            .lanes
+            .iter()
+            .map(|l| vec![false; (l.length() / BIN_M).ceil().max(1.0) as usize])
+            .collect();
+        let lengths = g.lanes.iter().map(|l| l.length()).collect();
+        let total = g.lanes.iter().map(|l| l.length()).sum();
+        let all_turns = g
+            .lanes
+            .iter()
+            .filter(|l| l.junction.is_none())
+            .map(|l| {
+                l.successors
+                    .iter()
+                    .filter(|&&n| g.lanes[n].junction.is_some())
+                    .count()
+            })
+            .sum();
+        Coverage {
+            visited,
+            lengths,
+            driven: 0.0,
+            total,
+            turns: HashSet::new(),
+            all_turns,
+            last: None,
+        }
+    }
+
+    /// Records the driver at graph lane `lane`, travel distance `d` along it.
+    pub fn visit(&mut self, map: &RoadMap, lane: usize, d: f64) {
+        let bins = &mut self.visited[lane];
+        let k = ((d.max(0.0) / BIN_M) as usize).min(bins.len() - 1);
+        if !bins[k] {
+            bins[k] = true;
+            let len = self.lengths[lane];
+            self.driven += BIN_M.min(len - k as f64 * BIN_M);
+        }
+        if let Some(prev) = self.last {
+            if prev != lane
+                && map.graph.lanes[lane].junction.is_some()
+                && map.graph.lanes[prev].junction.is_none()
+            {
+                self.turns.insert((prev, lane));
+            }
+        }
+        self.last = Some(lane);
+    }
+
+    /// A new episode: the next visit starts no turn.
+    pub fn restart(&mut self) {
+        self.last = None;
+    }
+
+    /// Share of the town's driving-lane length driven, in [0, 1].
+    pub fn share(&self) -> f64 {
+        if self.total > 0.0 {
+            self.driven / self.total
+        } else {
+            0.0
+        }
+    }
+
+    /// Distinct junction turns taken, and how many the town has.
+    pub fn turns(&self) -> (usize, usize) {
+        (self.turns.len(), self.all_turns)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn driving_a_whole_lane_covers_its_share() {
+        let map = crate::map::towns::builtin("town-unseen").unwrap().unwrap();
+        let mut c = Coverage::new(&map);
+        assert_eq!(c.share(), 0.0);
+        let lane = (0..map.graph.lanes.len())
+            .find(|&i| map.graph.lanes[i].junction.is_none())
+            .unwrap();
+        let len = map.graph.lanes[lane].length();
+        let mut d = 0.0;
+        while d <= len {
+            c.visit(&map, lane, d);
+            d += 1.0;
+        }
+        let total: f64 = map.graph.lanes.iter().map(|l| l.length()).sum();
+        assert!((c.share() - len / total).abs() < 1e-9);
+        // Into the junction: one turn.
+        let next = map.graph.lanes[lane].successors[0];
+        c.visit(&map, next, 0.5);
+        assert_eq!(c.turns().0, 1);
+        assert!(c.turns().1 >= 16);
+        // Twice the same: still one.
+        c.restart();
+        c.visit(&map, lane, len - 1.0);
+        c.visit(&map, next, 0.5);
+        assert_eq!(c.turns().0, 1);
+    }
+}
