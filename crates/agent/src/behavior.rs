@@ -326,3 +326,58 @@ mod tests {
         assert!(ac.updates == 150);
     }
 }
+
+#[cfg(test)]
+mod dreamerv2_tests {
+    use super::*;
+    use crate::config::{Algo, Config};
+    use crate::world_model::{Batch, Shapes};
+
+    #[test]
+    fn dreamerv2_is_a_configuration_that_trains() {
+        tch::manual_seed(4);
+        let mut cfg = Config::build(
+            "tiny",
+            Algo::Dreamerv2,
+            &["actor_critic.target_every=5".into()],
+        )
+        .unwrap();
+        cfg.model.units = 32;
+        let shapes = Shapes {
+            image_channels: 2,
+            image_size: 16,
+            vector: 4,
+            action: 2,
+        };
+        let mut wm = WorldModel::new(&cfg.model, &cfg.optim, shapes, Device::Cpu);
+        let mut ac = ActorCritic::new(&cfg.model, &cfg.actor_critic, &cfg.optim, 2, Device::Cpu);
+        let o = (Kind::Float, Device::Cpu);
+        let batch = Batch {
+            image: Tensor::rand([2, 6, 2, 16, 16], o).round(),
+            vector: Tensor::randn([2, 6, 4], o),
+            action: Tensor::zeros([2, 6, 2], o),
+            reward: Tensor::randn([2, 6], o),
+            cont: Tensor::ones([2, 6], o),
+            first: Tensor::zeros([2, 6], o),
+        };
+        // Reward and value heads regress a scalar: no two-hot bins.
+        let feat = wm.initial(3).feat();
+        assert_eq!(wm.reward_of(&feat).size(), vec![3]);
+        for k in 1..=10 {
+            let (m, starts) = wm.train_step(&batch);
+            assert!(m.values().all(|v| v.is_finite()), "{m:?}");
+            let am = ac.train(&wm, &starts, &head_reward);
+            assert!(am.values().all(|v| v.is_finite()), "{am:?}");
+            assert_eq!(am["ac/return_scale"], 1.0, "no return normalisation");
+            // The target critic is a hard copy every 5 updates, and apart in between.
+            let slow = ac.slow_vs.variables();
+            let same = ac
+                .vs
+                .variables()
+                .iter()
+                .filter(|(n, _)| n.starts_with("critic"))
+                .all(|(n, t)| t.equal(&slow[n]));
+            assert_eq!(same, k % 5 == 0, "update {k}");
+        }
+    }
+}

@@ -120,3 +120,75 @@ fn sim_run_reports_rates() {
         .sum();
     assert_eq!(total, 2);
 }
+
+#[test]
+fn train_resume_and_eval_from_the_command_line() {
+    let dir = std::env::temp_dir().join(format!("indrive-cli-train-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    let logdir = dir.join("run");
+    let l = logdir.to_str().unwrap();
+    let common = [
+        "--preset",
+        "tiny",
+        "--map",
+        "town-unseen",
+        "--logdir",
+        l,
+        "--device",
+        "cpu",
+        "--json",
+    ];
+    let mut args = vec!["train", "--steps", "300"];
+    args.extend(common);
+    let (code, out, err) = indrive(&args);
+    assert_eq!(code, 0, "{err}");
+    let v = last_json(&out);
+    assert_eq!(
+        (v["env_steps"].as_u64(), v["resumed_from_step"].as_u64()),
+        (Some(300), Some(0))
+    );
+    assert!(v["updates"].as_u64().unwrap() > 0 && v["seconds"].as_f64().is_some());
+    for f in ["checkpoint.safetensors", "config.toml", "metrics.jsonl"] {
+        assert!(logdir.join(f).exists(), "{f}");
+    }
+    assert!(std::fs::read_dir(logdir.join("tb")).unwrap().count() > 0);
+    let mut args = vec!["train", "--steps", "400", "--resume"];
+    args.extend(common);
+    let (code, out, err) = indrive(&args);
+    assert_eq!(code, 0, "{err}");
+    assert_eq!(last_json(&out)["resumed_from_step"].as_u64(), Some(300));
+    let gif = dir.join("eval.gif");
+    let (code, out, err) = indrive(&[
+        "eval",
+        "--from",
+        l,
+        "--map",
+        "town-unseen",
+        "--episodes",
+        "1",
+        "--device",
+        "cpu",
+        "--video",
+        gif.to_str().unwrap(),
+        "--json",
+    ]);
+    assert_eq!(code, 0, "{err}");
+    let v = last_json(&out);
+    assert!(v["success_rate"].as_f64().is_some() && v["end_causes"].is_object());
+    assert!(std::fs::metadata(&gif).unwrap().len() > 1000);
+    // A misspelt key is named.
+    let (code, _, err) = indrive(&[
+        "train",
+        "--steps",
+        "10",
+        "--preset",
+        "tiny",
+        "--logdir",
+        dir.join("x").to_str().unwrap(),
+        "--set",
+        "model.detr=3",
+    ]);
+    assert_eq!(code, 1);
+    assert!(err.contains("unknown key 'model.detr'"), "{err}");
+    std::fs::remove_dir_all(&dir).ok();
+}
