@@ -79,6 +79,32 @@ impl Disagreement {
         }
     }
 
+    /// Training pairs from posterior states of a [B, T] batch (flattened in `starts`) and
+    /// its stored actions [B, T, A]: inputs (h_t, z_t, a_t) and targets z_{t+1}, for
+    /// t < T - 1. The action stored with step t + 1 is the one taken at t.
+    pub fn transitions(
+        starts: &crate::world_model::State,
+        actions: &Tensor,
+        b: i64,
+        t: i64,
+    ) -> (Tensor, Tensor) {
+        let h = starts.h.reshape([b, t, -1]);
+        let z = starts.z.reshape([b, t, -1]);
+        let inputs = Tensor::cat(
+            &[
+                h.narrow(1, 0, t - 1),
+                z.narrow(1, 0, t - 1),
+                actions.narrow(1, 1, t - 1),
+            ],
+            -1,
+        );
+        let targets = z.narrow(1, 1, t - 1);
+        (
+            inputs.reshape([b * (t - 1), -1]),
+            targets.reshape([b * (t - 1), -1]),
+        )
+    }
+
     fn predict_all(&self, x: &Tensor) -> Tensor {
         Tensor::stack(
             &self

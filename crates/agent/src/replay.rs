@@ -21,6 +21,21 @@ pub struct Stored {
     pub terminal: bool,
 }
 
+impl Stored {
+    /// The first step of an episode: no action led to it, no reward came with it.
+    pub fn first_of(obs: &indrive_world::env::Observation) -> Self {
+        Stored {
+            image: obs.bev.clone(),
+            vector: obs.vector,
+            action: [0.0; 2],
+            rewards: [0.0; 3],
+            first: true,
+            last: false,
+            terminal: false,
+        }
+    }
+}
+
 const MAGIC: &[u8; 8] = b"IDRPLY01";
 /// Steps per chunk file.
 pub const CHUNK: usize = 1024;

@@ -464,18 +464,7 @@ pub fn train(
         .collect();
     episodes += n as u64;
     for (i, o) in obs.iter().enumerate() {
-        replay.add(
-            i,
-            Stored {
-                image: o.bev.clone(),
-                vector: o.vector,
-                action: [0.0; 2],
-                rewards: [0.0; 3],
-                first: true,
-                last: false,
-                terminal: false,
-            },
-        )?;
+        replay.add(i, Stored::first_of(o))?;
     }
     let mut first = vec![true; n];
     let mut state = agent.wm.initial(n as i64);
@@ -544,18 +533,7 @@ pub fn train(
                 obs[i] = envs[i].reset(seed_of(tc.seed, 1, episodes) as u64);
                 episodes += 1;
                 let o = &obs[i];
-                replay.add(
-                    i,
-                    Stored {
-                        image: o.bev.clone(),
-                        vector: o.vector,
-                        action: [0.0; 2],
-                        rewards: [0.0; 3],
-                        first: true,
-                        last: false,
-                        terminal: false,
-                    },
-                )?;
+                replay.add(i, Stored::first_of(o))?;
                 next_first[i] = true;
             }
         }
@@ -723,21 +701,8 @@ fn update(
     if let Some(x) = agent.explorer.as_mut() {
         // The ensemble learns z_{t+1} from (h_t, z_t, a_t): the action stored with step
         // t + 1 is the one taken at t.
-        let h = starts.h.reshape([bi, ti, -1]);
-        let z = starts.z.reshape([bi, ti, -1]);
-        let inputs = Tensor::cat(
-            &[
-                h.narrow(1, 0, ti - 1),
-                z.narrow(1, 0, ti - 1),
-                batch.action.narrow(1, 1, ti - 1),
-            ],
-            -1,
-        );
-        let targets = z.narrow(1, 1, ti - 1);
-        let ens_loss = x.ens.train(
-            &inputs.reshape([bi * (ti - 1), -1]),
-            &targets.reshape([bi * (ti - 1), -1]),
-        );
+        let (inputs, targets) = Disagreement::transitions(&starts, &batch.action, bi, ti);
+        let ens_loss = x.ens.train(&inputs, &targets);
         m.insert("explore/ensemble_loss".into(), ens_loss);
         let ens = &x.ens;
         // Design note eq. 1 and 5: r = alpha r_ext + (1 - alpha) r_int + steering penalty.

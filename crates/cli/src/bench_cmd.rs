@@ -172,18 +172,8 @@ fn bench_learner(
         if let Some((ens, ac2)) = explore.as_mut() {
             // The ensemble learns z_{t+1} from (h_t, z_t, a_t) of the batch's posterior;
             // the exploration actor-critic is trained on its disagreement.
-            let h = starts.h.reshape([b, t, -1]);
-            let z = starts.z.reshape([b, t, -1]);
-            let x = Tensor::cat(
-                &[
-                    h.narrow(1, 0, t - 1),
-                    z.narrow(1, 0, t - 1),
-                    batch.action.narrow(1, 1, t - 1),
-                ],
-                -1,
-            );
-            let y = z.narrow(1, 1, t - 1);
-            ens.train(&x.reshape([b * (t - 1), -1]), &y.reshape([b * (t - 1), -1]));
+            let (x, y) = Disagreement::transitions(&starts, &batch.action, b, t);
+            ens.train(&x, &y);
             let intrinsic = |_: &WorldModel, before: &Tensor, a: &Tensor, _: &Tensor| {
                 ens.reward(&Tensor::cat(&[before, a], -1))
             };

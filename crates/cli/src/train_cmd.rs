@@ -133,6 +133,17 @@ fn stop_flag() -> Arc<AtomicBool> {
     stop
 }
 
+/// The configuration that decides the world: on resume the run's own, else `cfg`.
+fn run_config(resume: bool, logdir: &std::path::Path, cfg: &Config) -> Result<Config> {
+    if !resume {
+        return Ok(cfg.clone());
+    }
+    let p = logdir.join("config.toml");
+    let text = std::fs::read_to_string(&p)
+        .with_context(|| format!("--resume: reading {}", p.display()))?;
+    toml::from_str::<Config>(&text).with_context(|| format!("{}: not a configuration", p.display()))
+}
+
 pub fn run_train(a: TrainArgs) -> Result<()> {
     let task = parse_task(&a.task)?;
     let algo = match a.algo {
@@ -141,22 +152,12 @@ pub fn run_train(a: TrainArgs) -> Result<()> {
     };
     let cfg = Config::build(&a.preset, algo, &a.sets)?;
     let device = a.device.device()?;
-    // On resume the run's own configuration decides the world.
-    let run_cfg = if a.resume {
-        let p = a.logdir.join("config.toml");
-        let text = std::fs::read_to_string(&p)
-            .with_context(|| format!("--resume: reading {}", p.display()))?;
-        toml::from_str::<Config>(&text)
-            .with_context(|| format!("{}: not a configuration", p.display()))?
-    } else {
-        cfg.clone()
-    };
+    let run_cfg = run_config(a.resume, &a.logdir, &cfg)?;
     let wcfg = world_config(&run_cfg)?;
     let town = Town::new(load_map(&a.map)?, wcfg.bev.res);
-    let make = |town: &Arc<Town>, wcfg: &WorldConfig| -> Result<Box<dyn Env + Send>> {
-        Ok(Box::new(DrivingEnv::new(Arc::clone(town), wcfg.clone())?))
+    let make_env = || -> Result<Box<dyn Env + Send>> {
+        Ok(Box::new(DrivingEnv::new(Arc::clone(&town), wcfg.clone())?))
     };
-    let make_env = |()| make(&town, &wcfg);
     let opts = TrainOptions {
         task,
         steps: a.steps,
@@ -165,7 +166,7 @@ pub fn run_train(a: TrainArgs) -> Result<()> {
         progress: !a.json,
         explore: false,
     };
-    let s = train(&cfg, &|| make_env(()), &opts, device, stop_flag())?;
+    let s = train(&cfg, &make_env, &opts, device, stop_flag())?;
     if !a.json {
         println!(
             "{} env steps ({} resumed), {} updates in {:.0} s; recent return {:.1}",
@@ -269,15 +270,7 @@ pub fn run_explore(a: ExploreArgs) -> Result<()> {
     sets.extend(a.sets.iter().cloned());
     let cfg = Config::build(&a.preset, Algo::Dreamerv3, &sets)?;
     let device = a.device.device()?;
-    let run_cfg = if a.resume {
-        let p = a.logdir.join("config.toml");
-        let text = std::fs::read_to_string(&p)
-            .with_context(|| format!("--resume: reading {}", p.display()))?;
-        toml::from_str::<Config>(&text)
-            .with_context(|| format!("{}: not a configuration", p.display()))?
-    } else {
-        cfg.clone()
-    };
+    let run_cfg = run_config(a.resume, &a.logdir, &cfg)?;
     let wcfg = world_config(&run_cfg)?;
     let town = Town::new(load_map(&a.map)?, wcfg.bev.res);
     let make_env = || -> Result<Box<dyn Env + Send>> {
