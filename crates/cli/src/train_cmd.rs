@@ -90,6 +90,10 @@ pub struct EvalArgs {
     /// Write the first episode as an animated GIF
     #[arg(long)]
     video: Option<PathBuf>,
+    /// Write the model's open-loop predictions beside what really happened as a GIF
+    /// (10 observed steps, then up to 90 imagined)
+    #[arg(long)]
+    dream: Option<PathBuf>,
     #[arg(long, value_enum, default_value = "auto")]
     device: DeviceArg,
     #[arg(long)]
@@ -218,6 +222,17 @@ pub fn run_eval(a: EvalArgs) -> Result<()> {
         }
     };
     let res = evaluate(&agent, &mut env, task, a.episodes, a.seed, &mut record)?;
+    if let Some(path) = &a.dream {
+        let pairs = indrive_agent::dream::dream(&agent, &mut env, a.seed.wrapping_add(99), 10, 90)?;
+        let frames: Vec<Vec<Vec<u8>>> = pairs.into_iter().map(|(r, d)| vec![r, d]).collect();
+        indrive_world::video::write_side_by_side(path, spec.size, &frames)
+            .with_context(|| format!("writing {}", path.display()))?;
+        eprintln!(
+            "wrote {} ({} frames: real left, dreamed right)",
+            path.display(),
+            frames.len()
+        );
+    }
     if let (Some(path), Some(r)) = (a.video.as_ref(), rec.as_ref()) {
         r.write(path)
             .with_context(|| format!("writing {}", path.display()))?;

@@ -132,3 +132,46 @@ impl GifRecorder {
         crate::atomic_write(path, &bytes)
     }
 }
+
+/// Writes frames of class ids side by side (each `size` x `size`, enlarged to fill 256
+/// pixels), e.g. what really happened beside what a model predicted, as an animated GIF.
+pub fn write_side_by_side(
+    path: &Path,
+    size: usize,
+    frames: &[Vec<Vec<u8>>],
+) -> std::io::Result<()> {
+    let zoom = (PANEL / size).max(1);
+    let side = size * zoom;
+    let panels = frames.first().map_or(1, |f| f.len()).max(1);
+    let width = panels * side + (panels - 1) * 4;
+    let mut palette: Vec<u8> = PALETTE.iter().flatten().copied().collect();
+    palette.extend_from_slice(&[30, 30, 30]);
+    let mut bytes = Vec::new();
+    {
+        let mut enc = gif::Encoder::new(&mut bytes, width as u16, side as u16, &palette)
+            .map_err(std::io::Error::other)?;
+        enc.set_repeat(gif::Repeat::Infinite)
+            .map_err(std::io::Error::other)?;
+        for f in frames {
+            let mut img = vec![SEPARATOR; width * side];
+            for (p, ids) in f.iter().enumerate() {
+                let off = p * (side + 4);
+                for r in 0..side {
+                    for c in 0..side {
+                        img[r * width + off + c] =
+                            ids[(r / zoom) * size + c / zoom].min(NUM_CLASSES as u8 - 1);
+                    }
+                }
+            }
+            let frame = gif::Frame {
+                width: width as u16,
+                height: side as u16,
+                buffer: Cow::Owned(img),
+                delay: 10,
+                ..Default::default()
+            };
+            enc.write_frame(&frame).map_err(std::io::Error::other)?;
+        }
+    }
+    crate::atomic_write(path, &bytes)
+}
