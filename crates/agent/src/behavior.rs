@@ -320,7 +320,12 @@ mod tests {
                 .mean(Kind::Float),
         )
         .unwrap();
-        assert!(mean1 > mean0 + 0.3, "actor mean {mean0:.3} -> {mean1:.3}");
+        // Whatever the initial mean (tests share torch's global generator, so the start
+        // varies), training closes most of the distance to the bound at 1.
+        assert!(
+            mean1 > 0.8 && mean1 - mean0 > 0.5 * (1.0 - mean0),
+            "actor mean {mean0:.3} -> {mean1:.3}"
+        );
         assert!(m["ac/return"] > 0.0);
         // The slow critic follows the critic.
         assert!(ac.updates == 150);
