@@ -148,6 +148,19 @@ fn run_config(resume: bool, logdir: &std::path::Path, cfg: &Config) -> Result<Co
     toml::from_str::<Config>(&text).with_context(|| format!("{}: not a configuration", p.display()))
 }
 
+/// What `train` and `explore` both need: the run's configuration, its world's, the town.
+fn prepare(
+    resume: bool,
+    logdir: &std::path::Path,
+    cfg: &Config,
+    map: &str,
+) -> Result<(Config, WorldConfig, Arc<Town>)> {
+    let run_cfg = run_config(resume, logdir, cfg)?;
+    let wcfg = world_config(&run_cfg)?;
+    let town = Town::new(load_map(map)?, wcfg.bev.res);
+    Ok((run_cfg, wcfg, town))
+}
+
 pub fn run_train(a: TrainArgs) -> Result<()> {
     let task = parse_task(&a.task)?;
     let algo = match a.algo {
@@ -156,9 +169,7 @@ pub fn run_train(a: TrainArgs) -> Result<()> {
     };
     let cfg = Config::build(&a.preset, algo, &a.sets)?;
     let device = a.device.device()?;
-    let run_cfg = run_config(a.resume, &a.logdir, &cfg)?;
-    let wcfg = world_config(&run_cfg)?;
-    let town = Town::new(load_map(&a.map)?, wcfg.bev.res);
+    let (_, wcfg, town) = prepare(a.resume, &a.logdir, &cfg, &a.map)?;
     let make_env = || -> Result<Box<dyn Env + Send>> {
         Ok(Box::new(DrivingEnv::new(Arc::clone(&town), wcfg.clone())?))
     };
@@ -285,9 +296,7 @@ pub fn run_explore(a: ExploreArgs) -> Result<()> {
     sets.extend(a.sets.iter().cloned());
     let cfg = Config::build(&a.preset, Algo::Dreamerv3, &sets)?;
     let device = a.device.device()?;
-    let run_cfg = run_config(a.resume, &a.logdir, &cfg)?;
-    let wcfg = world_config(&run_cfg)?;
-    let town = Town::new(load_map(&a.map)?, wcfg.bev.res);
+    let (run_cfg, wcfg, town) = prepare(a.resume, &a.logdir, &cfg, &a.map)?;
     let make_env = || -> Result<Box<dyn Env + Send>> {
         Ok(Box::new(DrivingEnv::new(Arc::clone(&town), wcfg.clone())?))
     };
