@@ -236,8 +236,21 @@ impl WorldModel {
         embed: &Tensor,
         first: &Tensor,
     ) -> (State, Tensor, Tensor) {
-        let m = first.unsqueeze(-1);
         let init = self.initial(first.size()[0]);
+        self.obs_step_with(s, action, embed, first, &init)
+    }
+
+    /// `obs_step` with the initial state of the batch given: a sequence computes it once
+    /// (it is deterministic) rather than at every step.
+    pub fn obs_step_with(
+        &self,
+        s: &State,
+        action: &Tensor,
+        embed: &Tensor,
+        first: &Tensor,
+        init: &State,
+    ) -> (State, Tensor, Tensor) {
+        let m = first.unsqueeze(-1);
         let keep = 1.0 - &m;
         let s = State {
             h: &s.h * &keep + &init.h * &m,
@@ -283,14 +296,16 @@ impl WorldModel {
         start: Option<State>,
     ) -> (Tensor, Tensor, Tensor, Tensor, State) {
         let (b, t) = (embed.size()[0], embed.size()[1]);
-        let mut s = start.unwrap_or_else(|| self.initial(b));
+        let init = self.initial(b);
+        let mut s = start.unwrap_or_else(|| init.copy());
         let (mut hs, mut zs, mut posts, mut priors) = (vec![], vec![], vec![], vec![]);
         for k in 0..t {
-            let (ns, post, prior) = self.obs_step(
+            let (ns, post, prior) = self.obs_step_with(
                 &s,
                 &action.select(1, k),
                 &embed.select(1, k),
                 &first.select(1, k),
+                &init,
             );
             hs.push(ns.h.shallow_clone());
             zs.push(ns.z.shallow_clone());
