@@ -177,6 +177,9 @@ pub struct EnvConfig {
     pub episode_steps: u64,
     /// Every this many env steps the next episode redraws weather and traffic (0: never).
     pub schedule_every: u64,
+    /// An episode ends as a stall after this long under 1 km/h (the paper: 60 s). Short
+    /// episodes need a shorter one, or a car that never moves would count as a success.
+    pub stall_seconds: f64,
 }
 
 impl Default for EnvConfig {
@@ -187,6 +190,7 @@ impl Default for EnvConfig {
             density: "moderate".into(),
             episode_steps: 1000,
             schedule_every: 0,
+            stall_seconds: 60.0,
         }
     }
 }
@@ -205,6 +209,62 @@ pub struct ExploreConfig {
     pub task_actor_critic: bool,
     /// Environment steps collected between rounds of updates (the paper: 1000).
     pub collect_chunk: u64,
+    /// The intrinsic signal: latent disagreement (InDRiVE), RND or ICM.
+    pub signal: Signal,
+    /// Width of the feature RND and ICM predict.
+    pub feature_dim: i64,
+    /// ICM: weight of the forward loss against the inverse loss (Pathak et al.: 0.2).
+    pub icm_beta: f64,
+}
+
+/// Which intrinsic reward drives exploration.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Signal {
+    /// Variance across an ensemble of latent forward models (Plan2Explore, InDRiVE).
+    Disagreement,
+    /// Error of a predictor of a fixed random network of the latent state.
+    Rnd,
+    /// Error of a forward model in a feature space shaped by an inverse model.
+    Icm,
+}
+
+impl Signal {
+    pub fn name(self) -> &'static str {
+        match self {
+            Signal::Disagreement => "disagreement",
+            Signal::Rnd => "rnd",
+            Signal::Icm => "icm",
+        }
+    }
+}
+
+/// Adaptation after exploration (`indrive finetune`, design note section 5).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct AdaptConfig {
+    /// Frozen (the paper): encoder, dynamics and decoders stay as exploration left them;
+    /// only the reward head learns the task. Trained: the whole world model keeps learning.
+    pub world_model: WorldModelMode,
+    /// Updates of the reward head and the task actor-critic on the exploration run's own
+    /// replay (its logged task rewards) before any task step: zero-shot in imagination.
+    pub offline_updates: u64,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum WorldModelMode {
+    Frozen,
+    Trained,
+}
+
+impl Default for AdaptConfig {
+    fn default() -> Self {
+        AdaptConfig {
+            world_model: WorldModelMode::Frozen,
+            offline_updates: 500,
+        }
+    }
 }
 
 impl Default for ExploreConfig {
@@ -216,6 +276,9 @@ impl Default for ExploreConfig {
             steer_delta: 0.5,
             task_actor_critic: true,
             collect_chunk: 1000,
+            signal: Signal::Disagreement,
+            feature_dim: 64,
+            icm_beta: 0.2,
         }
     }
 }
@@ -230,6 +293,7 @@ pub struct Config {
     pub train: TrainConfig,
     pub env: EnvConfig,
     pub explore: ExploreConfig,
+    pub adapt: AdaptConfig,
 }
 
 impl Default for Config {
@@ -242,6 +306,7 @@ impl Default for Config {
             train: TrainConfig::default(),
             env: EnvConfig::default(),
             explore: ExploreConfig::default(),
+            adapt: AdaptConfig::default(),
         }
     }
 }
@@ -286,6 +351,34 @@ fn parse_value(text: &str) -> toml::Value {
         .unwrap_or_else(|| toml::Value::String(text.to_string()))
 }
 
+/// Applies `key.path=value` overrides; every key must exist already (presets name them all).
+fn apply_sets(value: &mut toml::Value, sets: &[String]) -> Result<(), ConfigError> {
+    let bad = |origin: &str, e: String| ConfigError::Bad {
+        origin: origin.to_string(),
+        message: e,
+    };
+    for s in sets {
+        let (path, raw) = s
+            .split_once('=')
+            .ok_or_else(|| bad("--set", format!("'{s}' is not key.path=value")))?;
+        let mut over = parse_value(raw.trim());
+        for key in path.trim().rsplit('.') {
+            let mut t = toml::Table::new();
+            t.insert(key.to_string(), over);
+            over = toml::Value::Table(t);
+        }
+        // The key must already exist: presets name every key.
+        let mut probe = &*value;
+        for key in path.trim().split('.') {
+            probe = probe
+                .get(key)
+                .ok_or_else(|| bad("--set", format!("unknown key '{path}'")))?;
+        }
+        merge(value, over);
+    }
+    Ok(())
+}
+
 impl Config {
     /// A preset, DreamerV2's changes on top when `algo` is dreamerv2, then each
     /// `key.path=value` override. Unknown keys and bad values are errors that name them.
@@ -308,28 +401,25 @@ impl Config {
                 .map_err(|e| bad("presets/dreamerv2.toml", e.to_string()))?;
             merge(&mut value, v2);
         }
-        for s in sets {
-            let (path, raw) = s
-                .split_once('=')
-                .ok_or_else(|| bad("--set", format!("'{s}' is not key.path=value")))?;
-            let mut over = parse_value(raw.trim());
-            for key in path.trim().rsplit('.') {
-                let mut t = toml::Table::new();
-                t.insert(key.to_string(), over);
-                over = toml::Value::Table(t);
-            }
-            // The key must already exist: presets name every key.
-            let mut probe = &value;
-            for key in path.trim().split('.') {
-                probe = probe
-                    .get(key)
-                    .ok_or_else(|| bad("--set", format!("unknown key '{path}'")))?;
-            }
-            merge(&mut value, over);
-        }
+        apply_sets(&mut value, sets)?;
         let cfg: Config = value
             .try_into()
             .map_err(|e: toml::de::Error| bad("configuration", e.to_string()))?;
+        cfg.check()?;
+        Ok(cfg)
+    }
+
+    /// This configuration with `key.path=value` overrides on top (adaptation starts from
+    /// the exploration run's own configuration).
+    pub fn with_sets(&self, sets: &[String]) -> Result<Config, ConfigError> {
+        let mut value = toml::Value::try_from(self).expect("configurations serialise");
+        apply_sets(&mut value, sets)?;
+        let cfg: Config = value
+            .try_into()
+            .map_err(|e: toml::de::Error| ConfigError::Bad {
+                origin: "configuration".into(),
+                message: e.to_string(),
+            })?;
         cfg.check()?;
         Ok(cfg)
     }

@@ -2,6 +2,7 @@
 
 pub mod behavior;
 pub mod config;
+pub mod curiosity;
 pub mod dream;
 pub mod explore;
 pub mod nn;

@@ -255,6 +255,13 @@ impl Replay {
         Ok(r)
     }
 
+    /// The same steps with no folder behind them: another run's replay read for sampling,
+    /// which nothing here may write to.
+    pub fn read_only(mut self) -> Self {
+        self.dir = None;
+        self
+    }
+
     /// `batch` sequences of `seq` consecutive steps, uniformly over all starting points.
     /// (The batch builder marks the first step of each as first, for a fresh model state.)
     pub fn sample(

@@ -24,8 +24,9 @@ use rayon::prelude::*;
 use tch::{Device, Kind, Tensor};
 
 use crate::behavior::ActorCritic;
-use crate::config::Config;
-use crate::explore::Disagreement;
+use crate::config::{Config, WorldModelMode};
+use crate::curiosity::Curiosity;
+use crate::nn::optim::Adam;
 use crate::replay::{Replay, Stored};
 use crate::tb::EventWriter;
 use crate::world_model::{Batch, Shapes, State, WorldModel};
@@ -50,9 +51,10 @@ fn task_index(task: Task) -> usize {
     }
 }
 
-/// Phase 1's extra parts: the disagreement ensemble and the exploration actor-critic.
+/// Phase 1's extra parts: the intrinsic signal (the disagreement ensemble, or RND / ICM)
+/// and the exploration actor-critic.
 pub struct Explorer {
-    pub ens: Disagreement,
+    pub curiosity: Box<dyn Curiosity>,
     pub ac: ActorCritic,
 }
 
@@ -67,6 +69,8 @@ pub struct Agent {
     pub explorer: Option<Explorer>,
     /// Act with the exploration policy (when there is one) instead of the task policy.
     pub act_explore: bool,
+    /// Adapting with the world model frozen: the optimiser of the reward head alone.
+    pub head_opt: Option<Adam>,
     frames: i64,
     size: i64,
 }
@@ -94,6 +98,7 @@ impl Agent {
             ac,
             explorer: None,
             act_explore: false,
+            head_opt: None,
             frames: frames as i64,
             size: size as i64,
         }
@@ -101,27 +106,36 @@ impl Agent {
 
     /// Adds the explorer and acts with it.
     pub fn with_explorer(mut self) -> Self {
-        let m = &self.cfg.model;
-        let z = m.stoch * m.classes;
         let seed = seed_of(self.cfg.train.seed, 6, 0);
-        let ens = Disagreement::new(
-            m,
-            &self.cfg.explore.ensemble,
-            m.deter + z + ACTION_DIM,
-            z,
+        let curiosity = crate::curiosity::build(
+            &self.cfg.model,
+            &self.cfg.explore,
+            ACTION_DIM,
             seed,
             self.device,
         );
         let ac = ActorCritic::new(
-            m,
+            &self.cfg.model,
             &self.cfg.actor_critic,
             &self.cfg.optim,
             ACTION_DIM,
             self.device,
         );
-        self.explorer = Some(Explorer { ens, ac });
+        self.explorer = Some(Explorer { curiosity, ac });
         self.act_explore = true;
         self
+    }
+
+    /// Adapts with the world model frozen: only the reward head (and the actor-critic)
+    /// learn from here on.
+    pub fn freeze_world_model(&mut self) {
+        let o = &self.cfg.optim;
+        self.head_opt = Some(Adam::new(
+            self.wm.reward_params(),
+            o.model_lr,
+            o.model_eps,
+            o.model_clip,
+        ));
     }
 
     fn acting(&self) -> &ActorCritic {
@@ -184,7 +198,7 @@ impl Agent {
         ];
         if let Some(x) = &self.explorer {
             stores.extend([
-                ("ens", &x.ens.vs),
+                ("ens", x.curiosity.vs()),
                 ("xac", &x.ac.vs),
                 ("xslow", &x.ac.slow_vs),
             ]);
@@ -195,9 +209,12 @@ impl Agent {
             }
         }
         out.extend(self.wm.opt.state("opt_wm"));
+        if let Some(h) = &self.head_opt {
+            out.extend(h.state("opt_head"));
+        }
         let mut acs = vec![("", &self.ac)];
         if let Some(x) = &self.explorer {
-            out.extend(x.ens.opt.state("opt_ens"));
+            out.extend(x.curiosity.opt().state("opt_ens"));
             acs.push(("x", &x.ac));
         }
         for (p, ac) in acs {
@@ -219,23 +236,7 @@ impl Agent {
     pub fn load_tensors(&mut self, named: &HashMap<String, Tensor>, origin: &str) -> Result<()> {
         let _g = tch::no_grad_guard();
         let e = |m: String| anyhow::anyhow!("{origin}: {m}");
-        let load_vars = |prefix: &str, vs: &tch::nn::VarStore| -> Result<()> {
-            for (k, mut t) in vs.variables() {
-                let key = format!("{prefix}/{k}");
-                let src = named
-                    .get(&key)
-                    .with_context(|| format!("{origin}: {key} is missing"))?;
-                if src.size() != t.size() {
-                    bail!(
-                        "{origin}: {key} has shape {:?}, the model wants {:?}",
-                        src.size(),
-                        t.size()
-                    );
-                }
-                t.copy_(src);
-            }
-            Ok(())
-        };
+        let load_vars = |prefix: &str, vs: &tch::nn::VarStore| load_vars(named, origin, prefix, vs);
         let load_ac = |ac: &mut ActorCritic, p: &str| -> Result<()> {
             ac.opt_actor
                 .load_state(&format!("opt_{p}actor"), named)
@@ -261,16 +262,56 @@ impl Agent {
         load_vars("ac", &self.ac.vs)?;
         load_vars("slow", &self.ac.slow_vs)?;
         self.wm.opt.load_state("opt_wm", named).map_err(e)?;
+        if let Some(h) = self.head_opt.as_mut() {
+            h.load_state("opt_head", named).map_err(e)?;
+        }
         load_ac(&mut self.ac, "")?;
         if let Some(x) = self.explorer.as_mut() {
-            load_vars("ens", &x.ens.vs)?;
+            load_vars("ens", x.curiosity.vs())?;
             load_vars("xac", &x.ac.vs)?;
             load_vars("xslow", &x.ac.slow_vs)?;
-            x.ens.opt.load_state("opt_ens", named).map_err(e)?;
+            x.curiosity
+                .opt_mut()
+                .load_state("opt_ens", named)
+                .map_err(e)?;
             load_ac(&mut x.ac, "x")?;
         }
         Ok(())
     }
+}
+
+/// Copies the variables `prefix/NAME` of a checkpoint into `vs`; every one must be there
+/// with the model's shape.
+fn load_vars(
+    named: &HashMap<String, Tensor>,
+    origin: &str,
+    prefix: &str,
+    vs: &tch::nn::VarStore,
+) -> Result<()> {
+    let _g = tch::no_grad_guard();
+    for (k, mut t) in vs.variables() {
+        let key = format!("{prefix}/{k}");
+        let src = named
+            .get(&key)
+            .with_context(|| format!("{origin}: {key} is missing"))?;
+        if src.size() != t.size() {
+            bail!(
+                "{origin}: {key} has shape {:?}, the model wants {:?}",
+                src.size(),
+                t.size()
+            );
+        }
+        t.copy_(src);
+    }
+    Ok(())
+}
+
+/// Reads a checkpoint written by `train`.
+pub fn read_checkpoint(path: &Path) -> Result<HashMap<String, Tensor>> {
+    Ok(Tensor::read_safetensors(path)
+        .with_context(|| format!("reading {}", path.display()))?
+        .into_iter()
+        .collect())
 }
 
 /// Episode outcomes of an evaluation.
@@ -280,6 +321,11 @@ pub struct EvalResult {
     pub success_rate: f64,
     pub infraction_rate: f64,
     pub mean_return: f64,
+    /// Mean distance driven per episode, metres (a car that never moves can still end an
+    /// episode without infraction).
+    pub mean_distance_m: f64,
+    /// Mean return of the same episodes under every task's reward.
+    pub task_returns: BTreeMap<String, f64>,
     pub end_causes: BTreeMap<String, u64>,
 }
 
@@ -298,6 +344,8 @@ pub fn evaluate<E: Env + ?Sized>(
         ..Default::default()
     };
     let mut total = 0.0;
+    let mut totals = [0.0f64; 3];
+    let mut distance = 0.0;
     for ep in 0..episodes {
         tch::manual_seed((seed.wrapping_mul(31).wrapping_add(ep)) as i64);
         let mut obs = env.reset(seed.wrapping_mul(1_000_033).wrapping_add(ep));
@@ -310,6 +358,10 @@ pub fn evaluate<E: Env + ?Sized>(
             let step = env.step(&to_env_action(&av))?;
             record(&*env);
             total += step.rewards.get(task);
+            for t in Task::ALL {
+                totals[task_index(t)] += step.rewards.get(t);
+            }
+            distance += step.obs.vector[0] as f64 * indrive_world::env::DT;
             state = s;
             prev = a;
             first = false;
@@ -330,9 +382,15 @@ pub fn evaluate<E: Env + ?Sized>(
         .sum();
     res.infraction_rate = inf as f64 / n * 100.0;
     res.mean_return = total / n;
+    res.mean_distance_m = distance / n;
+    for t in Task::ALL {
+        res.task_returns
+            .insert(t.short().to_string(), totals[task_index(t)] / n);
+    }
     Ok(res)
 }
 
+#[derive(Debug, Clone)]
 pub struct TrainOptions {
     pub task: Task,
     /// Total environment steps to reach (a resumed run continues up to it).
@@ -343,6 +401,10 @@ pub struct TrainOptions {
     /// Phase 1: act with the exploration policy on the intrinsic reward; the task
     /// actor-critic (if configured) learns in imagination beside it.
     pub explore: bool,
+    /// Adaptation: the exploration run (its --logdir) whose world model and task
+    /// actor-critic this run starts from; `cfg.adapt` says what stays frozen and how many
+    /// updates on that run's replay come before the first task step. Pass it on resume too.
+    pub init: Option<PathBuf>,
 }
 
 #[derive(Debug, Clone, serde::Serialize)]
@@ -434,6 +496,9 @@ pub fn train(
     if opts.explore {
         agent = agent.with_explorer();
     }
+    if opts.init.is_some() && cfg.adapt.world_model == WorldModelMode::Frozen {
+        agent.freeze_world_model();
+    }
     let replay_dir = opts.logdir.join("replay");
     let (mut env_steps, mut updates, mut episodes) = (0u64, 0u64, 0u64);
     let mut replay = if opts.resume {
@@ -451,6 +516,10 @@ pub fn train(
     };
     let resumed_from = env_steps;
     let ti = task_index(opts.task);
+    if let (Some(init), false) = (&opts.init, opts.resume) {
+        adapt_offline(&mut agent, init, ti, opts.progress, &stop)?;
+        save_checkpoint(&agent, [0, 0, 0], &replay, &opts.logdir)?;
+    }
     let mut metrics_file = std::fs::OpenOptions::new()
         .create(true)
         .append(true)
@@ -475,7 +544,14 @@ pub fn train(
     let mut last_eval = None;
     let mut last_ckpt = Instant::now();
     let per_update = (tc.batch * tc.seq) as f64;
-    let prefill = tc.prefill.max((tc.batch * tc.seq) as u64);
+    // Adapting, the few task steps are the policy's own and updates begin as soon as one
+    // batch of data is there; from scratch, random actions fill the prefill.
+    let (prefill, random_steps) = if opts.init.is_some() {
+        ((tc.batch * tc.seq) as u64, 0)
+    } else {
+        let p = tc.prefill.max((tc.batch * tc.seq) as u64);
+        (p, p)
+    };
     let bar = if opts.progress {
         indicatif::ProgressBar::new(opts.steps)
     } else {
@@ -495,7 +571,7 @@ pub fn train(
     while env_steps < opts.steps && !stop.load(Ordering::SeqCst) {
         tch::manual_seed(seed_of(tc.seed, 2, env_steps));
         let (s, mut a) = agent.act(&state, &prev, &obs, &first, false);
-        if env_steps < prefill {
+        if env_steps < random_steps {
             a = Tensor::rand([n as i64, ACTION_DIM], (Kind::Float, device)) * 2.0 - 1.0;
         }
         let av = Vec::<f32>::try_from(a.flatten(0, -1).to_device(Device::Cpu))?;
@@ -652,6 +728,57 @@ pub fn train(
     })
 }
 
+/// The start of adaptation: the world model of the exploration run in `init` (the task
+/// actor-critic starts afresh: exploration's own one learnt another reward), then
+/// `cfg.adapt.offline_updates` updates on that run's replay with its logged rewards of the
+/// task: the reward head learns the task, the actor-critic learns it in imagination.
+fn adapt_offline(
+    agent: &mut Agent,
+    init: &Path,
+    task: usize,
+    progress: bool,
+    stop: &AtomicBool,
+) -> Result<()> {
+    let ck = checkpoint_path(init);
+    let named = read_checkpoint(&ck)?;
+    load_vars(&named, &ck.display().to_string(), "wm", &agent.wm.vs)?;
+    let cfg_path = init.join("config.toml");
+    let text = std::fs::read_to_string(&cfg_path)
+        .with_context(|| format!("reading {}", cfg_path.display()))?;
+    let src: Config = toml::from_str(&text)
+        .with_context(|| format!("{}: not a configuration", cfg_path.display()))?;
+    let n = agent.cfg.adapt.offline_updates;
+    if n == 0 {
+        return Ok(());
+    }
+    let image_len = (agent.frames * agent.size * agent.size) as usize;
+    let replay = Replay::load(
+        src.train.envs,
+        src.train.replay_capacity,
+        image_len,
+        init.join("replay"),
+    )
+    .with_context(|| format!("reading the replay of {}", init.display()))?
+    .read_only();
+    let bar = if progress {
+        indicatif::ProgressBar::new(n)
+    } else {
+        indicatif::ProgressBar::hidden()
+    };
+    bar.set_message("updates in imagination on the exploration data");
+    let seed = agent.cfg.train.seed;
+    for k in 0..n {
+        if stop.load(Ordering::SeqCst) {
+            bail!("stopped during the offline updates (they start again on the next run)");
+        }
+        // Counters apart from the online updates' so the two never draw the same batch.
+        update(agent, &replay, seed, k | 1 << 62, task)?;
+        bar.inc(1);
+    }
+    bar.finish_and_clear();
+    Ok(())
+}
+
 /// One update: a batch from the replay, the world model, then the actor-critic from the
 /// batch's posterior states.
 fn update(
@@ -696,18 +823,18 @@ fn update(
         cont: Tensor::from_slice(&cont).to_device(d).reshape([bi, ti]),
         first: Tensor::from_slice(&first).to_device(d).reshape([bi, ti]),
     };
-    let (mut m, starts) = agent.wm.train_step(&batch);
+    let (mut m, starts) = match agent.head_opt.as_mut() {
+        Some(opt) => agent.wm.train_reward_head(&batch, opt),
+        None => agent.wm.train_step(&batch),
+    };
     let ex = agent.cfg.explore.clone();
     if let Some(x) = agent.explorer.as_mut() {
-        // The ensemble learns z_{t+1} from (h_t, z_t, a_t): the action stored with step
-        // t + 1 is the one taken at t.
-        let (inputs, targets) = Disagreement::transitions(&starts, &batch.action, bi, ti);
-        let ens_loss = x.ens.train(&inputs, &targets);
-        m.insert("explore/ensemble_loss".into(), ens_loss);
-        let ens = &x.ens;
+        let loss = x.curiosity.train(&starts, &batch.action, bi, ti);
+        m.insert("explore/curiosity_loss".into(), loss);
+        let cur = &x.curiosity;
         // Design note eq. 1 and 5: r = alpha r_ext + (1 - alpha) r_int + steering penalty.
         let reward = |wm: &WorldModel, before: &Tensor, a: &Tensor, after: &Tensor| {
-            let r_int = ens.reward(&Tensor::cat(&[before, a], -1));
+            let r_int = cur.reward(before, a, after);
             let steer = a
                 .select(-1, 0)
                 .abs()

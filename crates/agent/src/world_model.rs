@@ -344,6 +344,54 @@ impl WorldModel {
 
     /// One update of the world model on `batch`. Returns metrics and the posterior states
     /// (detached, flattened to B * T) to start imagination from.
+    /// The reward head's loss on features [B, T, F] against rewards [B, T].
+    fn reward_loss(&self, feat: &Tensor, reward: &Tensor) -> Tensor {
+        let out = self.reward.forward(feat);
+        if self.cfg.twohot {
+            self.twohot.loss(&out, reward).mean(Kind::Float)
+        } else {
+            (out.squeeze_dim(-1) - reward).square().mean(Kind::Float) * 0.5
+        }
+    }
+
+    /// The reward head's trainable variables, by name (what adaptation with a frozen world
+    /// model optimises).
+    pub fn reward_params(&self) -> Vec<(String, Tensor)> {
+        named_params(&self.vs)
+            .into_iter()
+            .filter(|(n, _)| n.starts_with("reward."))
+            .collect()
+    }
+
+    /// Adaptation with the world model frozen: posterior states without gradients, and one
+    /// step of `opt` (over `reward_params`) on the reward head's loss alone.
+    pub fn train_reward_head(
+        &self,
+        batch: &Batch,
+        opt: &mut Adam,
+    ) -> (BTreeMap<String, f64>, State) {
+        let (h, z) = tch::no_grad(|| {
+            let embed = self.encode(&batch.image, &batch.vector);
+            let (h, z, _, _, _) = self.observe(&embed, &batch.action, &batch.first, None);
+            (h, z)
+        });
+        let feat = Tensor::cat(&[&h, &z], -1);
+        let loss = self.reward_loss(&feat, &batch.reward);
+        let grad_norm = opt.step(&loss, false);
+        let (b, t) = (feat.size()[0], feat.size()[1]);
+        let mut m = BTreeMap::new();
+        m.insert(
+            "wm/reward".into(),
+            f64::try_from(loss.detach()).unwrap_or(f64::NAN),
+        );
+        m.insert("wm/reward_grad_norm".into(), grad_norm);
+        let starts = State {
+            h: h.reshape([b * t, -1]),
+            z: z.reshape([b * t, -1]),
+        };
+        (m, starts)
+    }
+
     pub fn train_step(&mut self, batch: &Batch) -> (BTreeMap<String, f64>, State) {
         let embed = self.encode(&batch.image, &batch.vector);
         let (h, z, post, prior, _) = self.observe(&embed, &batch.action, &batch.first, None);
@@ -368,15 +416,7 @@ impl WorldModel {
             .square()
             .sum_dim_intlist(-1, false, Kind::Float)
             .mean(Kind::Float);
-        let rew_out = self.reward.forward(&feat);
-        let rew_loss = if self.cfg.twohot {
-            self.twohot.loss(&rew_out, &batch.reward).mean(Kind::Float)
-        } else {
-            (rew_out.squeeze_dim(-1) - &batch.reward)
-                .square()
-                .mean(Kind::Float)
-                * 0.5
-        };
+        let rew_loss = self.reward_loss(&feat, &batch.reward);
         let cont_loss = bernoulli_loss(&self.cont.forward(&feat).squeeze_dim(-1), &batch.cont)
             .mean(Kind::Float);
         let (dyn_loss, rep_loss) = kl_losses(&post, &prior, self.cfg.unimix, self.cfg.free_nats);

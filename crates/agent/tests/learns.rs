@@ -46,6 +46,7 @@ fn tiny_dreamer_improves_the_return() {
         resume: false,
         progress: false,
         explore: false,
+        init: None,
     };
     let s = train(
         &c,
@@ -96,6 +97,7 @@ fn resume_continues_counters_replay_and_weights() {
             resume,
             progress: false,
             explore: false,
+            init: None,
         };
         train(
             &c,
@@ -117,6 +119,7 @@ fn resume_continues_counters_replay_and_weights() {
         resume: false,
         progress: false,
         explore: false,
+        init: None,
     };
     assert!(train(
         &c,
@@ -175,6 +178,7 @@ fn exploration_trains_the_ensemble_and_resumes() {
             resume,
             progress: false,
             explore: true,
+            init: None,
         };
         train(
             &c,
@@ -200,7 +204,7 @@ fn exploration_trains_the_ensemble_and_resumes() {
     let losses: Vec<f64> = text
         .lines()
         .filter_map(|l| serde_json::from_str::<serde_json::Value>(l).ok())
-        .filter_map(|v| v["explore/ensemble_loss"].as_f64())
+        .filter_map(|v| v["explore/curiosity_loss"].as_f64())
         .collect();
     assert!(
         losses.len() >= 2 && losses.last().unwrap() < losses.first().unwrap(),
@@ -209,4 +213,99 @@ fn exploration_trains_the_ensemble_and_resumes() {
     let b = run(800, true);
     assert_eq!((b.env_steps, b.resumed_from_step), (800, 600));
     std::fs::remove_dir_all(&dir).ok();
+}
+
+/// The variables of a checkpoint under `prefix/`, by name.
+fn vars(dir: &std::path::Path, prefix: &str) -> Vec<(String, tch::Tensor)> {
+    let mut v: Vec<(String, tch::Tensor)> =
+        tch::Tensor::read_safetensors(dir.join("checkpoint.safetensors"))
+            .unwrap()
+            .into_iter()
+            .filter(|(k, _)| k.starts_with(prefix))
+            .collect();
+    v.sort_by(|a, b| a.0.cmp(&b.0));
+    v
+}
+
+#[test]
+fn adaptation_learns_the_reward_head_with_the_world_model_frozen() {
+    tch::set_num_threads(2);
+    let sets = [
+        "train.eval_episodes=0",
+        "train.prefill=200",
+        "explore.collect_chunk=100",
+        "explore.ensemble.members=2",
+        "explore.signal=rnd",
+        "adapt.offline_updates=20",
+        "train.train_ratio=16.0",
+    ];
+    let c = cfg(&sets);
+    let xdir = logdir("adapt-explore");
+    let stop = || Arc::new(AtomicBool::new(false));
+    let opts = TrainOptions {
+        task: Task::LaneFollowing,
+        steps: 400,
+        logdir: xdir.clone(),
+        resume: false,
+        progress: false,
+        explore: true,
+        init: None,
+    };
+    train(&c, &make, &opts, Device::Cpu, stop()).unwrap();
+    // Zero task steps: the updates in imagination on the exploration data only.
+    let fdir = logdir("adapt-fine");
+    let mut fopts = TrainOptions {
+        steps: 0,
+        logdir: fdir.clone(),
+        explore: false,
+        init: Some(xdir.clone()),
+        ..opts.clone()
+    };
+    let s = train(&c, &make, &fopts, Device::Cpu, stop()).unwrap();
+    assert_eq!((s.env_steps, s.updates), (0, 0));
+    let ac_updates = |d: &std::path::Path| {
+        let v = vars(d, "ac_updates");
+        i64::try_from(&v[0].1.get(0)).unwrap()
+    };
+    assert_eq!(
+        ac_updates(&fdir),
+        20,
+        "the task actor-critic learnt offline"
+    );
+    // Then task steps: the reward head learns, every other part of the model stays.
+    fopts.steps = 300;
+    fopts.resume = true;
+    let s = train(&c, &make, &fopts, Device::Cpu, stop()).unwrap();
+    assert!(s.updates > 0 && ac_updates(&fdir) > 20);
+    let (before, after) = (vars(&xdir, "wm/"), vars(&fdir, "wm/"));
+    assert_eq!(before.len(), after.len());
+    let (mut head_moved, mut others) = (false, 0);
+    for ((k, a), (k2, b)) in before.iter().zip(&after) {
+        assert_eq!(k, k2);
+        if k.starts_with("wm/reward.") {
+            head_moved |= !a.equal(b);
+        } else {
+            assert!(a.equal(b), "{k} changed with the world model frozen");
+            others += 1;
+        }
+    }
+    assert!(head_moved && others > 10);
+    // Trained instead of frozen: the rest of the model moves too.
+    let tdir = logdir("adapt-trained");
+    let c2 = cfg(&[&sets[..], &["adapt.world_model=trained"]].concat());
+    let topts = TrainOptions {
+        steps: 300,
+        logdir: tdir.clone(),
+        resume: false,
+        ..fopts.clone()
+    };
+    train(&c2, &make, &topts, Device::Cpu, stop()).unwrap();
+    let moved = vars(&xdir, "wm/gru")
+        .iter()
+        .zip(vars(&tdir, "wm/gru"))
+        .any(|((_, a), (_, b))| !a.equal(&b));
+    assert!(moved, "a trained world model learns on");
+    for d in [xdir, fdir, tdir] {
+        std::fs::remove_dir_all(&d).ok();
+    }
 }

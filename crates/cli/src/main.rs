@@ -1,7 +1,9 @@
 //! The `indrive` command line: argument parsing, progress and output; glue only.
 
 mod bench_cmd;
+mod experiment_cmd;
 mod map_cmd;
+mod report;
 mod sim_cmd;
 mod train_cmd;
 
@@ -30,6 +32,12 @@ enum Command {
     Eval(train_cmd::EvalArgs),
     /// InDRiVE phase 1: explores a town by curiosity alone (latent disagreement)
     Explore(train_cmd::ExploreArgs),
+    /// InDRiVE phase 2: adapts an exploration run to a task, zero-shot in imagination on its
+    /// logged rewards, then with a few task steps
+    Finetune(train_cmd::FinetuneArgs),
+    /// The paper's protocol end to end, with a report: exploration, zero-shot and few-shot
+    /// adaptation, DreamerV3 / DreamerV2 from scratch, evaluation in a seen and an unseen town
+    Experiment(experiment_cmd::ExperimentArgs),
     /// Speed figures, beside the peer's where one is installed
     Bench(bench_cmd::BenchArgs),
 }
@@ -49,6 +57,8 @@ fn main() {
         Command::Train(args) => train_cmd::run_train(args),
         Command::Eval(args) => train_cmd::run_eval(args),
         Command::Explore(args) => train_cmd::run_explore(args),
+        Command::Finetune(args) => train_cmd::run_finetune(args),
+        Command::Experiment(args) => experiment_cmd::run(args),
         Command::Bench(args) => bench_cmd::run(args),
     };
     if let Err(e) = result {

@@ -1,13 +1,16 @@
 //! `indrive train`, `indrive eval`: the learner from the command line.
 
-use std::path::PathBuf;
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 
 use anyhow::{bail, Context, Result};
 use clap::{Args, ValueEnum};
 use indrive_agent::config::{Algo, Config};
-use indrive_agent::train::{evaluate, train, Agent, TrainOptions};
+use indrive_agent::train::{
+    evaluate, read_checkpoint, train, Agent, EvalResult, Summary, TrainOptions,
+};
 use indrive_world::env::{Density, DrivingEnv, Env, Town, WorldConfig};
 use indrive_world::sensor::bev::BevConfig;
 use indrive_world::task::Task;
@@ -94,10 +97,21 @@ pub struct EvalArgs {
     /// (10 observed steps, then up to 90 imagined)
     #[arg(long)]
     dream: Option<PathBuf>,
+    /// task: the task actor-critic; explore: the frozen exploration policy of an
+    /// `indrive explore` run (zero-shot in the first sense)
+    #[arg(long, value_enum, default_value = "task")]
+    policy: Policy,
     #[arg(long, value_enum, default_value = "auto")]
     device: DeviceArg,
     #[arg(long)]
     json: bool,
+}
+
+/// Which policy of a run drives.
+#[derive(Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum Policy {
+    Task,
+    Explore,
 }
 
 pub fn parse_task(t: &str) -> Result<Task> {
@@ -122,11 +136,12 @@ pub fn world_config(cfg: &Config) -> Result<WorldConfig> {
         density,
         episode_steps: cfg.env.episode_steps,
         schedule_every: cfg.env.schedule_every,
+        stall_seconds: cfg.env.stall_seconds,
         ..Default::default()
     })
 }
 
-fn stop_flag() -> Arc<AtomicBool> {
+pub fn stop_flag() -> Arc<AtomicBool> {
     let stop = Arc::new(AtomicBool::new(false));
     let s = Arc::clone(&stop);
     // Ctrl-C asks the loop to stop; it checkpoints before it exits.
@@ -169,10 +184,6 @@ pub fn run_train(a: TrainArgs) -> Result<()> {
     };
     let cfg = Config::build(&a.preset, algo, &a.sets)?;
     let device = a.device.device()?;
-    let (_, wcfg, town) = prepare(a.resume, &a.logdir, &cfg, &a.map)?;
-    let make_env = || -> Result<Box<dyn Env + Send>> {
-        Ok(Box::new(DrivingEnv::new(Arc::clone(&town), wcfg.clone())?))
-    };
     let opts = TrainOptions {
         task,
         steps: a.steps,
@@ -180,8 +191,9 @@ pub fn run_train(a: TrainArgs) -> Result<()> {
         resume: a.resume,
         progress: !a.json,
         explore: false,
+        init: None,
     };
-    let s = train(&cfg, &make_env, &opts, device, stop_flag())?;
+    let s = train_on(&cfg, &a.map, &opts, device, stop_flag())?;
     if !a.json {
         println!(
             "{} env steps ({} resumed), {} updates in {:.0} s; recent return {:.1}",
@@ -202,26 +214,49 @@ pub fn run_train(a: TrainArgs) -> Result<()> {
     Ok(())
 }
 
-pub fn run_eval(a: EvalArgs) -> Result<()> {
-    let task = parse_task(&a.task)?;
-    let p = a.from.join("config.toml");
+/// What an evaluation of a run directory is asked for.
+pub struct EvalSpec<'a> {
+    pub map: &'a str,
+    pub task: Task,
+    pub episodes: u64,
+    pub seed: u64,
+    pub policy: Policy,
+    pub video: Option<&'a Path>,
+    pub dream: Option<&'a Path>,
+}
+
+/// A run's configuration (its config.toml).
+pub fn read_config(dir: &Path) -> Result<Config> {
+    let p = dir.join("config.toml");
     let text = std::fs::read_to_string(&p).with_context(|| format!("reading {}", p.display()))?;
     let cfg: Config =
         toml::from_str(&text).with_context(|| format!("{}: not a configuration", p.display()))?;
     cfg.check()?;
-    let device = a.device.device()?;
+    Ok(cfg)
+}
+
+/// Evaluates the agent saved in `dir` (a --logdir of train, explore or finetune) with the
+/// greedy policy, and writes the videos asked for.
+pub fn evaluate_dir(dir: &Path, spec: &EvalSpec, device: tch::Device) -> Result<EvalResult> {
+    let cfg = read_config(dir)?;
     let wcfg = world_config(&cfg)?;
-    let town = Town::new(load_map(&a.map)?, wcfg.bev.res);
+    let town = Town::new(load_map(spec.map)?, wcfg.bev.res);
     let mut env = DrivingEnv::new(town, wcfg)?;
-    let spec = env.spec();
-    let mut agent = Agent::new(&cfg, spec.frames, spec.size, device);
-    let ck = a.from.join("checkpoint.safetensors");
-    let named = tch::Tensor::read_safetensors(&ck)
-        .with_context(|| format!("reading {}", ck.display()))?
-        .into_iter()
-        .collect();
+    let env_spec = env.spec();
+    let mut agent = Agent::new(&cfg, env_spec.frames, env_spec.size, device);
+    if spec.policy == Policy::Explore {
+        agent = agent.with_explorer();
+    }
+    let ck = dir.join("checkpoint.safetensors");
+    let named = read_checkpoint(&ck)?;
+    if spec.policy == Policy::Explore && !named.contains_key("xnorm") {
+        bail!(
+            "{}: --policy explore needs a run of `indrive explore`",
+            ck.display()
+        );
+    }
     agent.load_tensors(&named, &ck.display().to_string())?;
-    let mut rec = a.video.as_ref().map(|_| GifRecorder::new(&env));
+    let mut rec = spec.video.map(|_| GifRecorder::new(&env));
     let mut episode_frames = 0usize;
     let mut record = |e: &DrivingEnv| {
         if let Some(r) = rec.as_mut() {
@@ -232,23 +267,52 @@ pub fn run_eval(a: EvalArgs) -> Result<()> {
             }
         }
     };
-    let res = evaluate(&agent, &mut env, task, a.episodes, a.seed, &mut record)?;
-    if let Some(path) = &a.dream {
-        let pairs = indrive_agent::dream::dream(&agent, &mut env, a.seed.wrapping_add(99), 10, 90)?;
+    let res = evaluate(
+        &agent,
+        &mut env,
+        spec.task,
+        spec.episodes,
+        spec.seed,
+        &mut record,
+    )?;
+    if let Some(path) = spec.dream {
+        let pairs =
+            indrive_agent::dream::dream(&agent, &mut env, spec.seed.wrapping_add(99), 10, 90)?;
         let frames: Vec<Vec<Vec<u8>>> = pairs.into_iter().map(|(r, d)| vec![r, d]).collect();
-        indrive_world::video::write_side_by_side(path, spec.size, &frames)
-            .with_context(|| format!("writing {}", path.display()))?;
-        eprintln!(
-            "wrote {} ({} frames: real left, dreamed right)",
-            path.display(),
-            frames.len()
-        );
+        if frames.is_empty() {
+            eprintln!(
+                "{}: not written, the episode ended before the dream began",
+                path.display()
+            );
+        } else {
+            indrive_world::video::write_side_by_side(path, env_spec.size, &frames)
+                .with_context(|| format!("writing {}", path.display()))?;
+            eprintln!(
+                "wrote {} ({} frames: real left, dreamed right)",
+                path.display(),
+                frames.len()
+            );
+        }
     }
-    if let (Some(path), Some(r)) = (a.video.as_ref(), rec.as_ref()) {
+    if let (Some(path), Some(r)) = (spec.video, rec.as_ref()) {
         r.write(path)
             .with_context(|| format!("writing {}", path.display()))?;
         eprintln!("wrote {} ({} frames)", path.display(), r.len());
     }
+    Ok(res)
+}
+
+pub fn run_eval(a: EvalArgs) -> Result<()> {
+    let spec = EvalSpec {
+        map: &a.map,
+        task: parse_task(&a.task)?,
+        episodes: a.episodes,
+        seed: a.seed,
+        policy: a.policy,
+        video: a.video.as_deref(),
+        dream: a.dream.as_deref(),
+    };
+    let res = evaluate_dir(&a.from, &spec, a.device.device()?)?;
     if !a.json {
         println!(
             "{} episodes on {}: success {:.1}%, infraction {:.1}%, mean return {:.1}",
@@ -257,6 +321,91 @@ pub fn run_eval(a: EvalArgs) -> Result<()> {
         println!("end causes: {:?}", res.end_causes);
     }
     json_line(&serde_json::to_value(&res)?);
+    Ok(())
+}
+
+/// Trains with `cfg` on worlds of `map` (the run's own configuration decides the world on
+/// resume).
+pub fn train_on(
+    cfg: &Config,
+    map: &str,
+    opts: &TrainOptions,
+    device: tch::Device,
+    stop: Arc<AtomicBool>,
+) -> Result<Summary> {
+    let (_, wcfg, town) = prepare(opts.resume, &opts.logdir, cfg, map)?;
+    let make_env = || -> Result<Box<dyn Env + Send>> {
+        Ok(Box::new(DrivingEnv::new(Arc::clone(&town), wcfg.clone())?))
+    };
+    train(cfg, &make_env, opts, device, stop)
+}
+
+#[derive(Args)]
+pub struct FinetuneArgs {
+    /// The --logdir of an `indrive explore` run
+    #[arg(long)]
+    from: PathBuf,
+    /// lf, ca or lfca
+    #[arg(long, default_value = "lf")]
+    task: String,
+    /// An .xodr file or a built-in town
+    #[arg(long, default_value = "town-seen")]
+    map: String,
+    /// Task steps in the world after the updates in imagination (0: zero-shot only)
+    #[arg(long, default_value_t = 10_000)]
+    steps: u64,
+    #[arg(long)]
+    logdir: PathBuf,
+    #[arg(long)]
+    resume: bool,
+    /// Override a key of the exploration run's configuration, e.g.
+    /// --set adapt.world_model=trained or --set adapt.offline_updates=0
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    sets: Vec<String>,
+    #[arg(long, value_enum, default_value = "auto")]
+    device: DeviceArg,
+    #[arg(long)]
+    json: bool,
+}
+
+/// The configuration of an adaptation run: the exploration run's own, without its
+/// weather schedule and without an explorer, with `sets` on top.
+pub fn finetune_config(from: &Path, sets: &[String]) -> Result<Config> {
+    let base = read_config(from)?;
+    let mut all = vec!["env.schedule_every=0".to_string()];
+    all.extend(sets.iter().cloned());
+    Ok(base.with_sets(&all)?)
+}
+
+/// Adaptation: the exploration run's world model, updates in imagination on its logged
+/// task rewards, then `steps` task steps with the world model frozen (by default).
+pub fn run_finetune(a: FinetuneArgs) -> Result<()> {
+    let task = parse_task(&a.task)?;
+    if !a.from.join("checkpoint.safetensors").exists() {
+        bail!(
+            "--from {}: no checkpoint.safetensors there (pass the --logdir of `indrive explore`)",
+            a.from.display()
+        );
+    }
+    let cfg = finetune_config(&a.from, &a.sets)?;
+    let opts = TrainOptions {
+        task,
+        steps: a.steps,
+        logdir: a.logdir.clone(),
+        resume: a.resume,
+        progress: !a.json,
+        explore: false,
+        init: Some(a.from.clone()),
+    };
+    let s = train_on(&cfg, &a.map, &opts, a.device.device()?, stop_flag())?;
+    if !a.json {
+        println!(
+            "{} task steps ({} resumed), {} updates in {:.0} s; recent return {:.1}",
+            s.env_steps, s.resumed_from_step, s.updates, s.seconds, s.recent_return
+        );
+        println!("checkpoint and metrics in {}", a.logdir.display());
+    }
+    json_line(&serde_json::to_value(&s)?);
     Ok(())
 }
 
@@ -307,21 +456,10 @@ pub fn run_explore(a: ExploreArgs) -> Result<()> {
         resume: a.resume,
         progress: !a.json,
         explore: true,
+        init: None,
     };
     let s = train(&cfg, &make_env, &opts, device, stop_flag())?;
-    // The random driver on the same number of steps, same town, same schedule.
-    let mut env = DrivingEnv::new(Arc::clone(&town), wcfg.clone())?;
-    let mut rng = <rand_chacha::ChaCha8Rng as rand::SeedableRng>::seed_from_u64(run_cfg.train.seed);
-    let mut ep = 0;
-    env.reset(ep);
-    for _ in 0..s.env_steps {
-        let act = indrive_world::driver::random_action(&mut rng);
-        if env.step(&act)?.end.is_some() {
-            ep += 1;
-            env.reset(ep);
-        }
-    }
-    let random: std::collections::BTreeMap<&str, f64> = env.stats().into_iter().collect();
+    let (random, _) = random_coverage(&town, &wcfg, run_cfg.train.seed, s.env_steps, 0)?;
     let explored = read_last_coverage(&a.logdir.join("metrics.jsonl"));
     let v = serde_json::json!({
         "env_steps": s.env_steps,
@@ -360,8 +498,36 @@ pub fn run_explore(a: ExploreArgs) -> Result<()> {
     Ok(())
 }
 
+/// The random driver's coverage after `steps` steps in `town` under `wcfg` (the same
+/// schedule as exploration's), and every `every` steps on the way (0: only the end).
+pub type CoverageCurve = Vec<(u64, BTreeMap<&'static str, f64>)>;
+pub fn random_coverage(
+    town: &Arc<Town>,
+    wcfg: &WorldConfig,
+    seed: u64,
+    steps: u64,
+    every: u64,
+) -> Result<(BTreeMap<&'static str, f64>, CoverageCurve)> {
+    let mut env = DrivingEnv::new(Arc::clone(town), wcfg.clone())?;
+    let mut rng = <rand_chacha::ChaCha8Rng as rand::SeedableRng>::seed_from_u64(seed);
+    let mut ep = 0;
+    env.reset(ep);
+    let mut curve = Vec::new();
+    for k in 1..=steps {
+        let act = indrive_world::driver::random_action(&mut rng);
+        if env.step(&act)?.end.is_some() {
+            ep += 1;
+            env.reset(ep);
+        }
+        if every > 0 && k % every == 0 {
+            curve.push((k, env.stats().into_iter().collect()));
+        }
+    }
+    Ok((env.stats().into_iter().collect(), curve))
+}
+
 /// The last coverage figures the training loop logged.
-fn read_last_coverage(path: &std::path::Path) -> serde_json::Value {
+pub fn read_last_coverage(path: &std::path::Path) -> serde_json::Value {
     let text = std::fs::read_to_string(path).unwrap_or_default();
     for line in text.lines().rev() {
         if let Ok(v) = serde_json::from_str::<serde_json::Value>(line) {

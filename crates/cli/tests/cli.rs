@@ -192,3 +192,172 @@ fn train_resume_and_eval_from_the_command_line() {
     assert!(err.contains("unknown key 'model.detr'"), "{err}");
     std::fs::remove_dir_all(&dir).ok();
 }
+
+#[test]
+fn experiment_smoke_writes_the_report_and_resumes() {
+    let dir = std::env::temp_dir().join(format!("indrive-cli-exp-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    let d = dir.to_str().unwrap();
+    let exp = [
+        "experiment",
+        "--preset",
+        "smoke",
+        "--logdir",
+        d,
+        "--device",
+        "cpu",
+        "--json",
+    ];
+    let (code, out, err) = indrive(&exp);
+    assert_eq!(code, 0, "{err}");
+    // 5 agents x 3 tasks x 2 towns.
+    assert_eq!(last_json(&out)["rows"].as_u64(), Some(30));
+    let md = std::fs::read_to_string(dir.join("report.md")).unwrap();
+    for heading in [
+        "Table I: hyperparameters",
+        "Table II: success and infraction rates",
+        "### Lane following (LF)",
+        "### Collision avoidance (CA)",
+        "### Lane following and collision avoidance (LF+CA)",
+        "Exploration coverage",
+        "| curiosity (disagreement) | 800 |",
+        "![lf](curves-lf.png)",
+    ] {
+        assert!(md.contains(heading), "report lacks {heading}");
+    }
+    for model in [
+        "InDRiVE zero-shot (exploration policy)",
+        "InDRiVE zero-shot (imagination)",
+        "InDRiVE few-shot",
+        "DreamerV3 from scratch",
+        "DreamerV2 from scratch",
+    ] {
+        assert_eq!(md.matches(&format!("| {model} |")).count(), 3, "{model}");
+    }
+    for png in [
+        "coverage.png",
+        "curves-lf.png",
+        "curves-ca.png",
+        "curves-lfca.png",
+    ] {
+        let bytes = std::fs::read(dir.join(png)).unwrap();
+        assert!(bytes.starts_with(b"\x89PNG") && bytes.len() > 5000, "{png}");
+    }
+    let csv = std::fs::read_to_string(dir.join("results.csv")).unwrap();
+    assert_eq!(csv.lines().count(), 31);
+    let curves = std::fs::read_to_string(dir.join("curves.csv")).unwrap();
+    assert!(curves.lines().any(|l| l.starts_with("dreamerv2-ca,ca,")));
+    assert!(dir.join("videos/indrive-fewshot-lf-seen.gif").exists());
+
+    // Run again: nothing is trained again, a lost result is made again.
+    let metrics = dir.join("dreamerv3-lf/metrics.jsonl");
+    let lines = std::fs::read_to_string(&metrics).unwrap().lines().count();
+    let lost = dir.join("results/dreamerv2-lfca-unseen.json");
+    std::fs::remove_file(&lost).unwrap();
+    let (code, out, err) = indrive(&exp);
+    assert_eq!(code, 0, "{err}");
+    assert_eq!(last_json(&out)["rows"].as_u64(), Some(30));
+    assert!(lost.exists());
+    assert_eq!(
+        std::fs::read_to_string(&metrics).unwrap().lines().count(),
+        lines
+    );
+    // Another plan in the same folder is refused.
+    let (code, _, err) = indrive(&["experiment", "--preset", "cpu", "--logdir", d]);
+    assert_eq!(code, 1);
+    assert!(err.contains("another plan"), "{err}");
+
+    // Adaptation and evaluation from the command line, on the experiment's exploration run.
+    let x = dir.join("explore");
+    let ft = dir.join("ft");
+    let (code, out, err) = indrive(&[
+        "finetune",
+        "--from",
+        x.to_str().unwrap(),
+        "--task",
+        "ca",
+        "--steps",
+        "0",
+        "--logdir",
+        ft.to_str().unwrap(),
+        "--device",
+        "cpu",
+        "--json",
+    ]);
+    assert_eq!(code, 0, "{err}");
+    assert_eq!(last_json(&out)["env_steps"].as_u64(), Some(0));
+    let (code, out, err) = indrive(&[
+        "eval",
+        "--from",
+        x.to_str().unwrap(),
+        "--policy",
+        "explore",
+        "--episodes",
+        "1",
+        "--device",
+        "cpu",
+        "--json",
+    ]);
+    assert_eq!(code, 0, "{err}");
+    assert!(last_json(&out)["mean_distance_m"].as_f64().is_some());
+    let scratch = dir.join("dreamerv3-lf");
+    let (code, _, err) = indrive(&[
+        "eval",
+        "--from",
+        scratch.to_str().unwrap(),
+        "--policy",
+        "explore",
+        "--device",
+        "cpu",
+    ]);
+    assert_eq!(code, 1);
+    assert!(err.contains("needs a run of `indrive explore`"), "{err}");
+    let (code, _, err) = indrive(&[
+        "finetune",
+        "--from",
+        dir.join("nothing").to_str().unwrap(),
+        "--logdir",
+        dir.join("ft2").to_str().unwrap(),
+    ]);
+    assert_eq!(code, 1);
+    assert!(err.contains("no checkpoint.safetensors"), "{err}");
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+#[test]
+fn exploration_runs_on_rnd_and_icm() {
+    for signal in ["rnd", "icm"] {
+        let dir = std::env::temp_dir().join(format!("indrive-cli-{signal}-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        let set = format!("explore.signal={signal}");
+        let (code, out, err) = indrive(&[
+            "explore",
+            "--preset",
+            "tiny",
+            "--map",
+            "town-unseen",
+            "--steps",
+            "300",
+            "--logdir",
+            dir.to_str().unwrap(),
+            "--device",
+            "cpu",
+            "--json",
+            "--set",
+            &set,
+            "--set",
+            "train.prefill=200",
+            "--set",
+            "explore.collect_chunk=100",
+            "--set",
+            "train.eval_episodes=0",
+        ]);
+        assert_eq!(code, 0, "{signal}: {err}");
+        let v = last_json(&out);
+        assert!(v["updates"].as_u64().unwrap() > 0, "{signal}");
+        assert!(v["random"]["coverage/lane_share"].as_f64().is_some());
+        let text = std::fs::read_to_string(dir.join("metrics.jsonl")).unwrap();
+        assert!(text.contains("explore/curiosity_loss"), "{signal}");
+        std::fs::remove_dir_all(&dir).ok();
+    }
+}

@@ -1,0 +1,531 @@
+//! `indrive experiment`: the paper's protocol from one command. Exploration by curiosity in
+//! the seen town; per task, zero-shot (the frozen exploration policy, and a task policy
+//! trained in imagination on the logged rewards), few-shot adaptation, DreamerV3 and
+//! DreamerV2 from scratch on the same total env steps; every agent evaluated in the seen and
+//! the unseen town; then the report.
+//!
+//! Every stage leaves its result in DIR (a run directory with a `done.json`, an evaluation
+//! in `results/ID.json`), so running the same command again continues where it stopped:
+//! finished stages are skipped and an interrupted training run resumes from its checkpoint.
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
+use std::time::Instant;
+
+use anyhow::{bail, Context, Result};
+use clap::Args;
+use indrive_agent::config::{Algo, Config};
+use indrive_agent::train::{EvalResult, TrainOptions};
+use indrive_world::env::Town;
+use indrive_world::task::Task;
+use serde::{Deserialize, Serialize};
+
+use crate::map_cmd::{json_line, load_map};
+use crate::train_cmd::{
+    evaluate_dir, finetune_config, parse_task, random_coverage, read_config, read_last_coverage,
+    stop_flag, train_on, world_config, DeviceArg, EvalSpec, Policy,
+};
+
+/// The experiment presets shipped with indrive.
+pub const PLANS: [(&str, &str); 3] = [
+    (
+        "smoke",
+        include_str!("../../../presets/experiment/smoke.toml"),
+    ),
+    ("cpu", include_str!("../../../presets/experiment/cpu.toml")),
+    (
+        "paper",
+        include_str!("../../../presets/experiment/paper.toml"),
+    ),
+];
+
+/// What an experiment preset decides.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Plan {
+    /// The experiment preset's name.
+    #[serde(default)]
+    pub name: String,
+    /// The agent preset of every run, and overrides applied to all of them.
+    pub agent_preset: String,
+    pub sets: Vec<String>,
+    pub explore_steps: u64,
+    /// Task steps of few-shot adaptation; the baselines from scratch get
+    /// explore_steps + finetune_steps.
+    pub finetune_steps: u64,
+    /// Updates in imagination on the exploration data before any task step.
+    pub offline_updates: u64,
+    pub eval_episodes: u64,
+    pub tasks: Vec<String>,
+    pub seen: String,
+    pub unseen: String,
+    pub videos: bool,
+}
+
+impl Plan {
+    pub fn scratch_steps(&self) -> u64 {
+        self.explore_steps + self.finetune_steps
+    }
+}
+
+#[derive(Args)]
+pub struct ExperimentArgs {
+    /// smoke (minutes), cpu (about an hour on a laptop CPU) or paper (a GPU)
+    #[arg(long, default_value = "smoke")]
+    preset: String,
+    #[arg(long)]
+    logdir: PathBuf,
+    /// The town agents train in (an .xodr file or a built-in town)
+    #[arg(long)]
+    seen: Option<String>,
+    /// The town they are only evaluated in
+    #[arg(long)]
+    unseen: Option<String>,
+    /// Override a key of every run's configuration (repeatable)
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    sets: Vec<String>,
+    #[arg(long, value_enum, default_value = "auto")]
+    device: DeviceArg,
+    #[arg(long)]
+    json: bool,
+}
+
+/// One evaluated agent in one town: a row of Table II.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct Row {
+    pub id: String,
+    pub model: String,
+    pub task: String,
+    /// "seen" or "unseen".
+    pub town: String,
+    pub map: String,
+    /// Env steps without task reward (exploration) and with it.
+    pub explore_steps: u64,
+    pub task_steps: u64,
+    pub eval_episodes: u64,
+    pub success_rate: f64,
+    pub infraction_rate: f64,
+    pub mean_return: f64,
+    #[serde(default)]
+    pub mean_distance_m: f64,
+    /// The same episodes' mean return under every task's reward.
+    pub task_returns: BTreeMap<String, f64>,
+    pub end_causes: BTreeMap<String, u64>,
+}
+
+/// The agents of Table II, in the report's order.
+pub const MODELS: [(&str, &str); 5] = [
+    (
+        "indrive-zeroshot-explore",
+        "InDRiVE zero-shot (exploration policy)",
+    ),
+    ("indrive-zeroshot", "InDRiVE zero-shot (imagination)"),
+    ("indrive-fewshot", "InDRiVE few-shot"),
+    ("dreamerv3", "DreamerV3 from scratch"),
+    ("dreamerv2", "DreamerV2 from scratch"),
+];
+
+pub fn model_name(key: &str) -> &'static str {
+    MODELS
+        .iter()
+        .find(|(k, _)| *k == key)
+        .map_or("?", |(_, n)| *n)
+}
+
+fn plan_of(name: &str) -> Result<Plan> {
+    let text = PLANS
+        .iter()
+        .find(|(n, _)| *n == name)
+        .map(|(_, t)| *t)
+        .with_context(|| format!("--preset must be smoke, cpu or paper, got '{name}'"))?;
+    let mut plan: Plan = toml::from_str(text)
+        .with_context(|| format!("presets/experiment/{name}.toml: not an experiment plan"))?;
+    plan.name = name.to_string();
+    Ok(plan)
+}
+
+/// Seconds spent per stage, over every invocation (DIR/timing.json).
+struct Timing {
+    path: PathBuf,
+    seconds: BTreeMap<String, f64>,
+}
+
+impl Timing {
+    fn open(dir: &Path) -> Self {
+        let path = dir.join("timing.json");
+        let seconds = std::fs::read_to_string(&path)
+            .ok()
+            .and_then(|t| serde_json::from_str(&t).ok())
+            .unwrap_or_default();
+        Timing { path, seconds }
+    }
+    fn add(&mut self, stage: &str, s: f64) -> Result<()> {
+        *self.seconds.entry(stage.to_string()).or_default() += s;
+        indrive_world::atomic_write(
+            &self.path,
+            serde_json::to_string_pretty(&self.seconds)?.as_bytes(),
+        )?;
+        Ok(())
+    }
+}
+
+struct Runner<'a> {
+    dir: PathBuf,
+    plan: &'a Plan,
+    device: tch::Device,
+    stop: Arc<AtomicBool>,
+    timing: Timing,
+    quiet: bool,
+}
+
+impl Runner<'_> {
+    fn say(&self, m: &str) {
+        if !self.quiet {
+            eprintln!("indrive experiment: {m}");
+        }
+    }
+
+    fn stopped(&self) -> Result<()> {
+        if self.stop.load(Ordering::SeqCst) {
+            bail!(
+                "stopped; run the same command again to continue from {}",
+                self.dir.display()
+            );
+        }
+        Ok(())
+    }
+
+    /// Trains the run in DIR/`name` up to `steps` (resuming it when it has a checkpoint)
+    /// unless its done.json says it is finished.
+    fn train(&mut self, name: &str, cfg: &Config, opts: TrainOptions, steps: u64) -> Result<()> {
+        let done = opts.logdir.join("done.json");
+        if done.exists() && read_steps(&done)? >= steps {
+            return Ok(());
+        }
+        let resume = opts.logdir.join("checkpoint.safetensors").exists();
+        self.say(&format!(
+            "{name}: {} to {steps} steps in {}",
+            if resume { "resuming" } else { "training" },
+            opts.logdir.display()
+        ));
+        let t = Instant::now();
+        let opts = TrainOptions {
+            resume,
+            steps,
+            progress: !self.quiet,
+            ..opts
+        };
+        let s = train_on(
+            cfg,
+            &self.plan.seen,
+            &opts,
+            self.device,
+            Arc::clone(&self.stop),
+        )?;
+        self.timing.add(name, t.elapsed().as_secs_f64())?;
+        self.stopped()?;
+        indrive_world::atomic_write(&done, serde_json::to_string_pretty(&s)?.as_bytes())?;
+        Ok(())
+    }
+
+    /// Evaluates DIR/`run` in both towns (skipping what results/ already holds).
+    #[allow(clippy::too_many_arguments)]
+    fn evaluate(
+        &mut self,
+        model: &str,
+        run: &str,
+        policy: Policy,
+        task: Task,
+        explore_steps: u64,
+        task_steps: u64,
+        video: bool,
+    ) -> Result<()> {
+        let towns = [
+            ("seen", self.plan.seen.clone()),
+            ("unseen", self.plan.unseen.clone()),
+        ];
+        for (k, (town, map)) in towns.into_iter().enumerate() {
+            let id = format!("{model}-{}-{town}", task.short());
+            let path = self.dir.join("results").join(format!("{id}.json"));
+            if path.exists() {
+                continue;
+            }
+            self.say(&format!(
+                "evaluating {} on {} ({town}), {} episodes",
+                model_name(model),
+                task.short(),
+                self.plan.eval_episodes
+            ));
+            let t = Instant::now();
+            let videos = self.dir.join("videos");
+            std::fs::create_dir_all(&videos)?;
+            let (gif, dream) = (
+                videos.join(format!("{id}.gif")),
+                videos.join(format!("{id}-dream.gif")),
+            );
+            let with_video = video && self.plan.videos && k == 0;
+            let spec = EvalSpec {
+                map: &map,
+                task,
+                episodes: self.plan.eval_episodes,
+                // Every agent meets the same episodes in a town.
+                seed: 1000 + k as u64,
+                policy,
+                video: with_video.then_some(gif.as_path()),
+                dream: with_video.then_some(dream.as_path()),
+            };
+            let r: EvalResult = evaluate_dir(&self.dir.join(run), &spec, self.device)?;
+            let row = Row {
+                id: id.clone(),
+                model: model.to_string(),
+                task: task.short().to_string(),
+                town: town.to_string(),
+                map,
+                explore_steps,
+                task_steps,
+                eval_episodes: r.episodes,
+                success_rate: r.success_rate,
+                infraction_rate: r.infraction_rate,
+                mean_return: r
+                    .task_returns
+                    .get(task.short())
+                    .copied()
+                    .unwrap_or(f64::NAN),
+                mean_distance_m: r.mean_distance_m,
+                task_returns: r.task_returns,
+                end_causes: r.end_causes,
+            };
+            indrive_world::atomic_write(&path, serde_json::to_string_pretty(&row)?.as_bytes())?;
+            self.timing.add("evaluation", t.elapsed().as_secs_f64())?;
+            self.stopped()?;
+        }
+        Ok(())
+    }
+}
+
+fn read_steps(done: &Path) -> Result<u64> {
+    let v: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(done).with_context(|| format!("reading {}", done.display()))?,
+    )
+    .with_context(|| format!("{}: not JSON", done.display()))?;
+    Ok(v["env_steps"].as_u64().unwrap_or(0))
+}
+
+pub fn run(a: ExperimentArgs) -> Result<()> {
+    let mut plan = plan_of(&a.preset)?;
+    if let Some(s) = &a.seen {
+        plan.seen = s.clone();
+    }
+    if let Some(u) = &a.unseen {
+        plan.unseen = u.clone();
+    }
+    plan.sets.extend(a.sets.iter().cloned());
+    let tasks: Vec<Task> = plan
+        .tasks
+        .iter()
+        .map(|t| parse_task(t))
+        .collect::<Result<_>>()?;
+    // The maps must load before hours go into training.
+    load_map(&plan.seen)?;
+    load_map(&plan.unseen)?;
+    let dir = a.logdir.clone();
+    std::fs::create_dir_all(dir.join("results"))
+        .with_context(|| format!("creating {}", dir.display()))?;
+    let plan_path = dir.join("plan.toml");
+    if plan_path.exists() {
+        let text = std::fs::read_to_string(&plan_path)?;
+        let saved: Plan = toml::from_str(&text)
+            .with_context(|| format!("{}: not an experiment plan", plan_path.display()))?;
+        if saved != plan {
+            bail!(
+                "{} holds an experiment with another plan ({} preset; see {}): continue it \
+                 with the same arguments, or choose another --logdir",
+                dir.display(),
+                saved.name,
+                plan_path.display()
+            );
+        }
+    } else {
+        indrive_world::atomic_write(&plan_path, toml::to_string_pretty(&plan)?.as_bytes())?;
+    }
+    let t0 = Instant::now();
+    let mut r = Runner {
+        dir: dir.clone(),
+        plan: &plan,
+        device: a.device.device()?,
+        stop: stop_flag(),
+        timing: Timing::open(&dir),
+        quiet: a.json,
+    };
+    let p = &plan;
+
+    // Phase 1: curiosity only. The task actor-critic is not trained beside it: zero-shot in
+    // imagination is done per task afterwards, on the logged rewards.
+    let mut xsets = p.sets.clone();
+    xsets.push("explore.task_actor_critic=false".into());
+    let xcfg = Config::build(&p.agent_preset, Algo::Dreamerv3, &xsets)?;
+    let xdir = dir.join("explore");
+    let opts = TrainOptions {
+        task: Task::LaneFollowing,
+        steps: p.explore_steps,
+        logdir: xdir.clone(),
+        resume: false,
+        progress: true,
+        explore: true,
+        init: None,
+    };
+    r.train("explore", &xcfg, opts, p.explore_steps)?;
+    let cov = xdir.join("coverage.json");
+    if !cov.exists() {
+        r.say("coverage of a random driver on the same steps");
+        let t = Instant::now();
+        let rcfg = read_config(&xdir)?;
+        let wcfg = world_config(&rcfg)?;
+        let town = Town::new(load_map(&p.seen)?, wcfg.bev.res);
+        let every = rcfg.train.log_every.max(1);
+        let (random, curve) =
+            random_coverage(&town, &wcfg, rcfg.train.seed, p.explore_steps, every)?;
+        let v = serde_json::json!({
+            "env_steps": p.explore_steps,
+            "explore": read_last_coverage(&xdir.join("metrics.jsonl")),
+            "random": random,
+            "random_curve": curve.iter().map(|(k, m)| serde_json::json!({"env_steps": k, "stats": m})).collect::<Vec<_>>(),
+        });
+        indrive_world::atomic_write(&cov, serde_json::to_string_pretty(&v)?.as_bytes())?;
+        r.timing.add("coverage", t.elapsed().as_secs_f64())?;
+    }
+    // Zero-shot (a): the frozen exploration policy. It does not know the task, so one
+    // evaluation per town serves every task (the rewards of all tasks are logged).
+    let first = tasks[0];
+    r.evaluate(
+        "indrive-zeroshot-explore",
+        "explore",
+        Policy::Explore,
+        first,
+        p.explore_steps,
+        0,
+        false,
+    )?;
+    for &task in &tasks[1..] {
+        for town in ["seen", "unseen"] {
+            let id = |t: Task| format!("indrive-zeroshot-explore-{}-{town}", t.short());
+            let path = dir.join("results").join(format!("{}.json", id(task)));
+            if path.exists() {
+                continue;
+            }
+            let src = dir.join("results").join(format!("{}.json", id(first)));
+            let mut row: Row = serde_json::from_str(
+                &std::fs::read_to_string(&src)
+                    .with_context(|| format!("reading {}", src.display()))?,
+            )
+            .with_context(|| format!("{}: not a result", src.display()))?;
+            // The same episodes under this task's reward.
+            row.id = id(task);
+            row.task = task.short().to_string();
+            row.mean_return = row
+                .task_returns
+                .get(task.short())
+                .copied()
+                .unwrap_or(f64::NAN);
+            indrive_world::atomic_write(&path, serde_json::to_string_pretty(&row)?.as_bytes())?;
+        }
+    }
+    for &task in &tasks {
+        let t = task.short();
+        // Zero-shot (b), then few-shot: one adaptation run, evaluated at 0 task steps and
+        // at the end.
+        let run = format!("indrive-{t}");
+        let mut fsets = p.sets.clone();
+        fsets.push(format!("adapt.offline_updates={}", p.offline_updates));
+        let fcfg = finetune_config(&xdir, &fsets)?;
+        let opts = TrainOptions {
+            task,
+            steps: 0,
+            logdir: dir.join(&run),
+            resume: false,
+            progress: true,
+            explore: false,
+            init: Some(xdir.clone()),
+        };
+        let zs_done = dir.join(&run).join("zeroshot.json");
+        if !zs_done.exists() {
+            r.train(&format!("{run} (imagination)"), &fcfg, opts.clone(), 0)?;
+            // A copy of the zero-shot agent, kept for evaluation after few-shot moves on.
+            copy_run(&dir.join(&run), &dir.join(format!("{run}-zeroshot")))?;
+            indrive_world::atomic_write(&zs_done, b"{}")?;
+        }
+        r.evaluate(
+            "indrive-zeroshot",
+            &format!("{run}-zeroshot"),
+            Policy::Task,
+            task,
+            p.explore_steps,
+            0,
+            false,
+        )?;
+        r.train(&format!("{run} (few-shot)"), &fcfg, opts, p.finetune_steps)?;
+        r.evaluate(
+            "indrive-fewshot",
+            &run,
+            Policy::Task,
+            task,
+            p.explore_steps,
+            p.finetune_steps,
+            true,
+        )?;
+        for (key, algo) in [
+            ("dreamerv3", Algo::Dreamerv3),
+            ("dreamerv2", Algo::Dreamerv2),
+        ] {
+            let run = format!("{key}-{t}");
+            let cfg = Config::build(&p.agent_preset, algo, &p.sets)?;
+            let opts = TrainOptions {
+                task,
+                steps: p.scratch_steps(),
+                logdir: dir.join(&run),
+                resume: false,
+                progress: true,
+                explore: false,
+                init: None,
+            };
+            r.train(&run, &cfg, opts, p.scratch_steps())?;
+            r.evaluate(
+                key,
+                &run,
+                Policy::Task,
+                task,
+                0,
+                p.scratch_steps(),
+                key == "dreamerv3",
+            )?;
+        }
+    }
+    let t = Instant::now();
+    let report = crate::report::write(&dir, &plan, &tasks)?;
+    r.timing.add("report", t.elapsed().as_secs_f64())?;
+    let v = serde_json::json!({
+        "report": report.display().to_string(),
+        "seconds": t0.elapsed().as_secs_f64(),
+        "rows": crate::report::read_rows(&dir)?.len(),
+    });
+    if !a.json {
+        println!("report in {}", report.display());
+    }
+    json_line(&v);
+    Ok(())
+}
+
+/// Copies the files of a run (checkpoint, configuration; not its replay) to `to`.
+fn copy_run(from: &Path, to: &Path) -> Result<()> {
+    std::fs::create_dir_all(to)?;
+    for name in ["config.toml", "checkpoint.safetensors"] {
+        let tmp = to.join(format!(".{name}.tmp"));
+        std::fs::copy(from.join(name), &tmp)
+            .with_context(|| format!("copying {}", from.join(name).display()))?;
+        std::fs::File::open(&tmp)?.sync_all()?;
+        std::fs::rename(&tmp, to.join(name))?;
+    }
+    Ok(())
+}

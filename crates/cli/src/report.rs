@@ -1,0 +1,455 @@
+//! The experiment's report: DIR/report.md with the hyperparameters (like the paper's
+//! Table I), success and infraction rates per task, model and town (like Table II), the
+//! exploration coverage, reward curves as PNG (like Fig. 2), and CSV files of every number.
+
+use std::collections::BTreeMap;
+use std::fmt::Write as _;
+use std::path::{Path, PathBuf};
+
+use anyhow::{anyhow, Context, Result};
+use indrive_world::task::Task;
+use plotters::prelude::*;
+
+use crate::experiment_cmd::{model_name, Plan, Row, MODELS};
+use crate::train_cmd::read_config;
+
+/// DejaVu Sans Mono (Bitstream Vera licence, assets/LICENSE_DEJAVU): the curves carry their
+/// own font, since a fresh machine may have none installed.
+const FONT: &[u8] = include_bytes!("../assets/DejaVuSansMono.ttf");
+
+fn register_font() {
+    static ONCE: std::sync::Once = std::sync::Once::new();
+    ONCE.call_once(|| {
+        // The bytes are a valid font; a failure would only lose the labels.
+        let _ = plotters::style::register_font("sans-serif", FontStyle::Normal, FONT);
+    });
+}
+
+/// Every evaluation row under DIR/results, in the report's order.
+pub fn read_rows(dir: &Path) -> Result<Vec<Row>> {
+    let mut rows = Vec::new();
+    let rdir = dir.join("results");
+    if !rdir.exists() {
+        return Ok(rows);
+    }
+    for e in std::fs::read_dir(&rdir)? {
+        let p = e?.path();
+        if p.extension().is_some_and(|x| x == "json") {
+            let text =
+                std::fs::read_to_string(&p).with_context(|| format!("reading {}", p.display()))?;
+            let row: Row = serde_json::from_str(&text)
+                .with_context(|| format!("{}: not a result row", p.display()))?;
+            rows.push(row);
+        }
+    }
+    let order = |r: &Row| {
+        let t = Task::ALL.iter().position(|t| t.short() == r.task);
+        let m = MODELS.iter().position(|(k, _)| *k == r.model);
+        (t, m, r.town != "seen")
+    };
+    rows.sort_by_key(order);
+    Ok(rows)
+}
+
+/// (env steps, value) of `key` in each line of a run's metrics.jsonl that has it.
+pub fn series(metrics: &Path, key: &str) -> Vec<(f64, f64)> {
+    let text = std::fs::read_to_string(metrics).unwrap_or_default();
+    text.lines()
+        .filter_map(|l| serde_json::from_str::<serde_json::Value>(l).ok())
+        .filter_map(|v| Some((v["env_steps"].as_f64()?, v[key].as_f64()?)))
+        .collect()
+}
+
+/// A line chart of named series, written as PNG.
+pub fn line_plot(
+    path: &Path,
+    title: &str,
+    x_desc: &str,
+    y_desc: &str,
+    series: &[(String, Vec<(f64, f64)>)],
+) -> Result<()> {
+    register_font();
+    let pts = series.iter().flat_map(|(_, s)| s.iter());
+    let (mut x0, mut x1, mut y0, mut y1) = (0.0f64, 1.0f64, f64::MAX, f64::MIN);
+    for &(x, y) in pts {
+        x0 = x0.min(x);
+        x1 = x1.max(x);
+        y0 = y0.min(y);
+        y1 = y1.max(y);
+    }
+    if y0 > y1 {
+        (y0, y1) = (0.0, 1.0);
+    }
+    let pad = ((y1 - y0) * 0.05).max(1e-3);
+    let err = |e: &dyn std::fmt::Debug| anyhow!("drawing {}: {e:?}", path.display());
+    let root = BitMapBackend::new(path, (900, 520)).into_drawing_area();
+    root.fill(&WHITE).map_err(|e| err(&e))?;
+    let mut chart = ChartBuilder::on(&root)
+        .caption(title, ("sans-serif", 22))
+        .margin(14)
+        .x_label_area_size(44)
+        .y_label_area_size(64)
+        .build_cartesian_2d(x0..x1, (y0 - pad)..(y1 + pad))
+        .map_err(|e| err(&e))?;
+    chart
+        .configure_mesh()
+        .x_desc(x_desc)
+        .y_desc(y_desc)
+        .label_style(("sans-serif", 14))
+        .draw()
+        .map_err(|e| err(&e))?;
+    for (k, (name, s)) in series.iter().enumerate() {
+        let color = Palette99::pick(k).to_rgba();
+        chart
+            .draw_series(LineSeries::new(s.iter().copied(), color.stroke_width(2)))
+            .map_err(|e| err(&e))?
+            .label(name.as_str())
+            .legend(move |(x, y)| {
+                PathElement::new(vec![(x, y), (x + 20, y)], color.stroke_width(2))
+            });
+    }
+    chart
+        .configure_series_labels()
+        .background_style(WHITE.mix(0.85))
+        .border_style(BLACK)
+        .label_font(("sans-serif", 14))
+        .position(SeriesLabelPosition::LowerRight)
+        .draw()
+        .map_err(|e| err(&e))?;
+    root.present().map_err(|e| err(&e))?;
+    Ok(())
+}
+
+fn pct(x: f64) -> String {
+    format!("{x:.1}")
+}
+
+/// Writes report.md, results.csv, curves.csv, coverage.csv and the PNGs under `dir`.
+pub fn write(dir: &Path, plan: &Plan, tasks: &[Task]) -> Result<PathBuf> {
+    let rows = read_rows(dir)?;
+    let mut md = String::new();
+    let xdir = dir.join("explore");
+    let xcfg = read_config(&xdir)?;
+    writeln!(md, "# InDRiVE experiment: `{}` preset\n", plan.name)?;
+    writeln!(
+        md,
+        "Seen town (training): `{}`; unseen town (evaluation only): `{}`. Exploration: {} env \
+         steps without task reward; few-shot adaptation: {} task steps after {} updates in \
+         imagination on the exploration data; DreamerV3 and DreamerV2 from scratch: {} task \
+         steps (the same total). Every agent is evaluated greedily on the same {} episodes \
+         per town.\n",
+        plan.seen,
+        plan.unseen,
+        plan.explore_steps,
+        plan.finetune_steps,
+        plan.offline_updates,
+        plan.scratch_steps(),
+        plan.eval_episodes
+    )?;
+
+    // Table I.
+    let m = &xcfg.model;
+    let ac = &xcfg.actor_critic;
+    let o = &xcfg.optim;
+    let tc = &xcfg.train;
+    let x = &xcfg.explore;
+    writeln!(md, "## Table I: hyperparameters\n")?;
+    writeln!(md, "| parameter | value |\n|---|---|")?;
+    let table: Vec<(&str, String)> = vec![
+        ("agent preset", plan.agent_preset.clone()),
+        (
+            "observation",
+            format!(
+                "{0} x {0} bird's-eye view, {1} frame(s), 11 classes",
+                xcfg.env.image, xcfg.env.frames
+            ),
+        ),
+        ("traffic density", xcfg.env.density.clone()),
+        (
+            "episode length (steps of 0.1 s)",
+            xcfg.env.episode_steps.to_string(),
+        ),
+        (
+            "weather / traffic redrawn every (steps)",
+            xcfg.env.schedule_every.to_string(),
+        ),
+        ("RSSM deterministic size", m.deter.to_string()),
+        (
+            "RSSM stochastic (groups x classes)",
+            format!("{} x {}", m.stoch, m.classes),
+        ),
+        ("MLP units x layers", format!("{} x {}", m.units, m.layers)),
+        ("CNN depth", m.cnn_depth.to_string()),
+        (
+            "batch size x sequence length",
+            format!("{} x {}", tc.batch, tc.seq),
+        ),
+        ("train ratio", tc.train_ratio.to_string()),
+        ("prefill (random steps)", tc.prefill.to_string()),
+        ("imagination horizon", ac.horizon.to_string()),
+        (
+            "discount gamma / lambda",
+            format!("{} / {}", ac.gamma, ac.lambda),
+        ),
+        ("entropy scale", ac.entropy.to_string()),
+        (
+            "learning rate: world model / actor / critic",
+            format!("{:e} / {:e} / {:e}", o.model_lr, o.actor_lr, o.critic_lr),
+        ),
+        ("intrinsic signal", x.signal.name().to_string()),
+        ("ensemble members K", x.ensemble.members.to_string()),
+        ("intrinsic reward scale", x.ensemble.scale.to_string()),
+        ("extrinsic weight alpha (exploration)", x.alpha.to_string()),
+        (
+            "steering penalty / threshold delta",
+            format!("{} / {}", x.steer_penalty, x.steer_delta),
+        ),
+        (
+            "data collected per round (steps)",
+            x.collect_chunk.to_string(),
+        ),
+        (
+            "world model during adaptation",
+            format!("{:?}", xcfg.adapt.world_model).to_lowercase(),
+        ),
+        ("exploration steps", plan.explore_steps.to_string()),
+        ("few-shot task steps", plan.finetune_steps.to_string()),
+        ("from-scratch task steps", plan.scratch_steps().to_string()),
+    ];
+    for (k, v) in table {
+        writeln!(md, "| {k} | {v} |")?;
+    }
+
+    // Table II.
+    writeln!(md, "\n## Table II: success and infraction rates\n")?;
+    writeln!(
+        md,
+        "SR: episodes that reach their step budget with no infraction (%); IR: episodes ended by \
+         a collision, wrong-way driving or leaving the road (%); stalls end an episode too and \
+         count in neither. Return: mean episode return under the task's reward; m driven: mean \
+         distance per episode.\n"
+    )?;
+    for &task in tasks {
+        writeln!(md, "### {}\n", task_title(task))?;
+        writeln!(
+            md,
+            "| model | exploration steps | task steps | eval episodes | SR seen | IR seen | return seen | m driven seen | SR unseen | IR unseen | return unseen | m driven unseen | end causes (seen; unseen) |"
+        )?;
+        writeln!(md, "|---|---|---|---|---|---|---|---|---|---|---|---|---|")?;
+        for (key, name) in MODELS {
+            let get = |town: &str| {
+                rows.iter()
+                    .find(|r| r.model == key && r.task == task.short() && r.town == town)
+            };
+            let (s, u) = (get("seen"), get("unseen"));
+            let Some(any) = s.or(u) else { continue };
+            let cell = |r: Option<&Row>, f: fn(&Row) -> String| r.map_or("-".into(), f);
+            let causes = |r: &Row| {
+                r.end_causes
+                    .iter()
+                    .map(|(k, v)| format!("{k} {v}"))
+                    .collect::<Vec<_>>()
+                    .join(", ")
+            };
+            writeln!(
+                md,
+                "| {name} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {}; {} |",
+                any.explore_steps,
+                any.task_steps,
+                any.eval_episodes,
+                cell(s, |r| pct(r.success_rate)),
+                cell(s, |r| pct(r.infraction_rate)),
+                cell(s, |r| format!("{:.1}", r.mean_return)),
+                cell(s, |r| format!("{:.0}", r.mean_distance_m)),
+                cell(u, |r| pct(r.success_rate)),
+                cell(u, |r| pct(r.infraction_rate)),
+                cell(u, |r| format!("{:.1}", r.mean_return)),
+                cell(u, |r| format!("{:.0}", r.mean_distance_m)),
+                cell(s, causes),
+                cell(u, causes),
+            )?;
+        }
+        writeln!(md)?;
+    }
+
+    // Coverage.
+    writeln!(md, "## Exploration coverage of the seen town\n")?;
+    let cov_path = xdir.join("coverage.json");
+    let cov: serde_json::Value = std::fs::read_to_string(&cov_path)
+        .ok()
+        .and_then(|t| serde_json::from_str(&t).ok())
+        .unwrap_or(serde_json::Value::Null);
+    let share =
+        |v: &serde_json::Value| v["coverage/lane_share"].as_f64().unwrap_or(f64::NAN) * 100.0;
+    let turns = |v: &serde_json::Value| v["coverage/junction_turns"].as_f64().unwrap_or(f64::NAN);
+    writeln!(
+        md,
+        "| driver | steps | lane length driven (%) | distinct junction turns |\n|---|---|---|---|"
+    )?;
+    writeln!(
+        md,
+        "| curiosity ({}) | {} | {:.1} | {:.0} |",
+        xcfg.explore.signal.name(),
+        plan.explore_steps,
+        share(&cov["explore"]),
+        turns(&cov["explore"])
+    )?;
+    writeln!(
+        md,
+        "| random actions | {} | {:.1} | {:.0} |\n",
+        plan.explore_steps,
+        share(&cov["random"]),
+        turns(&cov["random"])
+    )?;
+    let explored = series(&xdir.join("metrics.jsonl"), "coverage/lane_share");
+    let random: Vec<(f64, f64)> = cov["random_curve"]
+        .as_array()
+        .map(|a| {
+            a.iter()
+                .filter_map(|p| {
+                    Some((
+                        p["env_steps"].as_f64()?,
+                        p["stats"]["coverage/lane_share"].as_f64()?,
+                    ))
+                })
+                .collect()
+        })
+        .unwrap_or_default();
+    let pct_of = |s: &[(f64, f64)]| s.iter().map(|&(x, y)| (x, y * 100.0)).collect::<Vec<_>>();
+    let cov_series = vec![
+        (
+            format!("curiosity ({})", xcfg.explore.signal.name()),
+            pct_of(&explored),
+        ),
+        ("random actions".to_string(), pct_of(&random)),
+    ];
+    line_plot(
+        &dir.join("coverage.png"),
+        "Coverage of the seen town during exploration",
+        "env steps",
+        "lane length driven (%)",
+        &cov_series,
+    )?;
+    writeln!(md, "![coverage](coverage.png)\n")?;
+    let mut csv = String::from("driver,env_steps,lane_share\n");
+    for (name, s) in &cov_series {
+        for (x, y) in s {
+            writeln!(csv, "{name},{x},{}", y / 100.0)?;
+        }
+    }
+    indrive_world::atomic_write(&dir.join("coverage.csv"), csv.as_bytes())?;
+
+    // Curves (Fig. 2).
+    writeln!(md, "## Reward curves during task training\n")?;
+    writeln!(
+        md,
+        "Mean return of the last 20 training episodes against task env steps. InDRiVE's curve \
+         starts after {} exploration steps without task reward.\n",
+        plan.explore_steps
+    )?;
+    let mut curves = String::from("run,task,env_steps,return\n");
+    for &task in tasks {
+        let t = task.short();
+        let runs = [
+            (format!("indrive-{t}"), model_name("indrive-fewshot")),
+            (format!("dreamerv3-{t}"), model_name("dreamerv3")),
+            (format!("dreamerv2-{t}"), model_name("dreamerv2")),
+        ];
+        let mut s = Vec::new();
+        for (run, name) in &runs {
+            let pts = series(&dir.join(run).join("metrics.jsonl"), "return");
+            for (x, y) in &pts {
+                writeln!(curves, "{run},{t},{x},{y}")?;
+            }
+            s.push((name.to_string(), pts));
+        }
+        let png = format!("curves-{t}.png");
+        line_plot(
+            &dir.join(&png),
+            &format!("{}: training return", task_title(task)),
+            "task env steps",
+            "episode return",
+            &s,
+        )?;
+        writeln!(md, "![{t}]({png})\n")?;
+    }
+    indrive_world::atomic_write(&dir.join("curves.csv"), curves.as_bytes())?;
+
+    // Every number as CSV.
+    let mut csv = String::from(
+        "model,task,town,map,explore_steps,task_steps,eval_episodes,success_rate,infraction_rate,mean_return,mean_distance_m,end_causes\n",
+    );
+    for r in &rows {
+        let causes: Vec<String> = r
+            .end_causes
+            .iter()
+            .map(|(k, v)| format!("{k}={v}"))
+            .collect();
+        writeln!(
+            csv,
+            "{},{},{},{},{},{},{},{},{},{},{},{}",
+            r.model,
+            r.task,
+            r.town,
+            r.map,
+            r.explore_steps,
+            r.task_steps,
+            r.eval_episodes,
+            r.success_rate,
+            r.infraction_rate,
+            r.mean_return,
+            r.mean_distance_m,
+            causes.join(";")
+        )?;
+    }
+    indrive_world::atomic_write(&dir.join("results.csv"), csv.as_bytes())?;
+
+    // Videos and time.
+    let vdir = dir.join("videos");
+    let mut gifs: Vec<String> = std::fs::read_dir(&vdir)
+        .map(|d| {
+            d.filter_map(|e| e.ok())
+                .map(|e| e.file_name().to_string_lossy().into_owned())
+                .filter(|n| n.ends_with(".gif"))
+                .collect()
+        })
+        .unwrap_or_default();
+    gifs.sort();
+    if !gifs.is_empty() {
+        writeln!(md, "## Videos\n")?;
+        writeln!(
+            md,
+            "First evaluation episode in the seen town (`*-dream.gif`: the world model's \
+             open-loop prediction, right, beside what happened, left).\n"
+        )?;
+        for g in &gifs {
+            writeln!(md, "- [{g}](videos/{g})")?;
+        }
+        writeln!(md)?;
+    }
+    let timing: BTreeMap<String, f64> = std::fs::read_to_string(dir.join("timing.json"))
+        .ok()
+        .and_then(|t| serde_json::from_str(&t).ok())
+        .unwrap_or_default();
+    writeln!(md, "## Wall-clock\n\n| stage | minutes |\n|---|---|")?;
+    for (k, v) in &timing {
+        writeln!(md, "| {k} | {:.1} |", v / 60.0)?;
+    }
+    writeln!(
+        md,
+        "| total | {:.1} |\n\nFiles: `results.csv` (every evaluation), `curves.csv`, \
+         `coverage.csv`; each run's `metrics.jsonl` and TensorBoard events are in its folder.",
+        timing.values().sum::<f64>() / 60.0
+    )?;
+    let path = dir.join("report.md");
+    indrive_world::atomic_write(&path, md.as_bytes())?;
+    Ok(path)
+}
+
+fn task_title(t: Task) -> &'static str {
+    match t {
+        Task::LaneFollowing => "Lane following (LF)",
+        Task::CollisionAvoidance => "Collision avoidance (CA)",
+        Task::Both => "Lane following and collision avoidance (LF+CA)",
+    }
+}
