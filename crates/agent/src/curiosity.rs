@@ -15,6 +15,21 @@ use crate::nn::layers::Mlp;
 use crate::nn::optim::Adam;
 use crate::world_model::{named_params, State};
 
+/// The store and optimiser accessors, the same in every signal (each has `vs` and `opt`).
+macro_rules! stores {
+    () => {
+        fn vs(&self) -> &nn::VarStore {
+            &self.vs
+        }
+        fn opt(&self) -> &Adam {
+            &self.opt
+        }
+        fn opt_mut(&mut self) -> &mut Adam {
+            &mut self.opt
+        }
+    };
+}
+
 pub trait Curiosity: Send {
     /// One update on the posterior states `starts` of a [B, T] batch (flattened) and its
     /// stored actions [B, T, A]. Returns the loss.
@@ -70,15 +85,7 @@ impl Curiosity for Disagreement {
     fn reward(&self, before: &Tensor, action: &Tensor, _after: &Tensor) -> Tensor {
         Disagreement::reward(self, &Tensor::cat(&[before, action], -1))
     }
-    fn vs(&self) -> &nn::VarStore {
-        &self.vs
-    }
-    fn opt(&self) -> &Adam {
-        &self.opt
-    }
-    fn opt_mut(&mut self) -> &mut Adam {
-        &mut self.opt
-    }
+    stores!();
 }
 
 /// Random network distillation (Burda et al. 2019) on the latent state: a predictor learns
@@ -149,15 +156,7 @@ impl Curiosity for Rnd {
         let _g = tch::no_grad_guard();
         self.error(&after.detach()) * self.scale
     }
-    fn vs(&self) -> &nn::VarStore {
-        &self.vs
-    }
-    fn opt(&self) -> &Adam {
-        &self.opt
-    }
-    fn opt_mut(&mut self) -> &mut Adam {
-        &mut self.opt
-    }
+    stores!();
 }
 
 /// The intrinsic curiosity module (Pathak et al. 2017) on the latent state: an embedding
@@ -248,15 +247,7 @@ impl Curiosity for Icm {
         let (fwd, _) = self.errors(&before.detach(), &action.detach(), &after.detach());
         fwd * (0.5 * self.scale)
     }
-    fn vs(&self) -> &nn::VarStore {
-        &self.vs
-    }
-    fn opt(&self) -> &Adam {
-        &self.opt
-    }
-    fn opt_mut(&mut self) -> &mut Adam {
-        &mut self.opt
-    }
+    stores!();
 }
 
 #[cfg(test)]
