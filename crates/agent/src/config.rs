@@ -40,6 +40,17 @@ pub struct ModelConfig {
     pub symlog: bool,
     pub twohot: bool,
     pub bins: i64,
+    /// Precision of the dense layers' and the GRU's matrix products: float32, or bfloat16
+    /// with float32 weights (DreamerV3's mixed precision; several times faster on CPUs
+    /// with AMX and on GPUs).
+    pub precision: Precision,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Precision {
+    Float32,
+    Bfloat16,
 }
 
 impl Default for ModelConfig {
@@ -60,6 +71,7 @@ impl Default for ModelConfig {
             symlog: true,
             twohot: true,
             bins: 255,
+            precision: Precision::Float32,
         }
     }
 }

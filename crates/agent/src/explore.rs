@@ -134,7 +134,12 @@ impl Disagreement {
     pub fn reward(&self, inputs: &Tensor) -> Tensor {
         let _g = tch::no_grad_guard();
         let pred = self.predict_all(&inputs.detach());
-        let var = pred.var_dim(&[0i64][..], false, false);
+        // The population variance written out: libtorch's var over the leading dimension of
+        // [K, H, N, Z] takes 9x as long (1.47 s against 0.16 s at the small size).
+        let mean = pred.mean_dim(&[0i64][..], true, Kind::Float);
+        let var = (&pred - mean)
+            .square()
+            .mean_dim(&[0i64][..], false, Kind::Float);
         let spread = if self.cfg.use_std { var.sqrt() } else { var };
         spread.mean_dim(&[-1i64][..], false, Kind::Float) * self.cfg.scale
     }

@@ -52,6 +52,10 @@ enum BenchCommand {
         /// A Python with sheeprl 0.8.4, to time its DreamerV3 in the same run
         #[arg(long)]
         sheeprl_python: Option<PathBuf>,
+        /// Matrix products in bfloat16 (model.precision = bfloat16); sheeprl then runs with
+        /// its own mixed precision (fabric.precision=bf16-mixed), like for like
+        #[arg(long)]
+        bf16: bool,
         #[arg(long, value_enum, default_value = "cpu")]
         device: crate::train_cmd::DeviceArg,
         #[arg(long)]
@@ -91,6 +95,7 @@ pub fn run(args: BenchArgs) -> Result<()> {
             updates,
             ensemble,
             sheeprl_python,
+            bf16,
             device,
             json,
         } => bench_learner(
@@ -98,6 +103,7 @@ pub fn run(args: BenchArgs) -> Result<()> {
             updates.max(1),
             ensemble,
             sheeprl_python,
+            bf16,
             device.device()?,
             json,
         ),
@@ -109,6 +115,7 @@ fn bench_learner(
     updates: usize,
     ensemble: Option<usize>,
     sheeprl: Option<PathBuf>,
+    bf16: bool,
     device: tch::Device,
     json: bool,
 ) -> Result<()> {
@@ -126,6 +133,9 @@ fn bench_learner(
     cfg.model.layers = layers;
     cfg.model.cnn_depth = cnn;
     cfg.model.deter = rec;
+    if bf16 {
+        cfg.model.precision = indrive_agent::config::Precision::Bfloat16;
+    }
     // Two threads, as the peer is run with OMP_NUM_THREADS=2.
     tch::set_num_threads(2);
     tch::manual_seed(0);
@@ -199,6 +209,7 @@ fn bench_learner(
             let out = Command::new(&py)
                 .arg(&script)
                 .args([name, algo])
+                .args(bf16.then_some("fabric.precision=bf16-mixed"))
                 .env("OMP_NUM_THREADS", "2")
                 .env("MKL_NUM_THREADS", "2")
                 .output()
@@ -219,7 +230,7 @@ fn bench_learner(
         }
         None => None,
     };
-    let mut v = serde_json::json!({"size": name, "batch": b, "seq": t, "ensemble": ensemble, "update_ms": ours, "world_model_ms": wm_ms, "rest_ms": ours - wm_ms, "device": format!("{device:?}")});
+    let mut v = serde_json::json!({"size": name, "batch": b, "seq": t, "ensemble": ensemble, "bf16": bf16, "update_ms": ours, "world_model_ms": wm_ms, "rest_ms": ours - wm_ms, "device": format!("{device:?}")});
     if let Some(p) = peer {
         v["sheeprl_update_ms"] = p.into();
         v["ratio_vs_sheeprl"] = (ours / p).into();

@@ -60,6 +60,14 @@ pub fn series(metrics: &Path, key: &str) -> Vec<(f64, f64)> {
         .collect()
 }
 
+/// Line colours that stay apart on white (matplotlib's first four).
+const COLOURS: [RGBColor; 4] = [
+    RGBColor(214, 39, 40),
+    RGBColor(31, 119, 180),
+    RGBColor(44, 160, 44),
+    RGBColor(255, 127, 14),
+];
+
 /// A line chart of named series, written as PNG.
 pub fn line_plot(
     path: &Path,
@@ -87,6 +95,7 @@ pub fn line_plot(
     let mut chart = ChartBuilder::on(&root)
         .caption(title, ("sans-serif", 22))
         .margin(14)
+        .margin_right(40)
         .x_label_area_size(44)
         .y_label_area_size(64)
         .build_cartesian_2d(x0..x1, (y0 - pad)..(y1 + pad))
@@ -99,7 +108,7 @@ pub fn line_plot(
         .draw()
         .map_err(|e| err(&e))?;
     for (k, (name, s)) in series.iter().enumerate() {
-        let color = Palette99::pick(k).to_rgba();
+        let color = COLOURS[k % COLOURS.len()].to_rgba();
         chart
             .draw_series(LineSeries::new(s.iter().copied(), color.stroke_width(2)))
             .map_err(|e| err(&e))?
@@ -107,6 +116,10 @@ pub fn line_plot(
             .legend(move |(x, y)| {
                 PathElement::new(vec![(x, y), (x + 20, y)], color.stroke_width(2))
             });
+        // Markers too: a run logged once is a single point, which a line would not show.
+        chart
+            .draw_series(s.iter().map(|&p| Circle::new(p, 3, color.filled())))
+            .map_err(|e| err(&e))?;
     }
     chart
         .configure_series_labels()

@@ -1,8 +1,34 @@
 //! Layers: dense blocks with LayerNorm and SiLU (or ELU), the GRU cell with a normalised
 //! gate projection, and the convolutional encoder and decoder.
 
+use std::cell::Cell;
+
 use tch::nn::{self, Module};
-use tch::Tensor;
+use tch::{Kind, Tensor};
+
+thread_local! {
+    static BF16_PRODUCTS: Cell<bool> = const { Cell::new(false) };
+}
+
+/// Matrix products of the dense layers and the GRU on this thread in bfloat16, with float32
+/// weights, inputs and outputs (DreamerV3's own mixed precision; norms, activations and
+/// losses stay in float32). On CPUs with AMX a bfloat16 product runs about 5x faster, casts
+/// included. Per thread so that tests running side by side do not change each other's.
+pub fn set_bf16_products(on: bool) {
+    BF16_PRODUCTS.with(|c| c.set(on));
+}
+
+/// `lin` applied to `x`, in the precision this thread's products use.
+fn product(lin: &nn::Linear, x: &Tensor) -> Tensor {
+    if BF16_PRODUCTS.with(|c| c.get()) {
+        let k = Kind::BFloat16;
+        x.to_kind(k)
+            .linear(&lin.ws.to_kind(k), lin.bs.as_ref().map(|b| b.to_kind(k)))
+            .to_kind(Kind::Float)
+    } else {
+        lin.forward(x)
+    }
+}
 
 /// Activation and normalisation of hidden layers (DreamerV3: LayerNorm + SiLU; DreamerV2:
 /// no norm, ELU).
@@ -45,7 +71,7 @@ impl Dense {
         Dense { lin, norm, act }
     }
     pub fn forward(&self, x: &Tensor) -> Tensor {
-        let y = self.lin.forward(x);
+        let y = product(&self.lin, x);
         let y = match &self.norm {
             Some(n) => n.forward(&y),
             None => y,
@@ -100,7 +126,7 @@ impl Mlp {
             y = b.forward(&y);
         }
         match &self.out {
-            Some(o) => o.forward(&y),
+            Some(o) => product(o, &y),
             None => y,
         }
     }
@@ -130,7 +156,7 @@ impl NormGru {
         NormGru { lin, norm, deter }
     }
     pub fn forward(&self, x: &Tensor, h: &Tensor) -> Tensor {
-        let parts = self.lin.forward(&Tensor::cat(&[x, h], -1));
+        let parts = product(&self.lin, &Tensor::cat(&[x, h], -1));
         let parts = match &self.norm {
             Some(n) => n.forward(&parts),
             None => parts,
@@ -293,6 +319,36 @@ pub fn bt_apply(x: &Tensor, f: impl Fn(&Tensor) -> Tensor) -> Tensor {
 mod tests {
     use super::*;
     use tch::{Device, Kind};
+
+    #[test]
+    fn bfloat16_products_agree_with_float32_and_train_float32_weights() {
+        tch::manual_seed(11);
+        let vs = nn::VarStore::new(Device::Cpu);
+        let mlp = Mlp::new(vs.root(), 64, 128, 2, Some(16), true, Act::Silu, false);
+        let x = Tensor::randn([32, 64], (Kind::Float, Device::Cpu));
+        let exact = mlp.forward(&x);
+        set_bf16_products(true);
+        let y = mlp.forward(&x);
+        set_bf16_products(false);
+        // Outputs stay float32; bfloat16 keeps 8 bits of mantissa, so agreement to a few
+        // parts in a hundred of the outputs' scale, and not exact (the products did change).
+        assert_eq!(y.kind(), Kind::Float);
+        let err = f64::try_from((&y - &exact).abs().max()).unwrap();
+        let scale = f64::try_from(exact.abs().mean(Kind::Float)).unwrap();
+        assert!(
+            err > 0.0 && err < 0.05 * scale.max(1.0),
+            "error {err} at scale {scale}"
+        );
+        // Gradients reach the float32 weights through the casts.
+        set_bf16_products(true);
+        let loss = mlp.forward(&x).square().mean(Kind::Float);
+        set_bf16_products(false);
+        loss.backward();
+        for (name, v) in vs.variables() {
+            assert_eq!(v.kind(), Kind::Float, "{name}");
+            assert!(v.grad().defined(), "{name} has no gradient");
+        }
+    }
 
     #[test]
     fn encoder_decoder_shapes_for_every_power_of_two() {
