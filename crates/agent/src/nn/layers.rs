@@ -10,17 +10,17 @@ thread_local! {
     static BF16_PRODUCTS: Cell<bool> = const { Cell::new(false) };
 }
 
-/// Matrix products of the dense layers and the GRU on this thread in bfloat16, with float32
+/// Matrix products and convolutions of this thread's layers in bfloat16, with float32
 /// weights, inputs and outputs (DreamerV3's own mixed precision; norms, activations and
 /// losses stay in float32). On CPUs with AMX a bfloat16 product runs about 5x faster, casts
-/// included. Per thread so that tests running side by side do not change each other's.
+/// included, a channels-last convolution about 1.8x. Per thread so that tests running side by side do not change each other's.
 pub fn set_bf16_products(on: bool) {
     BF16_PRODUCTS.with(|c| c.set(on));
 }
 
 /// `lin` applied to `x`, in the precision this thread's products use.
 fn product(lin: &nn::Linear, x: &Tensor) -> Tensor {
-    if BF16_PRODUCTS.with(|c| c.get()) {
+    if bf16_products() {
         let k = Kind::BFloat16;
         x.to_kind(k)
             .linear(&lin.ws.to_kind(k), lin.bs.as_ref().map(|b| b.to_kind(k)))
@@ -169,6 +169,56 @@ impl NormGru {
     }
 }
 
+fn bf16_products() -> bool {
+    BF16_PRODUCTS.with(|c| c.get())
+}
+
+/// A convolution of the encoder in this thread's precision. tch keeps a layer's settings
+/// private, so they are written here: every one is kernel 4, stride 2, padding 1.
+fn conv_product(conv: &nn::Conv2D, x: &Tensor) -> Tensor {
+    if !bf16_products() {
+        return conv.forward(x);
+    }
+    let k = Kind::BFloat16;
+    x.to_kind(k)
+        .conv2d(
+            &conv.ws.to_kind(k),
+            conv.bs.as_ref().map(|b| b.to_kind(k)),
+            [2, 2],
+            [1, 1],
+            [1, 1],
+            1,
+        )
+        .to_kind(Kind::Float)
+}
+
+/// A transposed convolution of the decoder in this thread's precision (kernel 4, stride 2,
+/// padding 1, as every one is built).
+fn deconv_product(conv: &nn::ConvTranspose2D, x: &Tensor) -> Tensor {
+    if !bf16_products() {
+        return conv.forward(x);
+    }
+    let k = Kind::BFloat16;
+    x.to_kind(k)
+        .conv_transpose2d(
+            &conv.ws.to_kind(k),
+            conv.bs.as_ref().map(|b| b.to_kind(k)),
+            [2, 2],
+            [1, 1],
+            [0, 0],
+            1,
+            [1, 1],
+        )
+        .to_kind(Kind::Float)
+}
+
+/// The same [N, C, H, W] values laid out channels-last in memory (NHWC): oneDNN's
+/// convolutions run about 1.5x faster on it here, and the channel LayerNorm then reads
+/// contiguous rows.
+fn channels_last(x: &Tensor) -> Tensor {
+    x.permute([0, 2, 3, 1]).contiguous().permute([0, 3, 1, 2])
+}
+
 /// Channels-last LayerNorm for [N, C, H, W] maps.
 fn norm_channels(n: &nn::LayerNorm, x: &Tensor) -> Tensor {
     n.forward(&x.permute([0, 2, 3, 1])).permute([0, 3, 1, 2])
@@ -212,9 +262,9 @@ impl ConvEncoder {
     }
     /// [N, C, S, S] -> [N, out_dim]
     pub fn forward(&self, x: &Tensor) -> Tensor {
-        let mut y = x.shallow_clone();
+        let mut y = channels_last(x);
         for (conv, norm) in self.convs.iter().zip(&self.norms) {
-            y = conv.forward(&y);
+            y = conv_product(conv, &y);
             if let Some(n) = norm {
                 y = norm_channels(n, &y);
             }
@@ -287,10 +337,10 @@ impl ConvDecoder {
     /// [N, input] -> [N, channels, size, size]
     pub fn forward(&self, x: &Tensor) -> Tensor {
         let n = x.size()[0];
-        let mut y = self.lin.forward(x).reshape([n, self.first, 4, 4]);
+        let mut y = channels_last(&product(&self.lin, x).reshape([n, self.first, 4, 4]));
         let last = self.convs.len() - 1;
         for (k, (conv, norm)) in self.convs.iter().zip(&self.norms).enumerate() {
-            y = conv.forward(&y);
+            y = deconv_product(conv, &y);
             if k < last {
                 if let Some(nm) = norm {
                     y = norm_channels(nm, &y);
