@@ -40,9 +40,8 @@ pub struct ModelConfig {
     pub symlog: bool,
     pub twohot: bool,
     pub bins: i64,
-    /// Precision of the dense layers' and the GRU's matrix products: float32, or bfloat16
-    /// with float32 weights (DreamerV3's mixed precision; several times faster on CPUs
-    /// with AMX and on GPUs).
+    /// Precision of the matrix products and convolutions: float32, or bfloat16 with
+    /// float32 weights (DreamerV3's mixed precision; faster on CPUs with AMX and on GPUs).
     pub precision: Precision,
 }
 
