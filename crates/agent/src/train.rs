@@ -629,7 +629,9 @@ pub fn train(
         let chunk_done = chunk == 1 || env_steps % chunk < n as u64 || env_steps >= opts.steps;
         if env_steps >= prefill && chunk_done {
             let due = ((env_steps - prefill) as f64 * tc.train_ratio / per_update) as u64 + 1;
-            while updates < due {
+            // Ctrl-C is heard between updates too: a chunk's updates can take minutes. The
+            // updates left over run after the first step of the resumed run.
+            while updates < due && !stop.load(Ordering::SeqCst) {
                 last_metrics = update(&mut agent, &replay, tc.seed, updates, ti)?;
                 updates += 1;
             }
