@@ -306,6 +306,16 @@ fn load_vars(
     Ok(())
 }
 
+/// A run's configuration: the config.toml that `train` wrote in its --logdir.
+pub fn read_run_config(dir: &Path) -> Result<Config> {
+    let p = dir.join("config.toml");
+    let text = std::fs::read_to_string(&p).with_context(|| format!("reading {}", p.display()))?;
+    let cfg: Config =
+        toml::from_str(&text).with_context(|| format!("{}: not a configuration", p.display()))?;
+    cfg.check()?;
+    Ok(cfg)
+}
+
 /// Reads a checkpoint written by `train`.
 pub fn read_checkpoint(path: &Path) -> Result<HashMap<String, Tensor>> {
     Ok(Tensor::read_safetensors(path)
@@ -343,7 +353,6 @@ pub fn evaluate<E: Env + ?Sized>(
         episodes,
         ..Default::default()
     };
-    let mut total = 0.0;
     let mut totals = [0.0f64; 3];
     let mut distance = 0.0;
     for ep in 0..episodes {
@@ -357,7 +366,6 @@ pub fn evaluate<E: Env + ?Sized>(
             let av = Vec::<f32>::try_from(a.flatten(0, -1).to_device(Device::Cpu))?;
             let step = env.step(&to_env_action(&av))?;
             record(&*env);
-            total += step.rewards.get(task);
             for t in Task::ALL {
                 totals[task_index(t)] += step.rewards.get(t);
             }
@@ -381,7 +389,7 @@ pub fn evaluate<E: Env + ?Sized>(
         .map(|c| *res.end_causes.get(c.name()).unwrap_or(&0))
         .sum();
     res.infraction_rate = inf as f64 / n * 100.0;
-    res.mean_return = total / n;
+    res.mean_return = totals[task_index(task)] / n;
     res.mean_distance_m = distance / n;
     for t in Task::ALL {
         res.task_returns
@@ -460,12 +468,7 @@ pub fn train(
         .with_context(|| format!("creating {}", opts.logdir.display()))?;
     let cfg_path = opts.logdir.join("config.toml");
     let cfg = if opts.resume {
-        let text = std::fs::read_to_string(&cfg_path)
-            .with_context(|| format!("--resume: reading {}", cfg_path.display()))?;
-        let c: Config = toml::from_str(&text)
-            .with_context(|| format!("{}: not a configuration", cfg_path.display()))?;
-        c.check()?;
-        c
+        read_run_config(&opts.logdir).context("--resume")?
     } else {
         if checkpoint_path(&opts.logdir).exists() {
             bail!(
@@ -503,10 +506,7 @@ pub fn train(
     let (mut env_steps, mut updates, mut episodes) = (0u64, 0u64, 0u64);
     let mut replay = if opts.resume {
         let path = checkpoint_path(&opts.logdir);
-        let named: HashMap<String, Tensor> = Tensor::read_safetensors(&path)
-            .with_context(|| format!("--resume: reading {}", path.display()))?
-            .into_iter()
-            .collect();
+        let named = read_checkpoint(&path).context("--resume")?;
         agent.load_tensors(&named, &path.display().to_string())?;
         let c = Vec::<i64>::try_from(named.get("counters").context("checkpoint lacks counters")?)?;
         (env_steps, updates, episodes) = (c[0] as u64, c[1] as u64, c[2] as u64);
@@ -744,11 +744,7 @@ fn adapt_offline(
     let ck = checkpoint_path(init);
     let named = read_checkpoint(&ck)?;
     load_vars(&named, &ck.display().to_string(), "wm", &agent.wm.vs)?;
-    let cfg_path = init.join("config.toml");
-    let text = std::fs::read_to_string(&cfg_path)
-        .with_context(|| format!("reading {}", cfg_path.display()))?;
-    let src: Config = toml::from_str(&text)
-        .with_context(|| format!("{}: not a configuration", cfg_path.display()))?;
+    let src = read_run_config(init)?;
     let n = agent.cfg.adapt.offline_updates;
     if n == 0 {
         return Ok(());

@@ -121,6 +121,7 @@ fn bench_learner(
 ) -> Result<()> {
     use indrive_agent::behavior::{head_reward, ActorCritic};
     use indrive_agent::config::Config;
+    use indrive_agent::curiosity::Curiosity;
     use indrive_agent::explore::{Disagreement, DisagreementConfig};
     use indrive_agent::world_model::{Batch, Shapes, WorldModel};
     if ensemble == Some(0) {
@@ -180,12 +181,11 @@ fn bench_learner(
         let (_, starts) = wm.train_step(&batch);
         let t1 = Instant::now();
         if let Some((ens, ac2)) = explore.as_mut() {
-            // The ensemble learns z_{t+1} from (h_t, z_t, a_t) of the batch's posterior;
-            // the exploration actor-critic is trained on its disagreement.
-            let (x, y) = Disagreement::transitions(&starts, &batch.action, b, t);
-            ens.train(&x, &y);
-            let intrinsic = |_: &WorldModel, before: &Tensor, a: &Tensor, _: &Tensor| {
-                ens.reward(&Tensor::cat(&[before, a], -1))
+            // The ensemble learns from the batch's posterior, as in training; the
+            // exploration actor-critic is trained on its disagreement.
+            Curiosity::train(ens, &starts, &batch.action, b, t);
+            let intrinsic = |_: &WorldModel, before: &Tensor, a: &Tensor, after: &Tensor| {
+                Curiosity::reward(&*ens, before, a, after)
             };
             let _ = ac2.train(&wm, &starts, &intrinsic);
         }

@@ -197,9 +197,10 @@ impl Runner<'_> {
         Ok(())
     }
 
-    /// Trains the run in DIR/`name` up to `steps` (resuming it when it has a checkpoint)
-    /// unless its done.json says it is finished.
-    fn train(&mut self, name: &str, cfg: &Config, opts: TrainOptions, steps: u64) -> Result<()> {
+    /// Trains the run in `opts.logdir` up to `opts.steps` (resuming it when it has a
+    /// checkpoint) unless its done.json says it is finished.
+    fn train(&mut self, name: &str, cfg: &Config, opts: TrainOptions) -> Result<()> {
+        let steps = opts.steps;
         let done = opts.logdir.join("done.json");
         if done.exists() && read_steps(&done)? >= steps {
             return Ok(());
@@ -213,7 +214,6 @@ impl Runner<'_> {
         let t = Instant::now();
         let opts = TrainOptions {
             resume,
-            steps,
             progress: !self.quiet,
             ..opts
         };
@@ -376,7 +376,7 @@ pub fn run(a: ExperimentArgs) -> Result<()> {
         explore: true,
         init: None,
     };
-    r.train("explore", &xcfg, opts, p.explore_steps)?;
+    r.train("explore", &xcfg, opts)?;
     let cov = xdir.join("coverage.json");
     if !cov.exists() {
         r.say("coverage of a random driver on the same steps");
@@ -451,7 +451,7 @@ pub fn run(a: ExperimentArgs) -> Result<()> {
         };
         let zs_done = dir.join(&run).join("zeroshot.json");
         if !zs_done.exists() {
-            r.train(&format!("{run} (imagination)"), &fcfg, opts.clone(), 0)?;
+            r.train(&format!("{run} (imagination)"), &fcfg, opts.clone())?;
             // A copy of the zero-shot agent, kept for evaluation after few-shot moves on.
             copy_run(&dir.join(&run), &dir.join(format!("{run}-zeroshot")))?;
             indrive_world::atomic_write(&zs_done, b"{}")?;
@@ -465,7 +465,11 @@ pub fn run(a: ExperimentArgs) -> Result<()> {
             0,
             false,
         )?;
-        r.train(&format!("{run} (few-shot)"), &fcfg, opts, p.finetune_steps)?;
+        let opts = TrainOptions {
+            steps: p.finetune_steps,
+            ..opts
+        };
+        r.train(&format!("{run} (few-shot)"), &fcfg, opts)?;
         r.evaluate(
             "indrive-fewshot",
             &run,
@@ -490,7 +494,7 @@ pub fn run(a: ExperimentArgs) -> Result<()> {
                 explore: false,
                 init: None,
             };
-            r.train(&run, &cfg, opts, p.scratch_steps())?;
+            r.train(&run, &cfg, opts)?;
             r.evaluate(
                 key,
                 &run,

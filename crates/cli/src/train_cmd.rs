@@ -157,10 +157,7 @@ fn run_config(resume: bool, logdir: &std::path::Path, cfg: &Config) -> Result<Co
     if !resume {
         return Ok(cfg.clone());
     }
-    let p = logdir.join("config.toml");
-    let text = std::fs::read_to_string(&p)
-        .with_context(|| format!("--resume: reading {}", p.display()))?;
-    toml::from_str::<Config>(&text).with_context(|| format!("{}: not a configuration", p.display()))
+    read_config(logdir).context("--resume")
 }
 
 /// What `train` and `explore` both need: the run's configuration, its world's, the town.
@@ -225,15 +222,7 @@ pub struct EvalSpec<'a> {
     pub dream: Option<&'a Path>,
 }
 
-/// A run's configuration (its config.toml).
-pub fn read_config(dir: &Path) -> Result<Config> {
-    let p = dir.join("config.toml");
-    let text = std::fs::read_to_string(&p).with_context(|| format!("reading {}", p.display()))?;
-    let cfg: Config =
-        toml::from_str(&text).with_context(|| format!("{}: not a configuration", p.display()))?;
-    cfg.check()?;
-    Ok(cfg)
-}
+pub use indrive_agent::train::read_run_config as read_config;
 
 /// Evaluates the agent saved in `dir` (a --logdir of train, explore or finetune) with the
 /// greedy policy, and writes the videos asked for.
