@@ -179,6 +179,16 @@ impl ActorCritic {
         reward: &RewardFn,
     ) -> BTreeMap<String, f64> {
         let h = self.cfg.horizon;
+        let through_dynamics = self.cfg.actor_grad == ActorGrad::Dynamics;
+        // With REINFORCE no gradient flows through the imagined states, rewards or values:
+        // the rollout then records no graph, which saves its memory and the time to build it.
+        let rollout = |f: &mut dyn FnMut()| {
+            if through_dynamics {
+                f()
+            } else {
+                tch::no_grad(f)
+            }
+        };
         let mut s = start.detach();
         let mut feats = vec![s.feat()];
         let mut actions = Vec::new();
@@ -186,15 +196,18 @@ impl ActorCritic {
         let mut logps = Vec::new();
         for _ in 0..h {
             let pi = self.policy(&feats.last().unwrap().detach());
-            let a = match self.cfg.actor_grad {
-                ActorGrad::Dynamics => pi.rsample(),
-                ActorGrad::Reinforce => pi.rsample().detach(),
+            let a = if through_dynamics {
+                pi.rsample()
+            } else {
+                pi.rsample().detach()
             };
             entropies.push(pi.entropy());
-            if self.cfg.actor_grad == ActorGrad::Reinforce {
+            if !through_dynamics {
                 logps.push(pi.log_prob(&a));
             }
-            let (ns, _) = wm.img_step(&s, &a);
+            let mut next = None;
+            rollout(&mut || next = Some(wm.img_step(&s, &a).0));
+            let ns = next.expect("the rollout ran");
             feats.push(ns.feat());
             actions.push(a);
             s = ns;
@@ -202,17 +215,23 @@ impl ActorCritic {
         let feat = Tensor::stack(&feats, 0); // [H+1, N, F]
         let act = Tensor::stack(&actions, 0); // [H, N, A]
         let next = feat.narrow(0, 1, h);
-        let rew = reward(wm, &feat.narrow(0, 0, h), &act, &next); // [H, N]
-        let cont = wm.cont_of(&next);
-        // Values for the returns: the slow critic when it is a target network (DreamerV2),
-        // the critic itself otherwise.
-        let values = if self.cfg.target_every > 0 {
-            self.value_with(&self.slow, &feat)
-        } else {
-            self.value(&feat)
-        };
-        let ret = lambda_returns(&rew, &values, &cont, self.cfg.gamma, self.cfg.lambda); // [H, N]
-                                                                                         // Weights: how likely each imagined step is still inside the episode.
+        let mut parts = None;
+        rollout(&mut || {
+            let rew = reward(wm, &feat.narrow(0, 0, h), &act, &next); // [H, N]
+            let cont = wm.cont_of(&next);
+            // Values for the returns: the slow critic when it is a target network
+            // (DreamerV2), the critic itself otherwise.
+            let values = if self.cfg.target_every > 0 {
+                self.value_with(&self.slow, &feat)
+            } else {
+                self.value(&feat)
+            };
+            parts = Some((rew, cont, values));
+        });
+        let (rew, cont, values) = parts.expect("the rollout ran");
+        // [H, N]
+        let ret = lambda_returns(&rew, &values, &cont, self.cfg.gamma, self.cfg.lambda);
+        // Weights: how likely each imagined step is still inside the episode.
         let ones = cont.get(0).ones_like().unsqueeze(0);
         let disc = Tensor::cat(&[ones, cont.narrow(0, 0, h - 1) * self.cfg.gamma], 0);
         let weight = disc.cumprod(0, Kind::Float).detach();
@@ -227,9 +246,10 @@ impl ActorCritic {
         let base = values.narrow(0, 0, h).detach();
         let adv = (&ret - &base) / scale;
         let ent = Tensor::stack(&entropies, 0);
-        let actor_obj = match self.cfg.actor_grad {
-            ActorGrad::Dynamics => adv.shallow_clone(),
-            ActorGrad::Reinforce => Tensor::stack(&logps, 0) * adv.detach(),
+        let actor_obj = if through_dynamics {
+            adv.shallow_clone()
+        } else {
+            Tensor::stack(&logps, 0) * adv.detach()
         };
         let actor_loss = -(&weight * (actor_obj + &ent * self.cfg.entropy)).mean(Kind::Float);
         let actor_norm = self.opt_actor.step(&actor_loss, false);
@@ -272,7 +292,17 @@ mod tests {
 
     #[test]
     fn imagination_learns_to_prefer_the_rewarded_action() {
-        // A reward that pays for the first action dimension: the actor's mean must move up.
+        prefers_the_rewarded_action(ActorGrad::Dynamics, 150);
+    }
+
+    #[test]
+    fn reinforce_learns_to_prefer_the_rewarded_action() {
+        // Its rollout records no graph: the actor's gradient comes from the log-densities.
+        prefers_the_rewarded_action(ActorGrad::Reinforce, 300);
+    }
+
+    /// A reward that pays for the first action dimension: the actor's mean must move up.
+    fn prefers_the_rewarded_action(actor_grad: ActorGrad, updates: u64) {
         tch::manual_seed(3);
         let model = ModelConfig {
             deter: 16,
@@ -297,6 +327,7 @@ mod tests {
         let wm = WorldModel::new(&model, &optim, shapes, Device::Cpu);
         let cfg = ActorCriticConfig {
             horizon: 5,
+            actor_grad,
             ..Default::default()
         };
         let mut ac = ActorCritic::new(&model, &cfg, &optim, 2, Device::Cpu);
@@ -310,7 +341,7 @@ mod tests {
         )
         .unwrap();
         let mut m = BTreeMap::new();
-        for _ in 0..150 {
+        for _ in 0..updates {
             m = ac.train(&wm, &start, &pays);
         }
         let mean1 = f64::try_from(
@@ -328,7 +359,7 @@ mod tests {
         );
         assert!(m["ac/return"] > 0.0);
         // The slow critic follows the critic.
-        assert!(ac.updates == 150);
+        assert!(ac.updates == updates);
     }
 }
 

@@ -42,6 +42,19 @@ enum Command {
     Bench(bench_cmd::BenchArgs),
 }
 
+/// Keeps memory libtorch frees inside the process. glibc serves large blocks (a batch's
+/// activations are tens to hundreds of MB) with mmap and returns them on free, so every
+/// update faulted in and zeroed the same pages again: about a tenth of a cpu-preset
+/// update in a profile. Served from the heap and never trimmed, they are reused.
+fn keep_freed_memory() {
+    #[cfg(all(target_os = "linux", target_env = "gnu"))]
+    // SAFETY: mallopt only sets allocator parameters; called before any thread starts.
+    unsafe {
+        libc::mallopt(libc::M_MMAP_MAX, 0);
+        libc::mallopt(libc::M_TRIM_THRESHOLD, i32::MAX);
+    }
+}
+
 fn main() {
     // Output piped into `head` and closed early ends the program quietly, as other Unix
     // tools do, instead of panicking inside println!.
@@ -50,6 +63,7 @@ fn main() {
     unsafe {
         libc::signal(libc::SIGPIPE, libc::SIG_DFL);
     }
+    keep_freed_memory();
     let cli = Cli::parse();
     let result = match cli.command {
         Command::Map(args) => map_cmd::run(args),

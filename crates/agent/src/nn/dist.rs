@@ -91,7 +91,15 @@ impl OneHot {
         let size = self.probs.size();
         let classes = *size.last().unwrap();
         let flat = self.probs.detach().reshape([-1, classes]);
-        let idx = flat.multinomial(1, true).squeeze_dim(-1);
+        // Inverse CDF: the class is the number of cumulative probabilities below a uniform
+        // draw. libtorch's multinomial draws an exponential per class (a log each) and
+        // took about 6% of a cpu-preset update; this is a cumsum and a comparison.
+        let cdf = flat.cumsum(-1, Kind::Float);
+        let u = Tensor::rand([flat.size()[0], 1], (Kind::Float, flat.device()));
+        let idx = cdf
+            .lt_tensor(&u)
+            .sum_dim_intlist(-1, false, Kind::Int64)
+            .clamp_max(classes - 1);
         let hot = idx.onehot(classes).reshape(size.as_slice());
         &hot + &self.probs - self.probs.detach()
     }
@@ -276,6 +284,18 @@ mod tests {
         .remove(0);
         assert!(f64::try_from((&g1 - &g2).abs().max()).unwrap() < 1e-6);
         assert!(f64::try_from(g1.abs().sum(Kind::Float)).unwrap() > 1e-3);
+    }
+
+    #[test]
+    fn samples_follow_the_probabilities() {
+        // Probabilities 0.1 / 0.6 / 0.3 and 0 / 0 / 1 (the last class, where a cumulative
+        // sum rounded under 1 must not index past the end), 20,000 draws of each group.
+        tch::manual_seed(1);
+        let p = t(&[0.1, 0.6, 0.3, 0.0, 0.0, 1.0]).reshape([1, 2, 3]);
+        let logits = p.clamp_min(1e-12).log().expand([20_000, 2, 3], false);
+        let d = OneHot::new(&logits, 0.0);
+        let freq = d.sample().detach().mean_dim(0, false, Kind::Float);
+        close(&freq, &[0.1, 0.6, 0.3, 0.0, 0.0, 1.0], 0.012);
     }
 
     #[test]

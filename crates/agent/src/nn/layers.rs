@@ -193,23 +193,31 @@ fn conv_product(conv: &nn::Conv2D, x: &Tensor) -> Tensor {
 }
 
 /// A transposed convolution of the decoder in this thread's precision (kernel 4, stride 2,
-/// padding 1, as every one is built).
+/// padding 1, as every one is built). The bias is added apart: for channels-last data
+/// oneDNN computes a transposed convolution's bias gradient in its slow reference code
+/// (seen in a profile of the cpu preset), while autograd's sum of a broadcast add is fast.
 fn deconv_product(conv: &nn::ConvTranspose2D, x: &Tensor) -> Tensor {
-    if !bf16_products() {
-        return conv.forward(x);
-    }
-    let k = Kind::BFloat16;
-    x.to_kind(k)
+    let k = if bf16_products() {
+        Kind::BFloat16
+    } else {
+        Kind::Float
+    };
+    let y = x
+        .to_kind(k)
         .conv_transpose2d(
             &conv.ws.to_kind(k),
-            conv.bs.as_ref().map(|b| b.to_kind(k)),
+            None::<Tensor>,
             [2, 2],
             [1, 1],
             [0, 0],
             1,
             [1, 1],
         )
-        .to_kind(Kind::Float)
+        .to_kind(Kind::Float);
+    match &conv.bs {
+        Some(b) => y + b.view([1, -1, 1, 1]),
+        None => y,
+    }
 }
 
 /// The same [N, C, H, W] values laid out channels-last in memory (NHWC): oneDNN's
@@ -398,6 +406,45 @@ mod tests {
             assert_eq!(v.kind(), Kind::Float, "{name}");
             assert!(v.grad().defined(), "{name} has no gradient");
         }
+    }
+
+    #[test]
+    fn transposed_convolution_with_its_bias_apart_is_tchs_own() {
+        // The decoder adds the bias after the transposed convolution: values and the
+        // bias gradient must be those of tch's layer with the bias inside.
+        tch::manual_seed(12);
+        let vs = nn::VarStore::new(Device::Cpu);
+        let cfg = nn::ConvTransposeConfig {
+            stride: 2,
+            padding: 1,
+            ..Default::default()
+        };
+        let conv = nn::conv_transpose2d(vs.root() / "d", 6, 5, 4, cfg);
+        tch::no_grad(|| {
+            let _ = conv
+                .bs
+                .as_ref()
+                .unwrap()
+                .shallow_clone()
+                .uniform_(-1.0, 1.0);
+        });
+        let x = channels_last(&Tensor::randn([3, 6, 8, 8], (Kind::Float, Device::Cpu)));
+        let ours = deconv_product(&conv, &x);
+        let theirs = conv.forward(&x);
+        assert_eq!(ours.size(), vec![3, 5, 16, 16]);
+        let diff = f64::try_from((&ours - &theirs).abs().max()).unwrap();
+        assert!(diff < 1e-5, "values differ by {diff}");
+        let bias = conv.bs.as_ref().unwrap();
+        let g = |y: &Tensor| {
+            Tensor::run_backward(&[(y * y).sum(Kind::Float)], &[bias], false, false).remove(0)
+        };
+        let (g1, g2) = (g(&ours), g(&theirs));
+        let gdiff = f64::try_from((&g1 - &g2).abs().max()).unwrap();
+        let gsize = f64::try_from(g2.abs().max()).unwrap();
+        assert!(
+            gsize > 1.0 && gdiff < 1e-4 * gsize,
+            "bias gradients {g1:?} vs {g2:?}"
+        );
     }
 
     #[test]

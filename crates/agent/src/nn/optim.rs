@@ -79,10 +79,14 @@ impl Adam {
             .zip(&grads)
             .zip(self.m.iter_mut().zip(self.v.iter_mut()))
         {
-            *m = &*m * b1 + g * (1.0 - b1);
-            *v = &*v * b2 + (g * g) * (1.0 - b2);
-            let update = (&*m / c1) / ((&*v / c2).sqrt() + self.eps) * self.lr;
-            let _ = p.f_sub_(&update).expect("parameter update");
+            // In place, as PyTorch's Adam: m = b1 m + (1 - b1) g, v = b2 v + (1 - b2) g^2,
+            // p -= lr (m / c1) / (sqrt(v / c2) + eps). Three temporaries per tensor instead
+            // of nine, and five fewer passes over the parameters.
+            let _ = m.lerp_(g, 1.0 - b1);
+            let _ = v.g_mul_scalar_(b2).addcmul_(&(g * (1.0 - b2)), g);
+            let mut denom = &*v / c2;
+            let _ = denom.sqrt_().g_add_scalar_(self.eps);
+            let _ = p.addcdiv_(&(&*m * (-self.lr / c1)), &denom);
         }
         norm
     }
