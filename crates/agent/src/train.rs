@@ -495,6 +495,9 @@ pub fn train(
         );
     }
     let image_len = spec.frames * spec.size * spec.size;
+    // The initial weights from the run's seed, not from whatever drew from torch's
+    // generator before (another run in the same process, a test beside this one).
+    tch::manual_seed(seed_of(tc.seed, 0, 0));
     let mut agent = Agent::new(&cfg, spec.frames, spec.size, device);
     if opts.explore {
         agent = agent.with_explorer();

@@ -19,6 +19,15 @@ fn make() -> anyhow::Result<Box<dyn Env + Send>> {
     Ok(Box::new(CentreEnv::default()))
 }
 
+/// torch's random generator is one per process and training reseeds it from its counters;
+/// tests running side by side would reseed it under each other and make every outcome a
+/// matter of thread timing. They take turns instead, so each run of a test is the same.
+static TORCH_RNG: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
+fn serial() -> std::sync::MutexGuard<'static, ()> {
+    TORCH_RNG.lock().unwrap_or_else(|e| e.into_inner())
+}
+
 fn logdir(name: &str) -> std::path::PathBuf {
     let d = std::env::temp_dir().join(format!("indrive-learns-{name}-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&d);
@@ -27,6 +36,7 @@ fn logdir(name: &str) -> std::path::PathBuf {
 
 #[test]
 fn tiny_dreamer_improves_the_return() {
+    let _turn = serial();
     tch::set_num_threads(2);
     let c = cfg(&["train.envs=4", "train.eval_episodes=0", "train.prefill=400"]);
     // The untrained policy's return, measured the same way as the trained one's.
@@ -81,6 +91,7 @@ fn tiny_dreamer_improves_the_return() {
 
 #[test]
 fn resume_continues_counters_replay_and_weights() {
+    let _turn = serial();
     tch::set_num_threads(2);
     let c = cfg(&[
         "train.envs=2",
@@ -160,6 +171,7 @@ fn resume_continues_counters_replay_and_weights() {
 
 #[test]
 fn exploration_trains_the_ensemble_and_resumes() {
+    let _turn = serial();
     tch::set_num_threads(2);
     let c = cfg(&[
         "train.envs=2",
@@ -229,6 +241,7 @@ fn vars(dir: &std::path::Path, prefix: &str) -> Vec<(String, tch::Tensor)> {
 
 #[test]
 fn adaptation_learns_the_reward_head_with_the_world_model_frozen() {
+    let _turn = serial();
     tch::set_num_threads(2);
     let sets = [
         "train.eval_episodes=0",
