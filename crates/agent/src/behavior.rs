@@ -181,14 +181,9 @@ impl ActorCritic {
         let h = self.cfg.horizon;
         let through_dynamics = self.cfg.actor_grad == ActorGrad::Dynamics;
         // With REINFORCE no gradient flows through the imagined states, rewards or values:
-        // the rollout then records no graph, which saves its memory and the time to build it.
-        let rollout = |f: &mut dyn FnMut()| {
-            if through_dynamics {
-                f()
-            } else {
-                tch::no_grad(f)
-            }
-        };
+        // those then record no graph (the policy's own outputs still do), which saves its
+        // memory and the time to build it.
+        let no_graph = || (!through_dynamics).then(tch::no_grad_guard);
         let mut s = start.detach();
         let mut feats = vec![s.feat()];
         let mut actions = Vec::new();
@@ -205,9 +200,10 @@ impl ActorCritic {
             if !through_dynamics {
                 logps.push(pi.log_prob(&a));
             }
-            let mut next = None;
-            rollout(&mut || next = Some(wm.img_step(&s, &a).0));
-            let ns = next.expect("the rollout ran");
+            let ns = {
+                let _g = no_graph();
+                wm.img_step(&s, &a).0
+            };
             feats.push(ns.feat());
             actions.push(a);
             s = ns;
@@ -215,8 +211,8 @@ impl ActorCritic {
         let feat = Tensor::stack(&feats, 0); // [H+1, N, F]
         let act = Tensor::stack(&actions, 0); // [H, N, A]
         let next = feat.narrow(0, 1, h);
-        let mut parts = None;
-        rollout(&mut || {
+        let (rew, cont, values) = {
+            let _g = no_graph();
             let rew = reward(wm, &feat.narrow(0, 0, h), &act, &next); // [H, N]
             let cont = wm.cont_of(&next);
             // Values for the returns: the slow critic when it is a target network
@@ -226,9 +222,8 @@ impl ActorCritic {
             } else {
                 self.value(&feat)
             };
-            parts = Some((rew, cont, values));
-        });
-        let (rew, cont, values) = parts.expect("the rollout ran");
+            (rew, cont, values)
+        };
         // [H, N]
         let ret = lambda_returns(&rew, &values, &cont, self.cfg.gamma, self.cfg.lambda);
         // Weights: how likely each imagined step is still inside the episode.
