@@ -12,7 +12,7 @@ use tch::{Device, Kind, Tensor};
 
 use crate::config::{ActorCriticConfig, ActorGrad, ModelConfig, OptimConfig};
 use crate::nn::dist::{BoundedNormal, TwoHot};
-use crate::nn::layers::Mlp;
+use crate::nn::layers::{CastOnce, Mlp};
 use crate::nn::optim::Adam;
 use crate::nn::returns::{lambda_returns, PercentileNormalizer};
 use crate::world_model::{named_params, State, WorldModel};
@@ -180,6 +180,7 @@ impl ActorCritic {
     ) -> BTreeMap<String, f64> {
         let h = self.cfg.horizon;
         let through_dynamics = self.cfg.actor_grad == ActorGrad::Dynamics;
+        let cast = CastOnce::open();
         // With REINFORCE no gradient flows through the imagined states, rewards or values:
         // those then record no graph (the policy's own outputs still do), which saves its
         // memory and the time to build it.
@@ -247,6 +248,7 @@ impl ActorCritic {
             Tensor::stack(&logps, 0) * adv.detach()
         };
         let actor_loss = -(&weight * (actor_obj + &ent * self.cfg.entropy)).mean(Kind::Float);
+        drop(cast); // the steps change the weights
         let actor_norm = self.opt_actor.step(&actor_loss, false);
         let feat_sg = feat.narrow(0, 0, h).detach();
         // One forward of the critic serves both targets: the returns and the slow critic.

@@ -9,7 +9,7 @@ use tch::{Device, Kind, Tensor};
 
 use crate::config::{ModelConfig, OptimConfig};
 use crate::nn::dist::{bernoulli_loss, kl_losses, symlog, OneHot, TwoHot};
-use crate::nn::layers::{bt_apply, ConvDecoder, ConvEncoder, Dense, Mlp, NormGru};
+use crate::nn::layers::{bt_apply, CastOnce, ConvDecoder, ConvEncoder, Dense, Mlp, NormGru};
 use crate::nn::optim::Adam;
 
 /// The recurrent state: deterministic h [N, deter] and stochastic z [N, stoch * classes].
@@ -396,6 +396,7 @@ impl WorldModel {
     }
 
     pub fn train_step(&mut self, batch: &Batch) -> (BTreeMap<String, f64>, State) {
+        let cast = CastOnce::open();
         let embed = self.encode(&batch.image, &batch.vector);
         let (h, z, post, prior, _) = self.observe(&embed, &batch.action, &batch.first, None);
         let feat = Tensor::cat(&[&h, &z], -1);
@@ -429,6 +430,7 @@ impl WorldModel {
             + &cont_loss
             + &dyn_loss * self.cfg.dyn_scale
             + &rep_loss * self.cfg.rep_scale;
+        drop(cast); // the step changes the weights
         let grad_norm = self.opt.step(&loss, false);
         let mut m = BTreeMap::new();
         for (k, v) in [

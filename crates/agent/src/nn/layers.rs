@@ -1,13 +1,84 @@
 //! Layers: dense blocks with LayerNorm and SiLU (or ELU), the GRU cell with a normalised
 //! gate projection, and the convolutional encoder and decoder.
 
-use std::cell::Cell;
+use std::cell::{Cell, RefCell};
+use std::collections::HashMap;
 
 use tch::nn::{self, Module};
-use tch::{Kind, Tensor};
+use tch::{Device, Kind, Tensor};
+
+/// (weight's address, copy records gradients) -> (the weight, its bfloat16 copy).
+type CastCache = HashMap<(usize, bool), (Tensor, Tensor)>;
 
 thread_local! {
     static BF16_PRODUCTS: Cell<bool> = const { Cell::new(false) };
+    /// bfloat16 copies of the weights cast so far in the open `CastOnce` scope, by the
+    /// weight's address and whether the copy records gradients; None outside a scope.
+    static CASTS: RefCell<Option<CastCache>> = const { RefCell::new(None) };
+    static SCOPES: Cell<usize> = const { Cell::new(0) };
+    /// A leaf that requires gradients: an op on it records a graph exactly when this
+    /// thread's grad mode is on (tch has no query for the mode itself).
+    static GRAD_PROBE: Tensor =
+        Tensor::zeros([1], (Kind::Float, Device::Cpu)).set_requires_grad(true);
+}
+
+/// While it lives, each weight is cast to bfloat16 once and the copy reused by every later
+/// product on this thread: the RSSM applies the same layers at all 32 (or 64) steps of a
+/// sequence and 15 of imagination, and casting them at every step (and casting each
+/// step's gradient back) took more time than the bfloat16 products themselves. The copy's
+/// gradients add up in bfloat16 over the uses and reach the weight in one cast, as
+/// PyTorch's autocast does with its weight cache. Open it only around computations in
+/// which no weight changes (a forward pass and its backward, not an optimiser step).
+pub struct CastOnce {
+    _not_send: std::marker::PhantomData<*const ()>,
+}
+
+impl CastOnce {
+    pub fn open() -> CastOnce {
+        SCOPES.with(|d| {
+            if d.get() == 0 {
+                CASTS.with(|c| *c.borrow_mut() = Some(HashMap::new()));
+            }
+            d.set(d.get() + 1);
+        });
+        CastOnce {
+            _not_send: std::marker::PhantomData,
+        }
+    }
+}
+
+impl Drop for CastOnce {
+    fn drop(&mut self) {
+        SCOPES.with(|d| {
+            d.set(d.get() - 1);
+            if d.get() == 0 {
+                CASTS.with(|c| *c.borrow_mut() = None);
+            }
+        });
+    }
+}
+
+fn grad_mode() -> bool {
+    GRAD_PROBE.with(|p| (p * 1.0).requires_grad())
+}
+
+/// `w` (a parameter) in bfloat16: from the open scope's cache when there is one.
+fn bf16_weight(w: &Tensor) -> Tensor {
+    CASTS.with(|c| {
+        let mut c = c.borrow_mut();
+        match c.as_mut() {
+            None => w.to_kind(Kind::BFloat16),
+            Some(cache) => {
+                let key = (w.data_ptr() as usize, grad_mode());
+                // The source is kept beside its copy so that its address cannot be reused
+                // by another tensor while the scope is open.
+                let (_, copy) = cache
+                    .entry(key)
+                    .or_insert_with(|| (w.shallow_clone(), w.to_kind(Kind::BFloat16)));
+                copy.shallow_clone()
+            }
+        }
+    })
 }
 
 /// Matrix products and convolutions of this thread's layers in bfloat16, with float32
@@ -21,9 +92,8 @@ pub fn set_bf16_products(on: bool) {
 /// `lin` applied to `x`, in the precision this thread's products use.
 fn product(lin: &nn::Linear, x: &Tensor) -> Tensor {
     if bf16_products() {
-        let k = Kind::BFloat16;
-        x.to_kind(k)
-            .linear(&lin.ws.to_kind(k), lin.bs.as_ref().map(|b| b.to_kind(k)))
+        x.to_kind(Kind::BFloat16)
+            .linear(&bf16_weight(&lin.ws), lin.bs.as_ref().map(bf16_weight))
             .to_kind(Kind::Float)
     } else {
         lin.forward(x)
@@ -179,11 +249,10 @@ fn conv_product(conv: &nn::Conv2D, x: &Tensor) -> Tensor {
     if !bf16_products() {
         return conv.forward(x);
     }
-    let k = Kind::BFloat16;
-    x.to_kind(k)
+    x.to_kind(Kind::BFloat16)
         .conv2d(
-            &conv.ws.to_kind(k),
-            conv.bs.as_ref().map(|b| b.to_kind(k)),
+            &bf16_weight(&conv.ws),
+            conv.bs.as_ref().map(bf16_weight),
             [2, 2],
             [1, 1],
             [1, 1],
@@ -197,22 +266,13 @@ fn conv_product(conv: &nn::Conv2D, x: &Tensor) -> Tensor {
 /// oneDNN computes a transposed convolution's bias gradient in its slow reference code
 /// (seen in a profile of the cpu preset), while autograd's sum of a broadcast add is fast.
 fn deconv_product(conv: &nn::ConvTranspose2D, x: &Tensor) -> Tensor {
-    let k = if bf16_products() {
-        Kind::BFloat16
+    let (x, w) = if bf16_products() {
+        (x.to_kind(Kind::BFloat16), bf16_weight(&conv.ws))
     } else {
-        Kind::Float
+        (x.shallow_clone(), conv.ws.shallow_clone())
     };
     let y = x
-        .to_kind(k)
-        .conv_transpose2d(
-            &conv.ws.to_kind(k),
-            None::<Tensor>,
-            [2, 2],
-            [1, 1],
-            [0, 0],
-            1,
-            [1, 1],
-        )
+        .conv_transpose2d(&w, None::<Tensor>, [2, 2], [1, 1], [0, 0], 1, [1, 1])
         .to_kind(Kind::Float);
     match &conv.bs {
         Some(b) => y + b.view([1, -1, 1, 1]),
@@ -406,6 +466,59 @@ mod tests {
             assert_eq!(v.kind(), Kind::Float, "{name}");
             assert!(v.grad().defined(), "{name} has no gradient");
         }
+    }
+
+    #[test]
+    fn weights_cast_once_give_the_same_values_and_gradients() {
+        // A GRU applied over 6 steps, as the RSSM does: with the scope open each weight is
+        // cast once; values and weight gradients must be those of casting at every step
+        // (up to bfloat16's rounding of the summed gradient), including when the first use
+        // of the scope ran without gradients (acting, REINFORCE rollouts) and would
+        // otherwise leave a copy that cuts the graph.
+        tch::manual_seed(13);
+        let vs = nn::VarStore::new(Device::Cpu);
+        let gru = NormGru::new(vs.root() / "g", 8, 16, true);
+        let xs: Vec<Tensor> = (0..6)
+            .map(|_| Tensor::randn([4, 8], (Kind::Float, Device::Cpu)))
+            .collect();
+        let h0 = Tensor::zeros([4, 16], (Kind::Float, Device::Cpu));
+        let unroll = || {
+            let mut h = h0.shallow_clone();
+            for x in &xs {
+                h = gru.forward(x, &h);
+            }
+            h
+        };
+        let weight = vs.variables()["g.lin.weight"].shallow_clone();
+        let grad_of = |y: &Tensor| {
+            Tensor::run_backward(&[y.square().sum(Kind::Float)], &[&weight], false, false).remove(0)
+        };
+        set_bf16_products(true);
+        let each = unroll();
+        let g_each = grad_of(&each);
+        let (once, cached) = {
+            let _scope = CastOnce::open();
+            let _ = tch::no_grad(unroll);
+            let y = unroll();
+            let cached = CASTS.with(|c| c.borrow().as_ref().map_or(0, |m| m.len()));
+            (y, cached)
+        };
+        let g_once = grad_of(&once);
+        set_bf16_products(false);
+        // One weight, cast once with and once without gradients.
+        assert_eq!(cached, 2);
+        assert!(
+            CASTS.with(|c| c.borrow().is_none()),
+            "the scope left its cache"
+        );
+        let dv = f64::try_from((&once - &each).abs().max()).unwrap();
+        assert!(dv < 1e-6, "values differ by {dv}");
+        let scale = f64::try_from(g_each.abs().max()).unwrap();
+        let dg = f64::try_from((&g_once - &g_each).abs().max()).unwrap();
+        assert!(
+            scale > 0.0 && dg < 0.03 * scale,
+            "gradients differ by {dg} of {scale}"
+        );
     }
 
     #[test]
