@@ -339,6 +339,54 @@ pub struct EvalResult {
     pub end_causes: BTreeMap<String, u64>,
 }
 
+/// What evaluation episodes add up to: returns under every task, distance, end causes.
+#[derive(Default)]
+struct Tally {
+    totals: [f64; 3],
+    distance: f64,
+    end_causes: BTreeMap<String, u64>,
+}
+
+impl Tally {
+    fn add(&mut self, step: &indrive_world::env::Step) {
+        for t in Task::ALL {
+            self.totals[task_index(t)] += step.rewards.get(t);
+        }
+        self.distance += step.obs.vector[0] as f64 * indrive_world::env::DT;
+        if let Some(end) = step.end {
+            *self.end_causes.entry(end.name().to_string()).or_default() += 1;
+        }
+    }
+
+    fn result(self, task: Task, episodes: u64) -> EvalResult {
+        let n = episodes.max(1) as f64;
+        let count = |c: EndCause| *self.end_causes.get(c.name()).unwrap_or(&0);
+        let inf: u64 = EndCause::ALL
+            .iter()
+            .filter(|c| c.is_infraction())
+            .map(|&c| count(c))
+            .sum();
+        EvalResult {
+            episodes,
+            success_rate: count(EndCause::Success) as f64 / n * 100.0,
+            infraction_rate: inf as f64 / n * 100.0,
+            mean_return: self.totals[task_index(task)] / n,
+            mean_distance_m: self.distance / n,
+            task_returns: Task::ALL
+                .iter()
+                .map(|&t| (t.short().to_string(), self.totals[task_index(t)] / n))
+                .collect(),
+            end_causes: self.end_causes,
+        }
+    }
+}
+
+/// The world seed of evaluation episode `ep`: the same scenarios however the episodes are
+/// run, one after another or side by side.
+fn episode_seed(seed: u64, ep: u64) -> u64 {
+    seed.wrapping_mul(1_000_033).wrapping_add(ep)
+}
+
 /// Runs `episodes` episodes of `env` with the greedy policy; `record` sees every world
 /// after each step (for videos).
 pub fn evaluate<E: Env + ?Sized>(
@@ -349,15 +397,10 @@ pub fn evaluate<E: Env + ?Sized>(
     seed: u64,
     record: &mut dyn FnMut(&E),
 ) -> Result<EvalResult> {
-    let mut res = EvalResult {
-        episodes,
-        ..Default::default()
-    };
-    let mut totals = [0.0f64; 3];
-    let mut distance = 0.0;
+    let mut tally = Tally::default();
     for ep in 0..episodes {
         tch::manual_seed((seed.wrapping_mul(31).wrapping_add(ep)) as i64);
-        let mut obs = env.reset(seed.wrapping_mul(1_000_033).wrapping_add(ep));
+        let mut obs = env.reset(episode_seed(seed, ep));
         let mut state = agent.wm.initial(1);
         let mut prev = Tensor::zeros([1, ACTION_DIM], (Kind::Float, agent.device));
         let mut first = true;
@@ -366,36 +409,94 @@ pub fn evaluate<E: Env + ?Sized>(
             let av = Vec::<f32>::try_from(a.flatten(0, -1).to_device(Device::Cpu))?;
             let step = env.step(&to_env_action(&av))?;
             record(&*env);
-            for t in Task::ALL {
-                totals[task_index(t)] += step.rewards.get(t);
-            }
-            distance += step.obs.vector[0] as f64 * indrive_world::env::DT;
+            tally.add(&step);
             state = s;
             prev = a;
             first = false;
             obs = step.obs;
-            if let Some(end) = step.end {
-                *res.end_causes.entry(end.name().to_string()).or_default() += 1;
+            if step.end.is_some() {
                 break;
             }
         }
     }
-    let n = episodes.max(1) as f64;
-    res.success_rate =
-        *res.end_causes.get(EndCause::Success.name()).unwrap_or(&0) as f64 / n * 100.0;
-    let inf: u64 = EndCause::ALL
-        .iter()
-        .filter(|c| c.is_infraction())
-        .map(|c| *res.end_causes.get(c.name()).unwrap_or(&0))
-        .sum();
-    res.infraction_rate = inf as f64 / n * 100.0;
-    res.mean_return = totals[task_index(task)] / n;
-    res.mean_distance_m = distance / n;
-    for t in Task::ALL {
-        res.task_returns
-            .insert(t.short().to_string(), totals[task_index(t)] / n);
+    Ok(tally.result(task, episodes))
+}
+
+/// The episodes of `evaluate` (the same worlds, seeds and greedy policy), run side by side
+/// in `envs`, one episode per world at a time, the policy acting for all of them in one
+/// batch: with 5 to 50 episodes this is several times faster than one after another,
+/// where a batch of one spends most of its time starting threads. The latent samples
+/// differ from `evaluate`'s (one generator draws for the batch), so the two agree on the
+/// scenarios, not step for step. `record` sees the first episode's world after each step.
+pub fn evaluate_side_by_side<E: Env + Send + ?Sized>(
+    agent: &Agent,
+    envs: &mut [Box<E>],
+    task: Task,
+    episodes: u64,
+    seed: u64,
+    record: &mut dyn FnMut(&E),
+) -> Result<EvalResult> {
+    let lanes = envs.len().min(episodes as usize);
+    let mut tally = Tally::default();
+    if lanes == 0 {
+        return Ok(tally.result(task, episodes));
     }
-    Ok(res)
+    let device = agent.device;
+    tch::manual_seed(seed.wrapping_mul(31) as i64);
+    let mut next_episode = 0u64;
+    // Each lane runs an episode until it ends, then takes the next one left; a lane with
+    // none left idles (its world is not stepped, its row of the batch is ignored).
+    let mut running = vec![false; lanes];
+    let mut obs = Vec::with_capacity(lanes);
+    for (lane, env) in envs.iter_mut().take(lanes).enumerate() {
+        obs.push(env.reset(episode_seed(seed, next_episode)));
+        next_episode += 1;
+        running[lane] = true;
+    }
+    let mut first_episode_on_lane0 = true;
+    let mut first = vec![true; lanes];
+    let mut state = agent.wm.initial(lanes as i64);
+    let mut prev = Tensor::zeros([lanes as i64, ACTION_DIM], (Kind::Float, device));
+    while running.iter().any(|&r| r) {
+        let (s, a) = agent.act(&state, &prev, &obs, &first, true);
+        let av = Vec::<f32>::try_from(a.flatten(0, -1).to_device(Device::Cpu))?;
+        let steps: Vec<_> = envs
+            .par_iter_mut()
+            .take(lanes)
+            .enumerate()
+            .map(|(lane, e)| {
+                running[lane].then(|| {
+                    let act =
+                        to_env_action(&av[lane * ACTION_DIM as usize..][..ACTION_DIM as usize]);
+                    e.step(&act)
+                })
+            })
+            .collect();
+        for (lane, step) in steps.into_iter().enumerate() {
+            let Some(step) = step else { continue };
+            let step = step?;
+            if lane == 0 && first_episode_on_lane0 {
+                record(&envs[0]);
+                first_episode_on_lane0 = step.end.is_none();
+            }
+            first[lane] = false;
+            tally.add(&step);
+            obs[lane] = step.obs;
+            if step.end.is_some() {
+                if next_episode < episodes {
+                    obs[lane] = envs[lane].reset(episode_seed(seed, next_episode));
+                    next_episode += 1;
+                    first[lane] = true;
+                } else {
+                    running[lane] = false;
+                }
+            }
+        }
+        state = s;
+        let keep: Vec<f32> = first.iter().map(|&f| if f { 0.0 } else { 1.0 }).collect();
+        prev = &a * Tensor::from_slice(&keep).to_device(device).unsqueeze(-1);
+    }
+    Ok(tally.result(task, episodes))
 }
 
 #[derive(Debug, Clone)]
@@ -641,10 +742,12 @@ pub fn train(
         }
         if env_steps >= next_eval && tc.eval_episodes > 0 {
             next_eval += tc.eval_every.max(1);
-            let mut env = make_env()?;
-            let res = evaluate(
+            let mut eval_envs = (0..tc.eval_episodes.min(16))
+                .map(|_| make_env())
+                .collect::<Result<Vec<_>>>()?;
+            let res = evaluate_side_by_side(
                 &agent,
-                env.as_mut(),
+                &mut eval_envs,
                 opts.task,
                 tc.eval_episodes,
                 seed_of(tc.seed, 3, env_steps) as u64,
@@ -860,4 +963,116 @@ fn update(
         .train(&agent.wm, &starts, &crate::behavior::head_reward);
     m.extend(ac_m);
     Ok(m)
+}
+
+#[cfg(test)]
+mod tests {
+    use std::sync::{Arc, Mutex};
+
+    use indrive_world::env::{EnvError, ObsSpec, Step, StepInfo};
+    use indrive_world::task::TaskRewards;
+
+    use super::*;
+
+    /// A world whose episodes do not depend on the actions: seed s lasts 2 + s % 7 steps,
+    /// pays 1 + s % 3 per step, drives 1 m/s and ends in success for even seeds, off the
+    /// road for odd ones. It writes down every seed it is reset with.
+    struct Scripted {
+        seed: u64,
+        t: u64,
+        seeds: Arc<Mutex<Vec<u64>>>,
+    }
+
+    impl Env for Scripted {
+        fn spec(&self) -> ObsSpec {
+            ObsSpec {
+                frames: 1,
+                size: 16,
+                classes: NUM_CLASSES,
+                vector: 4,
+            }
+        }
+        fn reset(&mut self, seed: u64) -> Observation {
+            self.seeds.lock().unwrap().push(seed);
+            (self.seed, self.t) = (seed, 0);
+            Observation {
+                bev: vec![1; 256],
+                vector: [1.0, 0.0, 0.0, 0.0],
+            }
+        }
+        fn step(&mut self, _: &Action) -> Result<Step, EnvError> {
+            self.t += 1;
+            let done = self.t >= 2 + self.seed % 7;
+            let r = 1.0 + (self.seed % 3) as f64;
+            let end = done.then_some(if self.seed.is_multiple_of(2) {
+                EndCause::Success
+            } else {
+                EndCause::OffRoad
+            });
+            Ok(Step {
+                obs: Observation {
+                    bev: vec![1; 256],
+                    vector: [1.0, 0.0, 0.0, 0.0],
+                },
+                rewards: TaskRewards {
+                    lf: r,
+                    ca: 0.0,
+                    lfca: r,
+                },
+                terminated: end == Some(EndCause::OffRoad),
+                truncated: end == Some(EndCause::Success),
+                end,
+                info: StepInfo::default(),
+            })
+        }
+    }
+
+    #[test]
+    fn episodes_side_by_side_are_the_same_episodes_as_one_after_another() {
+        let cfg = Config::build("tiny", crate::config::Algo::Dreamerv3, &[]).unwrap();
+        let agent = Agent::new(&cfg, 1, 16, Device::Cpu);
+        let seeds = Arc::new(Mutex::new(Vec::new()));
+        let world = || Scripted {
+            seed: 0,
+            t: 0,
+            seeds: Arc::clone(&seeds),
+        };
+        let (episodes, seed) = (7, 5);
+        let one = evaluate(
+            &agent,
+            &mut world(),
+            Task::LaneFollowing,
+            episodes,
+            seed,
+            &mut |_| {},
+        )
+        .unwrap();
+        let mut want = std::mem::take(&mut *seeds.lock().unwrap());
+        want.sort();
+        assert_eq!(one.end_causes.values().sum::<u64>(), episodes);
+        // Fewer worlds than episodes (worlds take the next episode), as many, and more.
+        for lanes in [1, 3, 7, 9] {
+            let mut envs: Vec<Box<Scripted>> = (0..lanes).map(|_| Box::new(world())).collect();
+            let mut recorded = 0;
+            let many = evaluate_side_by_side(
+                &agent,
+                &mut envs,
+                Task::LaneFollowing,
+                episodes,
+                seed,
+                &mut |_| recorded += 1,
+            )
+            .unwrap();
+            let mut got = std::mem::take(&mut *seeds.lock().unwrap());
+            got.sort();
+            assert_eq!(got, want, "{lanes} worlds ran other episodes");
+            assert_eq!(many.end_causes, one.end_causes, "{lanes} worlds");
+            assert_eq!(many.mean_return, one.mean_return, "{lanes} worlds");
+            assert_eq!(many.mean_distance_m, one.mean_distance_m, "{lanes} worlds");
+            assert_eq!(many.success_rate, one.success_rate, "{lanes} worlds");
+            assert_eq!(many.task_returns, one.task_returns, "{lanes} worlds");
+            // The first episode alone is recorded, every one of its steps.
+            assert_eq!(recorded, 2 + episode_seed(seed, 0) % 7, "{lanes} worlds");
+        }
+    }
 }

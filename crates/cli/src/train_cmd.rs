@@ -9,7 +9,7 @@ use anyhow::{bail, Context, Result};
 use clap::{Args, ValueEnum};
 use indrive_agent::config::{Algo, Config};
 use indrive_agent::train::{
-    evaluate, read_checkpoint, train, Agent, EvalResult, Summary, TrainOptions,
+    evaluate_side_by_side, read_checkpoint, train, Agent, EvalResult, Summary, TrainOptions,
 };
 use indrive_world::env::{Density, DrivingEnv, Env, Town, WorldConfig};
 use indrive_world::sensor::bev::BevConfig;
@@ -230,8 +230,11 @@ pub fn evaluate_dir(dir: &Path, spec: &EvalSpec, device: tch::Device) -> Result<
     let cfg = read_config(dir)?;
     let wcfg = world_config(&cfg)?;
     let town = Town::new(load_map(spec.map)?, wcfg.bev.res);
-    let mut env = DrivingEnv::new(town, wcfg)?;
-    let env_spec = env.spec();
+    // Episodes run side by side, up to 16 at a time (the policy acts for all in one batch).
+    let mut envs = (0..spec.episodes.clamp(1, 16))
+        .map(|_| Ok(Box::new(DrivingEnv::new(Arc::clone(&town), wcfg.clone())?)))
+        .collect::<Result<Vec<_>>>()?;
+    let env_spec = envs[0].spec();
     let mut agent = Agent::new(&cfg, env_spec.frames, env_spec.size, device);
     if spec.policy == Policy::Explore {
         agent = agent.with_explorer();
@@ -245,28 +248,24 @@ pub fn evaluate_dir(dir: &Path, spec: &EvalSpec, device: tch::Device) -> Result<
         );
     }
     agent.load_tensors(&named, &ck.display().to_string())?;
-    let mut rec = spec.video.map(|_| GifRecorder::new(&env));
-    let mut episode_frames = 0usize;
+    let mut rec = spec.video.map(|_| GifRecorder::new(&envs[0]));
+    // Called with the first episode's world after each of its steps.
     let mut record = |e: &DrivingEnv| {
         if let Some(r) = rec.as_mut() {
-            // The first episode only: its steps count up from 1.
-            if e.steps as usize == episode_frames + 1 {
-                r.push(e);
-                episode_frames += 1;
-            }
+            r.push(e);
         }
     };
-    let res = evaluate(
+    let res = evaluate_side_by_side(
         &agent,
-        &mut env,
+        &mut envs,
         spec.task,
         spec.episodes,
         spec.seed,
         &mut record,
     )?;
+    let env = &mut *envs[0];
     if let Some(path) = spec.dream {
-        let pairs =
-            indrive_agent::dream::dream(&agent, &mut env, spec.seed.wrapping_add(99), 10, 90)?;
+        let pairs = indrive_agent::dream::dream(&agent, env, spec.seed.wrapping_add(99), 10, 90)?;
         let frames: Vec<Vec<Vec<u8>>> = pairs.into_iter().map(|(r, d)| vec![r, d]).collect();
         if frames.is_empty() {
             eprintln!(
