@@ -422,6 +422,9 @@ pub fn evaluate<E: Env + ?Sized>(
     Ok(tally.result(task, episodes))
 }
 
+/// How many worlds an evaluation runs side by side at most.
+pub const EVAL_WORLDS: u64 = 16;
+
 /// The episodes of `evaluate` (the same worlds, seeds and greedy policy), run side by side
 /// in `envs`, one episode per world at a time, the policy acting for all of them in one
 /// batch: with 5 to 50 episodes this is several times faster than one after another,
@@ -446,12 +449,11 @@ pub fn evaluate_side_by_side<E: Env + Send + ?Sized>(
     let mut next_episode = 0u64;
     // Each lane runs an episode until it ends, then takes the next one left; a lane with
     // none left idles (its world is not stepped, its row of the batch is ignored).
-    let mut running = vec![false; lanes];
+    let mut running = vec![true; lanes];
     let mut obs = Vec::with_capacity(lanes);
-    for (lane, env) in envs.iter_mut().take(lanes).enumerate() {
+    for env in envs.iter_mut().take(lanes) {
         obs.push(env.reset(episode_seed(seed, next_episode)));
         next_episode += 1;
-        running[lane] = true;
     }
     let mut first_episode_on_lane0 = true;
     let mut first = vec![true; lanes];
@@ -742,7 +744,7 @@ pub fn train(
         }
         if env_steps >= next_eval && tc.eval_episodes > 0 {
             next_eval += tc.eval_every.max(1);
-            let mut eval_envs = (0..tc.eval_episodes.min(16))
+            let mut eval_envs = (0..tc.eval_episodes.min(EVAL_WORLDS))
                 .map(|_| make_env())
                 .collect::<Result<Vec<_>>>()?;
             let res = evaluate_side_by_side(

@@ -10,6 +10,7 @@ use clap::{Args, ValueEnum};
 use indrive_agent::config::{Algo, Config};
 use indrive_agent::train::{
     evaluate_side_by_side, read_checkpoint, train, Agent, EvalResult, Summary, TrainOptions,
+    EVAL_WORLDS,
 };
 use indrive_world::env::{Density, DrivingEnv, Env, Town, WorldConfig};
 use indrive_world::sensor::bev::BevConfig;
@@ -230,8 +231,8 @@ pub fn evaluate_dir(dir: &Path, spec: &EvalSpec, device: tch::Device) -> Result<
     let cfg = read_config(dir)?;
     let wcfg = world_config(&cfg)?;
     let town = Town::new(load_map(spec.map)?, wcfg.bev.res);
-    // Episodes run side by side, up to 16 at a time (the policy acts for all in one batch).
-    let mut envs = (0..spec.episodes.clamp(1, 16))
+    // Episodes run side by side (the policy acts for all in one batch).
+    let mut envs = (0..spec.episodes.clamp(1, EVAL_WORLDS))
         .map(|_| Ok(Box::new(DrivingEnv::new(Arc::clone(&town), wcfg.clone())?)))
         .collect::<Result<Vec<_>>>()?;
     let env_spec = envs[0].spec();
