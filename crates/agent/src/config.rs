@@ -191,6 +191,10 @@ pub struct EnvConfig {
     /// An episode ends as a stall after this long under 1 km/h (the paper: 60 s). Short
     /// episodes need a shorter one, or a car that never moves would count as a success.
     pub stall_seconds: f64,
+    /// Control periods (0.1 s each) one decision of the agent is held for, rewards summed.
+    /// Episodes, stalls and the step budget stay counted in the world's own periods; the
+    /// training loop's steps are decisions.
+    pub action_repeat: u32,
 }
 
 impl Default for EnvConfig {
@@ -202,6 +206,7 @@ impl Default for EnvConfig {
             episode_steps: 1000,
             schedule_every: 0,
             stall_seconds: 60.0,
+            action_repeat: 1,
         }
     }
 }
@@ -470,6 +475,9 @@ impl Config {
         if self.train.envs == 0 {
             return bad("train.envs must be at least 1".into());
         }
+        if self.env.action_repeat == 0 {
+            return bad("env.action_repeat must be at least 1".into());
+        }
         Ok(())
     }
 
@@ -513,6 +521,9 @@ mod tests {
             e.to_string().contains("env.image must be a power of two"),
             "{e}"
         );
+        let e =
+            Config::build("tiny", Algo::Dreamerv3, &["env.action_repeat=0".into()]).unwrap_err();
+        assert!(e.to_string().contains("env.action_repeat"), "{e}");
         assert!(Config::build("huge", Algo::Dreamerv3, &[]).is_err());
     }
 }

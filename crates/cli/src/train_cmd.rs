@@ -13,6 +13,7 @@ use indrive_agent::train::{
     EVAL_WORLDS,
 };
 use indrive_world::env::{Density, DrivingEnv, Env, Town, WorldConfig};
+use indrive_world::repeat::ActionRepeat;
 use indrive_world::sensor::bev::BevConfig;
 use indrive_world::task::Task;
 use indrive_world::video::GifRecorder;
@@ -142,6 +143,17 @@ pub fn world_config(cfg: &Config) -> Result<WorldConfig> {
     })
 }
 
+/// One world of `town` as the agent of `cfg` sees it: `wcfg`'s world, each decision held
+/// for the run's action repeat.
+pub fn agent_world(
+    town: &Arc<Town>,
+    wcfg: &WorldConfig,
+    cfg: &Config,
+) -> Result<ActionRepeat<DrivingEnv>> {
+    let world = DrivingEnv::new(Arc::clone(town), wcfg.clone())?;
+    Ok(ActionRepeat::new(world, cfg.env.action_repeat)?)
+}
+
 pub fn stop_flag() -> Arc<AtomicBool> {
     let stop = Arc::new(AtomicBool::new(false));
     let s = Arc::clone(&stop);
@@ -233,7 +245,7 @@ pub fn evaluate_dir(dir: &Path, spec: &EvalSpec, device: tch::Device) -> Result<
     let town = Town::new(load_map(spec.map)?, wcfg.bev.res);
     // Episodes run side by side (the policy acts for all in one batch).
     let mut envs = (0..spec.episodes.clamp(1, EVAL_WORLDS))
-        .map(|_| Ok(Box::new(DrivingEnv::new(Arc::clone(&town), wcfg.clone())?)))
+        .map(|_| Ok(Box::new(agent_world(&town, &wcfg, &cfg)?)))
         .collect::<Result<Vec<_>>>()?;
     let env_spec = envs[0].spec();
     let mut agent = Agent::new(&cfg, env_spec.frames, env_spec.size, device);
@@ -249,11 +261,12 @@ pub fn evaluate_dir(dir: &Path, spec: &EvalSpec, device: tch::Device) -> Result<
         );
     }
     agent.load_tensors(&named, &ck.display().to_string())?;
-    let mut rec = spec.video.map(|_| GifRecorder::new(&envs[0]));
-    // Called with the first episode's world after each of its steps.
-    let mut record = |e: &DrivingEnv| {
+    let mut rec = spec.video.map(|_| GifRecorder::new(envs[0].inner()));
+    // Called with the first episode's world after each of its steps (each decision, with
+    // an action repeat).
+    let mut record = |e: &ActionRepeat<DrivingEnv>| {
         if let Some(r) = rec.as_mut() {
-            r.push(e);
+            r.push(e.inner());
         }
     };
     let res = evaluate_side_by_side(
@@ -322,10 +335,9 @@ pub fn train_on(
     device: tch::Device,
     stop: Arc<AtomicBool>,
 ) -> Result<Summary> {
-    let (_, wcfg, town) = prepare(opts.resume, &opts.logdir, cfg, map)?;
-    let make_env = || -> Result<Box<dyn Env + Send>> {
-        Ok(Box::new(DrivingEnv::new(Arc::clone(&town), wcfg.clone())?))
-    };
+    let (run_cfg, wcfg, town) = prepare(opts.resume, &opts.logdir, cfg, map)?;
+    let make_env =
+        || -> Result<Box<dyn Env + Send>> { Ok(Box::new(agent_world(&town, &wcfg, &run_cfg)?)) };
     train(cfg, &make_env, opts, device, stop)
 }
 
@@ -435,9 +447,8 @@ pub fn run_explore(a: ExploreArgs) -> Result<()> {
     let cfg = Config::build(&a.preset, Algo::Dreamerv3, &sets)?;
     let device = a.device.device()?;
     let (run_cfg, wcfg, town) = prepare(a.resume, &a.logdir, &cfg, &a.map)?;
-    let make_env = || -> Result<Box<dyn Env + Send>> {
-        Ok(Box::new(DrivingEnv::new(Arc::clone(&town), wcfg.clone())?))
-    };
+    let make_env =
+        || -> Result<Box<dyn Env + Send>> { Ok(Box::new(agent_world(&town, &wcfg, &run_cfg)?)) };
     let opts = TrainOptions {
         task,
         steps: a.steps,

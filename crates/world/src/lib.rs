@@ -7,6 +7,7 @@ pub mod driver;
 pub mod env;
 pub mod map;
 pub mod render;
+pub mod repeat;
 pub mod sensor;
 pub mod sim;
 pub mod task;
