@@ -201,6 +201,13 @@ impl ActorCritic {
             if !through_dynamics {
                 logps.push(pi.log_prob(&a));
             }
+            // The world clips actions to [-1, 1] and the replay holds them clipped, so the
+            // model has never seen an action beyond its range: imagination clips too, or
+            // the policy could exploit what the model makes up for a steer of 1.5. The
+            // log-density stays the sample's (the clip is part of the world, not of the
+            // policy); through the dynamics, clipped dimensions pass no gradient, as in the
+            // world.
+            let a = a.clamp(-1.0, 1.0);
             let ns = {
                 let _g = no_graph();
                 wm.img_step(&s, &a).0
@@ -357,6 +364,59 @@ mod tests {
         assert!(m["ac/return"] > 0.0);
         // The slow critic follows the critic.
         assert!(ac.updates == updates);
+    }
+}
+
+#[cfg(test)]
+mod clip_tests {
+    use std::cell::Cell;
+
+    use super::*;
+    use crate::world_model::Shapes;
+
+    #[test]
+    fn imagination_feeds_the_model_and_the_reward_actions_in_range() {
+        tch::manual_seed(5);
+        let model = ModelConfig {
+            deter: 16,
+            stoch: 4,
+            classes: 4,
+            units: 32,
+            layers: 1,
+            cnn_depth: 4,
+            ..Default::default()
+        };
+        let shapes = Shapes {
+            image_channels: 1,
+            image_size: 16,
+            vector: 1,
+            action: 2,
+        };
+        let optim = OptimConfig::default();
+        let wm = WorldModel::new(&model, &optim, shapes, Device::Cpu);
+        for actor_grad in [ActorGrad::Reinforce, ActorGrad::Dynamics] {
+            // A spread of 3 to 5 puts most samples beyond the bounds.
+            let cfg = ActorCriticConfig {
+                horizon: 4,
+                actor_grad,
+                min_std: 3.0,
+                max_std: 5.0,
+                ..Default::default()
+            };
+            let mut ac = ActorCritic::new(&model, &cfg, &optim, 2, Device::Cpu);
+            let (largest, at_bound) = (Cell::new(0.0f64), Cell::new(0.0f64));
+            let seen = |_: &WorldModel, _: &Tensor, a: &Tensor, _: &Tensor| {
+                largest.set(f64::try_from(a.abs().max()).unwrap());
+                let share = a.abs().eq(1.0).to_kind(Kind::Float).mean(Kind::Float);
+                at_bound.set(f64::try_from(share).unwrap());
+                a.select(-1, 0)
+            };
+            let m = ac.train(&wm, &wm.initial(64).detach(), &seen);
+            assert!(m.values().all(|v| v.is_finite()), "{m:?}");
+            assert!(largest.get() <= 1.0, "{actor_grad:?}: {}", largest.get());
+            // The samples did go past the bounds: most sit exactly on them.
+            assert!(at_bound.get() > 0.5, "{actor_grad:?}: {}", at_bound.get());
+        }
     }
 }
 
