@@ -386,7 +386,7 @@ pub fn run(a: ExperimentArgs) -> Result<()> {
         let town = Town::new(load_map(&p.seen)?, wcfg.bev.res);
         let every = rcfg.train.log_every.max(1);
         let (random, curve) =
-            random_coverage(&town, &wcfg, rcfg.train.seed, p.explore_steps, every)?;
+            random_coverage(&town, &wcfg, &rcfg, p.explore_steps, every)?;
         let v = serde_json::json!({
             "env_steps": p.explore_steps,
             "explore": read_last_coverage(&xdir.join("metrics.jsonl")),

@@ -459,7 +459,7 @@ pub fn run_explore(a: ExploreArgs) -> Result<()> {
         init: None,
     };
     let s = train(&cfg, &make_env, &opts, device, stop_flag())?;
-    let (random, _) = random_coverage(&town, &wcfg, run_cfg.train.seed, s.env_steps, 0)?;
+    let (random, _) = random_coverage(&town, &wcfg, &run_cfg, s.env_steps, 0)?;
     let explored = read_last_coverage(&a.logdir.join("metrics.jsonl"));
     let v = serde_json::json!({
         "env_steps": s.env_steps,
@@ -498,17 +498,19 @@ pub fn run_explore(a: ExploreArgs) -> Result<()> {
     Ok(())
 }
 
-/// The random driver's coverage after `steps` steps in `town` under `wcfg` (the same
-/// schedule as exploration's), and every `every` steps on the way (0: only the end).
+/// The random driver's coverage after `steps` decisions in `town` under `wcfg` (the same
+/// schedule as exploration's), each held for `cfg`'s action repeat as the explorer's are,
+/// and every `every` decisions on the way (0: only the end).
 pub type CoverageCurve = Vec<(u64, BTreeMap<&'static str, f64>)>;
 pub fn random_coverage(
     town: &Arc<Town>,
     wcfg: &WorldConfig,
-    seed: u64,
+    cfg: &Config,
     steps: u64,
     every: u64,
 ) -> Result<(BTreeMap<&'static str, f64>, CoverageCurve)> {
-    let mut env = DrivingEnv::new(Arc::clone(town), wcfg.clone())?;
+    let seed = cfg.train.seed;
+    let mut env = agent_world(town, wcfg, cfg)?;
     let mut rng = <rand_chacha::ChaCha8Rng as rand::SeedableRng>::seed_from_u64(seed);
     let mut ep = 0;
     env.reset(ep);
