@@ -385,8 +385,7 @@ pub fn run(a: ExperimentArgs) -> Result<()> {
         let wcfg = world_config(&rcfg)?;
         let town = Town::new(load_map(&p.seen)?, wcfg.bev.res);
         let every = rcfg.train.log_every.max(1);
-        let (random, curve) =
-            random_coverage(&town, &wcfg, &rcfg, p.explore_steps, every)?;
+        let (random, curve) = random_coverage(&town, &wcfg, &rcfg, p.explore_steps, every)?;
         let v = serde_json::json!({
             "env_steps": p.explore_steps,
             "explore": read_last_coverage(&xdir.join("metrics.jsonl")),
