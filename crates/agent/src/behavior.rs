@@ -26,6 +26,12 @@ pub fn head_reward(wm: &WorldModel, _before: &Tensor, _action: &Tensor, after: &
     wm.reward_of(after)
 }
 
+/// The paper's steering penalty (eq. 5) on actions [..., A] (steer first): `-penalty` where
+/// |steer| > `delta`, else 0. A function of the action, so imagination applies it exactly.
+pub fn steering_penalty(action: &Tensor, delta: f64, penalty: f64) -> Tensor {
+    action.select(-1, 0).abs().gt(delta).to_kind(Kind::Float) * (-penalty)
+}
+
 pub struct ActorCritic {
     pub vs: nn::VarStore,
     /// The slow (target) critic, its own store: updated by mixing, never by gradients.
@@ -364,6 +370,20 @@ mod tests {
         assert!(m["ac/return"] > 0.0);
         // The slow critic follows the critic.
         assert!(ac.updates == updates);
+    }
+}
+
+#[cfg(test)]
+mod penalty_tests {
+    use super::*;
+
+    #[test]
+    fn steering_penalty_by_hand() {
+        // Steer first, acceleration second: only |steer| beyond delta pays, whatever the
+        // acceleration.
+        let a = Tensor::from_slice(&[0.0f32, 1.0, 0.5, -1.0, -0.6, 0.0, 0.9, 0.9]).reshape([4, 2]);
+        let p = Vec::<f32>::try_from(steering_penalty(&a, 0.5, 0.25)).unwrap();
+        assert_eq!(p, vec![0.0, 0.0, -0.25, -0.25]);
     }
 }
 

@@ -92,6 +92,11 @@ pub struct ActorCriticConfig {
     pub slow_mix: f64,
     pub slow_reg: f64,
     pub target_every: u64,
+    /// The task actor-critic's steering penalty (the paper's eq. 5, which InDRiVE adds to
+    /// the exploration reward): -steer_penalty in imagination wherever |steer| >
+    /// steer_delta; 0, the default, leaves the task reward as it is.
+    pub steer_penalty: f64,
+    pub steer_delta: f64,
 }
 
 impl Default for ActorCriticConfig {
@@ -108,6 +113,8 @@ impl Default for ActorCriticConfig {
             slow_mix: 0.02,
             slow_reg: 1.0,
             target_every: 0,
+            steer_penalty: 0.0,
+            steer_delta: 0.5,
         }
     }
 }

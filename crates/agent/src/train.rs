@@ -23,7 +23,7 @@ use rand_chacha::ChaCha8Rng;
 use rayon::prelude::*;
 use tch::{Device, Kind, Tensor};
 
-use crate::behavior::ActorCritic;
+use crate::behavior::{head_reward, steering_penalty, ActorCritic};
 use crate::config::{Config, WorldModelMode};
 use crate::curiosity::Curiosity;
 use crate::nn::optim::Adam;
@@ -941,12 +941,7 @@ fn update(
         // Design note eq. 1 and 5: r = alpha r_ext + (1 - alpha) r_int + steering penalty.
         let reward = |wm: &WorldModel, before: &Tensor, a: &Tensor, after: &Tensor| {
             let r_int = cur.reward(before, a, after);
-            let steer = a
-                .select(-1, 0)
-                .abs()
-                .gt(ex.steer_delta)
-                .to_kind(Kind::Float)
-                * (-ex.steer_penalty);
+            let steer = steering_penalty(a, ex.steer_delta, ex.steer_penalty);
             let mut r = r_int * (1.0 - ex.alpha) + steer;
             if ex.alpha > 0.0 {
                 r += wm.reward_of(after) * ex.alpha;
@@ -960,9 +955,20 @@ fn update(
             return Ok(m);
         }
     }
-    let ac_m = agent
-        .ac
-        .train(&agent.wm, &starts, &crate::behavior::head_reward);
+    // The task's reward: the reward head, plus the steering penalty where one is set.
+    let (delta, penalty) = (
+        agent.cfg.actor_critic.steer_delta,
+        agent.cfg.actor_critic.steer_penalty,
+    );
+    let task_reward = |wm: &WorldModel, before: &Tensor, a: &Tensor, after: &Tensor| {
+        let r = head_reward(wm, before, a, after);
+        if penalty > 0.0 {
+            r + steering_penalty(a, delta, penalty)
+        } else {
+            r
+        }
+    };
+    let ac_m = agent.ac.train(&agent.wm, &starts, &task_reward);
     m.extend(ac_m);
     Ok(m)
 }
