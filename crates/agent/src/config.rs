@@ -94,7 +94,8 @@ pub struct ActorCriticConfig {
     pub target_every: u64,
     /// The task actor-critic's steering penalty (the paper's eq. 5, which InDRiVE adds to
     /// the exploration reward): -steer_penalty in imagination wherever |steer| >
-    /// steer_delta; 0, the default, leaves the task reward as it is.
+    /// steer_delta; 0, the default, leaves the task reward as it is. A step in the action,
+    /// it shapes REINFORCE and passes no gradient through the dynamics.
     pub steer_penalty: f64,
     pub steer_delta: f64,
 }
