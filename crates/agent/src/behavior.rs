@@ -311,9 +311,8 @@ mod tests {
         prefers_the_rewarded_action(ActorGrad::Reinforce, 300);
     }
 
-    /// A reward that pays for the first action dimension: the actor's mean must move up.
-    fn prefers_the_rewarded_action(actor_grad: ActorGrad, updates: u64) {
-        tch::manual_seed(3);
+    /// A world model small enough for tests: a 16 x 16 one-channel view, two actions.
+    fn tiny_model() -> (ModelConfig, Shapes) {
         let model = ModelConfig {
             deter: 16,
             stoch: 4,
@@ -329,6 +328,13 @@ mod tests {
             vector: 1,
             action: 2,
         };
+        (model, shapes)
+    }
+
+    /// A reward that pays for the first action dimension: the actor's mean must move up.
+    fn prefers_the_rewarded_action(actor_grad: ActorGrad, updates: u64) {
+        tch::manual_seed(3);
+        let (model, shapes) = tiny_model();
         let optim = OptimConfig {
             actor_lr: 3e-3,
             critic_lr: 3e-3,
@@ -371,11 +377,6 @@ mod tests {
         // The slow critic follows the critic.
         assert!(ac.updates == updates);
     }
-}
-
-#[cfg(test)]
-mod penalty_tests {
-    use super::*;
 
     #[test]
     fn steering_penalty_by_hand() {
@@ -385,33 +386,13 @@ mod penalty_tests {
         let p = Vec::<f32>::try_from(steering_penalty(&a, 0.5, 0.25)).unwrap();
         assert_eq!(p, vec![0.0, 0.0, -0.25, -0.25]);
     }
-}
-
-#[cfg(test)]
-mod clip_tests {
-    use std::cell::Cell;
-
-    use super::*;
-    use crate::world_model::Shapes;
 
     #[test]
     fn imagination_feeds_the_model_and_the_reward_actions_in_range() {
+        use std::cell::Cell;
+
         tch::manual_seed(5);
-        let model = ModelConfig {
-            deter: 16,
-            stoch: 4,
-            classes: 4,
-            units: 32,
-            layers: 1,
-            cnn_depth: 4,
-            ..Default::default()
-        };
-        let shapes = Shapes {
-            image_channels: 1,
-            image_size: 16,
-            vector: 1,
-            action: 2,
-        };
+        let (model, shapes) = tiny_model();
         let optim = OptimConfig::default();
         let wm = WorldModel::new(&model, &optim, shapes, Device::Cpu);
         for actor_grad in [ActorGrad::Reinforce, ActorGrad::Dynamics] {
