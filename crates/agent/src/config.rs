@@ -159,6 +159,11 @@ pub struct TrainConfig {
     pub train_ratio: f64,
     /// Environment steps before the first update (at least batch x seq).
     pub prefill: u64,
+    /// Decisions each random prefill action is held for (1: a fresh uniform action every
+    /// step, DreamerV3's prefill). Uniform steps cancel out: a car under them hardly moves
+    /// (braking is stronger than the throttle), so the model would first see driving only
+    /// once the actor drives.
+    pub prefill_hold: u64,
     pub envs: usize,
     pub replay_capacity: usize,
     pub eval_every: u64,
@@ -175,6 +180,7 @@ impl Default for TrainConfig {
             seq: 64,
             train_ratio: 512.0,
             prefill: 2048,
+            prefill_hold: 1,
             envs: 1,
             replay_capacity: 100_000,
             eval_every: 10_000,
@@ -203,6 +209,9 @@ pub struct EnvConfig {
     /// Episodes, stalls and the step budget stay counted in the world's own periods; the
     /// training loop's steps are decisions.
     pub action_repeat: u32,
+    /// Width of the planned route in the view, metres (0.75: a line, as CarDreamer draws
+    /// it; lanes are 4 m wide).
+    pub route_width: f64,
 }
 
 impl Default for EnvConfig {
@@ -215,6 +224,7 @@ impl Default for EnvConfig {
             schedule_every: 0,
             stall_seconds: 60.0,
             action_repeat: 1,
+            route_width: 0.75,
         }
     }
 }
@@ -486,6 +496,15 @@ impl Config {
         if self.env.action_repeat == 0 {
             return bad("env.action_repeat must be at least 1".into());
         }
+        if self.train.prefill_hold == 0 {
+            return bad("train.prefill_hold must be at least 1".into());
+        }
+        if !(self.env.route_width.is_finite() && self.env.route_width >= 0.0) {
+            return bad(format!(
+                "env.route_width must be a width in metres (0 or more), got {}",
+                self.env.route_width
+            ));
+        }
         Ok(())
     }
 
@@ -532,6 +551,12 @@ mod tests {
         let e =
             Config::build("tiny", Algo::Dreamerv3, &["env.action_repeat=0".into()]).unwrap_err();
         assert!(e.to_string().contains("env.action_repeat"), "{e}");
+        let e =
+            Config::build("tiny", Algo::Dreamerv3, &["env.route_width=-1".into()]).unwrap_err();
+        assert!(e.to_string().contains("env.route_width"), "{e}");
+        let e = Config::build("tiny", Algo::Dreamerv3, &["train.prefill_hold=0".into()])
+            .unwrap_err();
+        assert!(e.to_string().contains("train.prefill_hold"), "{e}");
         assert!(Config::build("huge", Algo::Dreamerv3, &[]).is_err());
     }
 }

@@ -558,6 +558,23 @@ fn seed_of(base: u64, salt: u64, k: u64) -> i64 {
         & i64::MAX
 }
 
+/// The random actions of the prefill at `decision` for `n` worlds, uniform in [-1, 1]:
+/// torch's draw of the step when `hold` is 1 (DreamerV3's prefill), else one draw per
+/// world kept for `hold` decisions in a row. A held draw is seeded by its block's number
+/// alone, so a prefill resumed midway goes on with the draws it would have made.
+fn prefill_actions(seed: u64, decision: u64, hold: u64, n: usize, device: Device) -> Tensor {
+    if hold <= 1 {
+        return Tensor::rand([n as i64, ACTION_DIM], (Kind::Float, device)) * 2.0 - 1.0;
+    }
+    let mut rng = ChaCha8Rng::seed_from_u64(seed_of(seed, 3, decision / hold) as u64);
+    let draws: Vec<f32> = (0..n * ACTION_DIM as usize)
+        .map(|_| rand::Rng::gen_range(&mut rng, -1.0f32..=1.0))
+        .collect();
+    Tensor::from_slice(&draws)
+        .reshape([n as i64, ACTION_DIM])
+        .to_device(device)
+}
+
 /// Trains an agent with `cfg` on worlds from `make_env`, under `opts.logdir`.
 pub fn train(
     cfg: &Config,
@@ -678,7 +695,8 @@ pub fn train(
         tch::manual_seed(seed_of(tc.seed, 2, env_steps));
         let (s, mut a) = agent.act(&state, &prev, &obs, &first, false);
         if env_steps < random_steps {
-            a = Tensor::rand([n as i64, ACTION_DIM], (Kind::Float, device)) * 2.0 - 1.0;
+            let decision = env_steps / n as u64;
+            a = prefill_actions(tc.seed, decision, tc.prefill_hold, n, device);
         }
         let av = Vec::<f32>::try_from(a.flatten(0, -1).to_device(Device::Cpu))?;
         let actions: Vec<Action> = av.chunks(ACTION_DIM as usize).map(to_env_action).collect();
@@ -1033,6 +1051,34 @@ mod tests {
                 info: StepInfo::default(),
             })
         }
+    }
+
+    #[test]
+    fn held_prefill_actions_change_once_a_block() {
+        let at = |d: u64, hold: u64| {
+            Vec::<f32>::try_from(prefill_actions(7, d, hold, 3, Device::Cpu).flatten(0, -1))
+                .unwrap()
+        };
+        // Held for 4: decisions 0-3 share a draw, 4-7 the next; the draw is the block's,
+        // whatever torch's generator did in between (a resumed prefill draws the same).
+        let first = at(0, 4);
+        tch::manual_seed(123);
+        for d in 1..4 {
+            assert_eq!(at(d, 4), first, "decision {d}");
+        }
+        let second = at(4, 4);
+        assert_ne!(second, first);
+        assert_eq!(at(7, 4), second);
+        // Every world its own draw, all inside [-1, 1], spread over the range.
+        assert_eq!(first.len(), 6);
+        assert!(first.windows(2).all(|w| w[0] != w[1]), "{first:?}");
+        let many: Vec<f32> = (0..200).flat_map(|b| at(4 * b, 4)).collect();
+        assert!(many.iter().all(|x| (-1.0..=1.0).contains(x)));
+        let mean = many.iter().sum::<f32>() / many.len() as f32;
+        assert!(mean.abs() < 0.1, "mean {mean}");
+        assert!(many.iter().any(|&x| x > 0.9) && many.iter().any(|&x| x < -0.9));
+        // Unheld, every decision draws afresh.
+        assert_ne!(at(0, 1), at(1, 1));
     }
 
     #[test]

@@ -134,6 +134,7 @@ pub fn world_config(cfg: &Config) -> Result<WorldConfig> {
             res: 32.0 / cfg.env.image as f64,
             ego_from_bottom: 12.0,
             frames: cfg.env.frames,
+            route_width: cfg.env.route_width,
         },
         density,
         episode_steps: cfg.env.episode_steps,

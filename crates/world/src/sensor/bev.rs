@@ -23,6 +23,9 @@ pub struct BevConfig {
     pub ego_from_bottom: f64,
     /// Frames stacked in an observation.
     pub frames: usize,
+    /// Width of the planned route as drawn, metres: a line by default (CarDreamer's way);
+    /// most of a lane's width turns it into a band a small encoder can hardly miss.
+    pub route_width: f64,
 }
 
 impl Default for BevConfig {
@@ -32,6 +35,7 @@ impl Default for BevConfig {
             res: 0.25,
             ego_from_bottom: 12.0,
             frames: 4,
+            route_width: 0.75,
         }
     }
 }
@@ -168,8 +172,8 @@ pub fn render(
             }
         }
     }
-    // The route, a line about 0.75 m wide painted on the road only.
-    let rad = (0.375 / cfg.res).max(0.75);
+    // The route, `route_width` wide (at least a pixel and a half), painted on the road only.
+    let rad = (0.5 * cfg.route_width / cfg.res).max(0.75);
     for &(x, y) in scene.route {
         let (u, v) = fr.to_px(x, y);
         if u < -rad || v < -rad || u > n as f64 + rad || v > n as f64 + rad {
@@ -335,5 +339,52 @@ mod tests {
         assert!(!out.contains(&(Class::Vehicle as u8)));
         assert_eq!(out[0], Class::OffRoad as u8);
         assert_eq!(out[100 * 128 + 64 - 16], Class::Road as u8);
+    }
+
+    #[test]
+    fn the_route_is_drawn_as_wide_as_asked_and_on_the_road_only() {
+        let (map, layers) = setup();
+        let ego = ego_at(&map);
+        let (s, c) = ego.yaw.sin_cos();
+        // The ego lane's centre line ahead, a point every 0.1 m for 20 m.
+        let route: Vec<(f64, f64)> = (0..200)
+            .map(|k| (ego.cx + 0.1 * k as f64 * c, ego.cy + 0.1 * k as f64 * s))
+            .collect();
+        let row40 = |width: f64| {
+            let cfg = BevConfig {
+                route_width: width,
+                ..BevConfig::default()
+            };
+            let mut out = vec![0u8; 128 * 128];
+            let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(0);
+            let sc = Scene {
+                route: &route,
+                ..scene(ego, &[])
+            };
+            render(&layers, &cfg, &sc, &mut rng, &mut out);
+            out[40 * 128..41 * 128].to_vec()
+        };
+        let route_cols = |row: &[u8]| -> Vec<usize> {
+            (0..128).filter(|&c| row[c] == Class::Route as u8).collect()
+        };
+        // 10 m ahead (row 40) at 0.25 m/px, the pixels whose centres lie within half the
+        // width: the default 0.75 m line is 2 px (centres 0.5 px either side of the ego's
+        // column, 64), a 3 m band 12 px (out to 5.5 px); both centred on the ego.
+        let centred = |cols: &[usize]| (cols[0] + cols[cols.len() - 1]).abs_diff(127) <= 1;
+        let line = route_cols(&row40(0.75));
+        assert!(line.len() == 2 && centred(&line), "line: {line:?}");
+        let band = route_cols(&row40(3.0));
+        assert!(band.len() == 12 && centred(&band), "band: {band:?}");
+        // Wider than the lane, it still leaves the markings and the sidewalk as they are:
+        // 2 m right is the solid edge wherever it is painted, 5 m right the sidewalk.
+        let huge = row40(12.0);
+        let plain = row40(0.75);
+        for col in 0..128 {
+            if plain[col] != Class::Road as u8 {
+                assert_eq!(huge[col], plain[col], "column {col}");
+            }
+        }
+        assert_eq!(huge[64 + 20], Class::OffRoad as u8);
+        assert_eq!(huge[64 - 16], Class::Route as u8, "the road 4 m left is painted");
     }
 }
