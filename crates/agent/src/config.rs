@@ -551,11 +551,10 @@ mod tests {
         let e =
             Config::build("tiny", Algo::Dreamerv3, &["env.action_repeat=0".into()]).unwrap_err();
         assert!(e.to_string().contains("env.action_repeat"), "{e}");
-        let e =
-            Config::build("tiny", Algo::Dreamerv3, &["env.route_width=-1".into()]).unwrap_err();
+        let e = Config::build("tiny", Algo::Dreamerv3, &["env.route_width=-1".into()]).unwrap_err();
         assert!(e.to_string().contains("env.route_width"), "{e}");
-        let e = Config::build("tiny", Algo::Dreamerv3, &["train.prefill_hold=0".into()])
-            .unwrap_err();
+        let e =
+            Config::build("tiny", Algo::Dreamerv3, &["train.prefill_hold=0".into()]).unwrap_err();
         assert!(e.to_string().contains("train.prefill_hold"), "{e}");
         assert!(Config::build("huge", Algo::Dreamerv3, &[]).is_err());
     }

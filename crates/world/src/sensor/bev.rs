@@ -385,6 +385,10 @@ mod tests {
             }
         }
         assert_eq!(huge[64 + 20], Class::OffRoad as u8);
-        assert_eq!(huge[64 - 16], Class::Route as u8, "the road 4 m left is painted");
+        assert_eq!(
+            huge[64 - 16],
+            Class::Route as u8,
+            "the road 4 m left is painted"
+        );
     }
 }
