@@ -1062,7 +1062,7 @@ mod tests {
         // Held for 4: decisions 0-3 share a draw, 4-7 the next; the draw is the block's,
         // whatever torch's generator did in between (a resumed prefill draws the same).
         let first = at(0, 4);
-        tch::manual_seed(123);
+        let _ = Tensor::rand([5], (Kind::Float, Device::Cpu));
         for d in 1..4 {
             assert_eq!(at(d, 4), first, "decision {d}");
         }
