@@ -371,14 +371,14 @@ mod tests {
         // width: the default 0.75 m line is 2 px (centres 0.5 px either side of the ego's
         // column, 64), a 3 m band 12 px (out to 5.5 px); both centred on the ego.
         let centred = |cols: &[usize]| (cols[0] + cols[cols.len() - 1]).abs_diff(127) <= 1;
-        let line = route_cols(&row40(0.75));
+        let plain = row40(0.75);
+        let line = route_cols(&plain);
         assert!(line.len() == 2 && centred(&line), "line: {line:?}");
         let band = route_cols(&row40(3.0));
         assert!(band.len() == 12 && centred(&band), "band: {band:?}");
         // Wider than the lane, it still leaves the markings and the sidewalk as they are:
         // 2 m right is the solid edge wherever it is painted, 5 m right the sidewalk.
         let huge = row40(12.0);
-        let plain = row40(0.75);
         for col in 0..128 {
             if plain[col] != Class::Road as u8 {
                 assert_eq!(huge[col], plain[col], "column {col}");
