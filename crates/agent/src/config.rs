@@ -40,8 +40,11 @@ pub struct ModelConfig {
     pub symlog: bool,
     pub twohot: bool,
     pub bins: i64,
-    /// Precision of the matrix products and convolutions: float32, or bfloat16 with
-    /// float32 weights (DreamerV3's mixed precision; faster on CPUs with AMX and on GPUs).
+    /// How the networks compute, their weights float32 in every case: "float32";
+    /// "bfloat16", products and convolutions in bfloat16 and all between them in float32
+    /// (PyTorch's autocast, sheeprl's bf16-mixed); "bfloat16_activations", the activations
+    /// between layers in bfloat16 too (DreamerV3's own). Both bfloat16 modes are faster on
+    /// CPUs with AMX and on GPUs.
     pub precision: Precision,
 }
 
@@ -50,6 +53,19 @@ pub struct ModelConfig {
 pub enum Precision {
     Float32,
     Bfloat16,
+    #[serde(rename = "bfloat16_activations")]
+    Bfloat16Activations,
+}
+
+impl Precision {
+    pub fn compute(self) -> crate::nn::layers::Compute {
+        use crate::nn::layers::Compute;
+        match self {
+            Precision::Float32 => Compute::Float32,
+            Precision::Bfloat16 => Compute::Bf16Products,
+            Precision::Bfloat16Activations => Compute::Bf16,
+        }
+    }
 }
 
 impl Default for ModelConfig {
@@ -556,6 +572,16 @@ mod tests {
         let e =
             Config::build("tiny", Algo::Dreamerv3, &["train.prefill_hold=0".into()]).unwrap_err();
         assert!(e.to_string().contains("train.prefill_hold"), "{e}");
+        let e =
+            Config::build("tiny", Algo::Dreamerv3, &["model.precision=half".into()]).unwrap_err();
+        assert!(e.to_string().contains("precision"), "{e}");
+        let c = Config::build(
+            "tiny",
+            Algo::Dreamerv3,
+            &["model.precision=bfloat16_activations".into()],
+        )
+        .unwrap();
+        assert_eq!(c.model.precision, Precision::Bfloat16Activations);
         assert!(Config::build("huge", Algo::Dreamerv3, &[]).is_err());
     }
 }

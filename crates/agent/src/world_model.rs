@@ -82,7 +82,7 @@ impl WorldModel {
     pub fn new(cfg: &ModelConfig, optim: &OptimConfig, shapes: Shapes, device: Device) -> Self {
         // Every network of this agent (actor-critic and ensemble included) is built and
         // run on this thread after its world model: its precision holds for them all.
-        crate::nn::layers::set_bf16_products(cfg.precision == crate::config::Precision::Bfloat16);
+        crate::nn::layers::set_compute(cfg.precision.compute());
         let vs = nn::VarStore::new(device);
         let p = vs.root();
         let (n, a) = (cfg.norm, cfg.act);
@@ -240,16 +240,24 @@ impl WorldModel {
         first: &Tensor,
     ) -> (State, Tensor, Tensor) {
         let init = self.initial(first.size()[0]);
-        self.obs_step_with(s, action, embed, first, &init)
+        let embed = self.project_embed(embed);
+        self.obs_step_with(s, action, &embed, first, &init)
     }
 
-    /// `obs_step` with the initial state of the batch given: a sequence computes it once
-    /// (it is deterministic) rather than at every step.
-    pub fn obs_step_with(
+    /// The embedding's share of the posterior's first product ([..., E] -> [..., units]).
+    fn project_embed(&self, embed: &Tensor) -> Tensor {
+        self.post.project_tail(embed, self.cfg.deter)
+    }
+
+    /// `obs_step` with the initial state of the batch given, and the embedding already
+    /// through its share of the posterior's first product (`project_embed`): a sequence
+    /// computes both once, the state because it is deterministic, the projection as one
+    /// product over all its steps instead of a small one per step.
+    fn obs_step_with(
         &self,
         s: &State,
         action: &Tensor,
-        embed: &Tensor,
+        embed_projected: &Tensor,
         first: &Tensor,
         init: &State,
     ) -> (State, Tensor, Tensor) {
@@ -261,11 +269,7 @@ impl WorldModel {
         };
         let action = action * &keep;
         let (prior_state, prior_logits) = self.img_step(&s, &action);
-        let post_logits = self.groups(
-            &self
-                .post
-                .forward(&Tensor::cat(&[&prior_state.h, embed], -1)),
-        );
+        let post_logits = self.groups(&self.post.forward_split(&prior_state.h, embed_projected));
         let z = self.flat_z(&OneHot::new(&post_logits, self.cfg.unimix).sample());
         (
             State {
@@ -301,6 +305,7 @@ impl WorldModel {
         let (b, t) = (embed.size()[0], embed.size()[1]);
         let init = self.initial(b);
         let mut s = start.unwrap_or_else(|| init.copy());
+        let embed = self.project_embed(embed);
         let (mut hs, mut zs, mut posts, mut priors) = (vec![], vec![], vec![], vec![]);
         for k in 0..t {
             let (ns, post, prior) = self.obs_step_with(
@@ -345,8 +350,6 @@ impl WorldModel {
         self.dec.forward(feat) + 0.5
     }
 
-    /// One update of the world model on `batch`. Returns metrics and the posterior states
-    /// (detached, flattened to B * T) to start imagination from.
     /// The reward head's loss on features [B, T, F] against rewards [B, T].
     fn reward_loss(&self, feat: &Tensor, reward: &Tensor) -> Tensor {
         let out = self.reward.forward(feat);
@@ -395,11 +398,33 @@ impl WorldModel {
         (m, starts)
     }
 
+    /// One update of the world model on `batch`. Returns metrics and the posterior states
+    /// (detached, flattened to B * T) to start imagination from.
     pub fn train_step(&mut self, batch: &Batch) -> (BTreeMap<String, f64>, State) {
         let cast = CastOnce::open();
+        let (post, starts) = self.posterior(batch);
+        let losses = self.losses(batch, &post);
+        drop(cast); // the step changes the weights
+        let grad_norm = self.opt.step(&losses.total, false);
+        (losses.metrics(grad_norm), starts)
+    }
+
+    /// Encoder and posterior over the batch: the posterior (for the losses) and its states
+    /// detached and flattened to B * T (to start imagination from).
+    fn posterior(&self, batch: &Batch) -> (Posterior, State) {
         let embed = self.encode(&batch.image, &batch.vector);
         let (h, z, post, prior, _) = self.observe(&embed, &batch.action, &batch.first, None);
-        let feat = Tensor::cat(&[&h, &z], -1);
+        let (b, t) = (h.size()[0], h.size()[1]);
+        let starts = State {
+            h: h.reshape([b * t, -1]).detach(),
+            z: z.reshape([b * t, -1]).detach(),
+        };
+        (Posterior { h, z, post, prior }, starts)
+    }
+
+    /// The world model's loss (design note section 1) on the batch's posterior.
+    fn losses(&self, batch: &Batch, p: &Posterior) -> Losses {
+        let feat = Tensor::cat(&[&p.h, &p.z], -1);
         let (b, t) = (feat.size()[0], feat.size()[1]);
         let flat = feat.reshape([b * t, -1]);
         let s = &self.shapes;
@@ -407,7 +432,7 @@ impl WorldModel {
         let img_target = batch
             .image
             .reshape([b * t, s.image_channels, s.image_size, s.image_size]);
-        let img_loss = (img_pred - img_target)
+        let image = (img_pred - img_target)
             .square()
             .sum_dim_intlist([1, 2, 3].as_slice(), false, Kind::Float)
             .mean(Kind::Float);
@@ -416,40 +441,67 @@ impl WorldModel {
         } else {
             batch.vector.shallow_clone()
         };
-        let vec_loss = (self.vec_dec.forward(&feat) - vec_target)
+        let vector = (self.vec_dec.forward(&feat) - vec_target)
             .square()
             .sum_dim_intlist(-1, false, Kind::Float)
             .mean(Kind::Float);
-        let rew_loss = self.reward_loss(&feat, &batch.reward);
-        let cont_loss = bernoulli_loss(&self.cont.forward(&feat).squeeze_dim(-1), &batch.cont)
+        let reward = self.reward_loss(&feat, &batch.reward);
+        let cont = bernoulli_loss(&self.cont.forward(&feat).squeeze_dim(-1), &batch.cont)
             .mean(Kind::Float);
-        let (dyn_loss, rep_loss) = kl_losses(&post, &prior, self.cfg.unimix, self.cfg.free_nats);
-        let loss = &img_loss
-            + &vec_loss
-            + &rew_loss
-            + &cont_loss
-            + &dyn_loss * self.cfg.dyn_scale
-            + &rep_loss * self.cfg.rep_scale;
-        drop(cast); // the step changes the weights
-        let grad_norm = self.opt.step(&loss, false);
+        let (kl_dyn, kl_rep) = kl_losses(&p.post, &p.prior, self.cfg.unimix, self.cfg.free_nats);
+        let total = &image
+            + &vector
+            + &reward
+            + &cont
+            + &kl_dyn * self.cfg.dyn_scale
+            + &kl_rep * self.cfg.rep_scale;
+        Losses {
+            total,
+            image,
+            vector,
+            reward,
+            cont,
+            kl_dyn,
+            kl_rep,
+        }
+    }
+}
+
+/// The posterior over a batch: states h [B, T, D], z [B, T, Z], posterior and prior logits.
+struct Posterior {
+    h: Tensor,
+    z: Tensor,
+    post: Tensor,
+    prior: Tensor,
+}
+
+/// The world model's loss and its terms.
+struct Losses {
+    total: Tensor,
+    image: Tensor,
+    vector: Tensor,
+    reward: Tensor,
+    cont: Tensor,
+    kl_dyn: Tensor,
+    kl_rep: Tensor,
+}
+
+impl Losses {
+    fn metrics(&self, grad_norm: f64) -> BTreeMap<String, f64> {
         let mut m = BTreeMap::new();
         for (k, v) in [
-            ("wm/loss", &loss),
-            ("wm/image", &img_loss),
-            ("wm/vector", &vec_loss),
-            ("wm/reward", &rew_loss),
-            ("wm/cont", &cont_loss),
-            ("wm/kl_dyn", &dyn_loss),
-            ("wm/kl_rep", &rep_loss),
+            ("wm/loss", &self.total),
+            ("wm/image", &self.image),
+            ("wm/vector", &self.vector),
+            ("wm/reward", &self.reward),
+            ("wm/cont", &self.cont),
+            ("wm/kl_dyn", &self.kl_dyn),
+            ("wm/kl_rep", &self.kl_rep),
         ] {
             m.insert(k.to_string(), f64::try_from(v.detach()).unwrap_or(f64::NAN));
         }
         m.insert("wm/grad_norm".into(), grad_norm);
-        let starts = State {
-            h: h.reshape([b * t, -1]).detach(),
-            z: z.reshape([b * t, -1]).detach(),
-        };
-        (m, starts)
+        m
     }
 }
 

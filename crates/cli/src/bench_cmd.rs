@@ -6,6 +6,7 @@ use std::time::Instant;
 
 use anyhow::{bail, Context, Result};
 use clap::{Args, Subcommand};
+use indrive_agent::config::Precision;
 use indrive_world::RoadMap;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -56,6 +57,10 @@ enum BenchCommand {
         /// its own mixed precision (fabric.precision=bf16-mixed), like for like
         #[arg(long)]
         bf16: bool,
+        /// As --bf16, the activations between layers in bfloat16 too (model.precision =
+        /// bfloat16_activations, DreamerV3's own); sheeprl with bf16-mixed still
+        #[arg(long, conflicts_with = "bf16")]
+        bf16_activations: bool,
         #[arg(long, value_enum, default_value = "cpu")]
         device: crate::train_cmd::DeviceArg,
         #[arg(long)]
@@ -96,6 +101,7 @@ pub fn run(args: BenchArgs) -> Result<()> {
             ensemble,
             sheeprl_python,
             bf16,
+            bf16_activations,
             device,
             json,
         } => bench_learner(
@@ -103,7 +109,13 @@ pub fn run(args: BenchArgs) -> Result<()> {
             updates.max(1),
             ensemble,
             sheeprl_python,
-            bf16,
+            if bf16_activations {
+                Precision::Bfloat16Activations
+            } else if bf16 {
+                Precision::Bfloat16
+            } else {
+                Precision::Float32
+            },
             device.device()?,
             json,
         ),
@@ -115,7 +127,7 @@ fn bench_learner(
     updates: usize,
     ensemble: Option<usize>,
     sheeprl: Option<PathBuf>,
-    bf16: bool,
+    precision: Precision,
     device: tch::Device,
     json: bool,
 ) -> Result<()> {
@@ -134,9 +146,8 @@ fn bench_learner(
     cfg.model.layers = layers;
     cfg.model.cnn_depth = cnn;
     cfg.model.deter = rec;
-    if bf16 {
-        cfg.model.precision = indrive_agent::config::Precision::Bfloat16;
-    }
+    cfg.model.precision = precision;
+    let bf16 = precision != Precision::Float32;
     // Two threads, as the peer is run with OMP_NUM_THREADS=2.
     tch::set_num_threads(2);
     tch::manual_seed(0);
@@ -230,7 +241,7 @@ fn bench_learner(
         }
         None => None,
     };
-    let mut v = serde_json::json!({"size": name, "batch": b, "seq": t, "ensemble": ensemble, "bf16": bf16, "update_ms": ours, "world_model_ms": wm_ms, "rest_ms": ours - wm_ms, "device": format!("{device:?}")});
+    let mut v = serde_json::json!({"size": name, "batch": b, "seq": t, "ensemble": ensemble, "bf16": bf16, "precision": precision, "update_ms": ours, "world_model_ms": wm_ms, "rest_ms": ours - wm_ms, "device": format!("{device:?}")});
     if let Some(p) = peer {
         v["sheeprl_update_ms"] = p.into();
         v["ratio_vs_sheeprl"] = (ours / p).into();

@@ -80,3 +80,19 @@ fn main() {
         std::process::exit(1);
     }
 }
+
+/// jemalloc is the allocator of the whole process, libtorch's tensors included (the
+/// unprefixed build replaces malloc itself, which libtorch calls): glibc's malloc spends a few
+/// per cent of an update in its own bookkeeping on the many short-lived tensors of a step.
+#[cfg(target_os = "linux")]
+#[global_allocator]
+static GLOBAL: tikv_jemallocator::Jemalloc = tikv_jemallocator::Jemalloc;
+
+/// jemalloc's options, read at its start. Freed pages are kept, never given back to the
+/// system: with its default 10 s decay, an update touched about 500,000 fresh pages
+/// (zeroed by the kernel on each fault) and took 1.6 times as long as with glibc; kept, an
+/// update touches none, and the process holds only its peak.
+#[cfg(target_os = "linux")]
+#[allow(non_upper_case_globals)]
+#[export_name = "malloc_conf"]
+pub static malloc_conf: &[u8] = b"dirty_decay_ms:-1,muzzy_decay_ms:-1\0";

@@ -10,8 +10,21 @@ use tch::{Device, Kind, Tensor};
 /// (weight's address, copy records gradients) -> (the weight, its bfloat16 copy).
 type CastCache = HashMap<(usize, bool), (Tensor, Tensor)>;
 
+/// How this thread's layers compute.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Compute {
+    Float32,
+    /// Products and convolutions in bfloat16, everything between them in float32 (PyTorch's
+    /// autocast policy, sheeprl's bf16-mixed).
+    Bf16Products,
+    /// DreamerV3's own: the activations between layers stay bfloat16 too (its Linear takes
+    /// bfloat16 inputs; its Norm computes in float32 and casts back); heads' outputs and
+    /// the recurrent state are float32.
+    Bf16,
+}
+
 thread_local! {
-    static BF16_PRODUCTS: Cell<bool> = const { Cell::new(false) };
+    static COMPUTE: Cell<Compute> = const { Cell::new(Compute::Float32) };
     /// bfloat16 copies of the weights cast so far in the open `CastOnce` scope, by the
     /// weight's address and whether the copy records gradients; None outside a scope.
     static CASTS: RefCell<Option<CastCache>> = const { RefCell::new(None) };
@@ -81,20 +94,43 @@ fn bf16_weight(w: &Tensor) -> Tensor {
     })
 }
 
-/// Matrix products and convolutions of this thread's layers in bfloat16, with float32
-/// weights, inputs and outputs (DreamerV3's own mixed precision; norms, activations and
-/// losses stay in float32). On CPUs with AMX a bfloat16 product runs about 5x faster, casts
-/// included, a channels-last convolution about 1.8x. Per thread so that tests running side by side do not change each other's.
-pub fn set_bf16_products(on: bool) {
-    BF16_PRODUCTS.with(|c| c.set(on));
+/// How this thread's layers compute; the weights stay float32 whatever the mode. On CPUs
+/// with AMX a bfloat16 product runs about 5x faster, casts included, a channels-last
+/// convolution about 1.8x. Per thread so that tests running side by side do not change
+/// each other's.
+pub fn set_compute(mode: Compute) {
+    COMPUTE.with(|c| c.set(mode));
 }
 
-/// `lin` applied to `x`, in the precision this thread's products use.
+fn compute() -> Compute {
+    COMPUTE.with(|c| c.get())
+}
+
+fn bf16_products() -> bool {
+    compute() != Compute::Float32
+}
+
+/// The kind a product's result leaves in: bfloat16 only when activations stay so.
+fn hidden(y: Tensor) -> Tensor {
+    if compute() == Compute::Bf16Products {
+        y.to_kind(Kind::Float)
+    } else {
+        y
+    }
+}
+
+/// A head's output: float32 in every mode (losses and distributions are computed in it).
+fn output(y: Tensor) -> Tensor {
+    y.to_kind(Kind::Float)
+}
+
+/// `lin` applied to `x`, in the precision this thread's products use; a hidden value.
 fn product(lin: &nn::Linear, x: &Tensor) -> Tensor {
     if bf16_products() {
-        x.to_kind(Kind::BFloat16)
-            .linear(&bf16_weight(&lin.ws), lin.bs.as_ref().map(bf16_weight))
-            .to_kind(Kind::Float)
+        hidden(
+            x.to_kind(Kind::BFloat16)
+                .linear(&bf16_weight(&lin.ws), lin.bs.as_ref().map(bf16_weight)),
+        )
     } else {
         lin.forward(x)
     }
@@ -141,12 +177,58 @@ impl Dense {
         Dense { lin, norm, act }
     }
     pub fn forward(&self, x: &Tensor) -> Tensor {
-        let y = product(&self.lin, x);
+        self.finish(product(&self.lin, x))
+    }
+
+    fn finish(&self, y: Tensor) -> Tensor {
         let y = match &self.norm {
             Some(n) => n.forward(&y),
             None => y,
         };
         self.act.apply(&y)
+    }
+
+    /// The weight in this thread's precision, split at input column `at`: (W[:, ..at],
+    /// W[:, at..]).
+    fn split_weight(&self, at: i64) -> (Tensor, Tensor) {
+        let w = if bf16_products() {
+            bf16_weight(&self.lin.ws)
+        } else {
+            self.lin.ws.shallow_clone()
+        };
+        let i = w.size()[1];
+        (w.narrow(1, 0, at), w.narrow(1, at, i - at))
+    }
+
+    fn in_precision(x: &Tensor) -> Tensor {
+        if bf16_products() {
+            x.to_kind(Kind::BFloat16)
+        } else {
+            x.shallow_clone()
+        }
+    }
+
+    /// The part of the product that inputs from column `at` on contribute, W[:, at..] x:
+    /// computed for a whole sequence at once, it makes one large product of what would be
+    /// one small one per step.
+    pub fn project_tail(&self, tail: &Tensor, at: i64) -> Tensor {
+        let (_, w) = self.split_weight(at);
+        hidden(Self::in_precision(tail).linear::<Tensor>(&w, None))
+    }
+
+    /// `forward` of cat([head, tail]) from the head and `project_tail(tail, head width)`.
+    pub fn forward_split(&self, head: &Tensor, tail_projected: &Tensor) -> Tensor {
+        let at = head.size().last().copied().unwrap_or(0);
+        let (w, _) = self.split_weight(at);
+        let bias = self.lin.bs.as_ref().map(|b| {
+            if bf16_products() {
+                bf16_weight(b)
+            } else {
+                b.shallow_clone()
+            }
+        });
+        let y = hidden(Self::in_precision(head).linear(&w, bias.as_ref()));
+        self.finish(y + tail_projected)
     }
 }
 
@@ -195,8 +277,26 @@ impl Mlp {
         for b in &self.blocks {
             y = b.forward(&y);
         }
+        self.head(y)
+    }
+
+    /// The first layer's `project_tail` (see `Dense`); the MLP must have a hidden layer.
+    pub fn project_tail(&self, tail: &Tensor, at: i64) -> Tensor {
+        self.blocks[0].project_tail(tail, at)
+    }
+
+    /// `forward` of cat([head, tail]) from the head and `project_tail(tail, head width)`.
+    pub fn forward_split(&self, head: &Tensor, tail_projected: &Tensor) -> Tensor {
+        let mut y = self.blocks[0].forward_split(head, tail_projected);
+        for b in &self.blocks[1..] {
+            y = b.forward(&y);
+        }
+        self.head(y)
+    }
+
+    fn head(&self, y: Tensor) -> Tensor {
         match &self.out {
-            Some(o) => product(o, &y),
+            Some(o) => output(product(o, &y)),
             None => y,
         }
     }
@@ -225,8 +325,15 @@ impl NormGru {
         let norm = norm.then(|| nn::layer_norm(&p / "norm", vec![3 * deter], Default::default()));
         NormGru { lin, norm, deter }
     }
+    /// The next state from input `x` and state `h`; the state keeps `h`'s kind (float32),
+    /// whatever the kind of the gates.
     pub fn forward(&self, x: &Tensor, h: &Tensor) -> Tensor {
-        let parts = product(&self.lin, &Tensor::cat(&[x, h], -1));
+        let input = if bf16_products() {
+            Tensor::cat(&[x.to_kind(Kind::BFloat16), h.to_kind(Kind::BFloat16)], -1)
+        } else {
+            Tensor::cat(&[x, h], -1)
+        };
+        let parts = product(&self.lin, &input);
         let parts = match &self.norm {
             Some(n) => n.forward(&parts),
             None => parts,
@@ -235,12 +342,9 @@ impl NormGru {
         let reset = chunks[0].sigmoid();
         let cand = (&reset * &chunks[1]).tanh();
         let update = (&chunks[2] - 1.0).sigmoid();
-        &update * cand + (1.0 - &update) * h
+        let next: Tensor = &update * cand + (1.0 - &update) * h;
+        next.to_kind(h.kind())
     }
-}
-
-fn bf16_products() -> bool {
-    BF16_PRODUCTS.with(|c| c.get())
 }
 
 /// A convolution of the encoder in this thread's precision. tch keeps a layer's settings
@@ -249,16 +353,14 @@ fn conv_product(conv: &nn::Conv2D, x: &Tensor) -> Tensor {
     if !bf16_products() {
         return conv.forward(x);
     }
-    x.to_kind(Kind::BFloat16)
-        .conv2d(
-            &bf16_weight(&conv.ws),
-            conv.bs.as_ref().map(bf16_weight),
-            [2, 2],
-            [1, 1],
-            [1, 1],
-            1,
-        )
-        .to_kind(Kind::Float)
+    hidden(x.to_kind(Kind::BFloat16).conv2d(
+        &bf16_weight(&conv.ws),
+        conv.bs.as_ref().map(bf16_weight),
+        [2, 2],
+        [1, 1],
+        [1, 1],
+        1,
+    ))
 }
 
 /// A transposed convolution of the decoder in this thread's precision (kernel 4, stride 2,
@@ -271,11 +373,17 @@ fn deconv_product(conv: &nn::ConvTranspose2D, x: &Tensor) -> Tensor {
     } else {
         (x.shallow_clone(), conv.ws.shallow_clone())
     };
-    let y = x
-        .conv_transpose2d(&w, None::<Tensor>, [2, 2], [1, 1], [0, 0], 1, [1, 1])
-        .to_kind(Kind::Float);
+    let y = hidden(x.conv_transpose2d(&w, None::<Tensor>, [2, 2], [1, 1], [0, 0], 1, [1, 1]));
     match &conv.bs {
-        Some(b) => y + b.view([1, -1, 1, 1]),
+        // In the bias's float32 the sum would leave bfloat16 activations float32.
+        Some(b) => {
+            let b = if y.kind() == Kind::BFloat16 {
+                bf16_weight(b)
+            } else {
+                b.shallow_clone()
+            };
+            y + b.view([1, -1, 1, 1])
+        }
         None => y,
     }
 }
@@ -416,7 +524,7 @@ impl ConvDecoder {
                 y = self.act.apply(&y);
             }
         }
-        y
+        output(y)
     }
 }
 
@@ -445,9 +553,9 @@ mod tests {
         let mlp = Mlp::new(vs.root(), 64, 128, 2, Some(16), true, Act::Silu, false);
         let x = Tensor::randn([32, 64], (Kind::Float, Device::Cpu));
         let exact = mlp.forward(&x);
-        set_bf16_products(true);
+        set_compute(Compute::Bf16Products);
         let y = mlp.forward(&x);
-        set_bf16_products(false);
+        set_compute(Compute::Float32);
         // Outputs stay float32; bfloat16 keeps 8 bits of mantissa, so agreement to a few
         // parts in a hundred of the outputs' scale, and not exact (the products did change).
         assert_eq!(y.kind(), Kind::Float);
@@ -458,9 +566,104 @@ mod tests {
             "error {err} at scale {scale}"
         );
         // Gradients reach the float32 weights through the casts.
-        set_bf16_products(true);
+        set_compute(Compute::Bf16Products);
         let loss = mlp.forward(&x).square().mean(Kind::Float);
-        set_bf16_products(false);
+        set_compute(Compute::Float32);
+        loss.backward();
+        for (name, v) in vs.variables() {
+            assert_eq!(v.kind(), Kind::Float, "{name}");
+            assert!(v.grad().defined(), "{name} has no gradient");
+        }
+    }
+
+    #[test]
+    fn a_split_first_product_is_the_product_of_the_concatenation() {
+        // The posterior's product of [h, embedding] as the product of h plus the
+        // embedding's share computed apart: same values and same weight gradients, with and
+        // without LayerNorm (DreamerV2 has a bias instead), in every precision.
+        for (norm, mode, tol) in [
+            (true, Compute::Float32, 1e-5),
+            (false, Compute::Float32, 1e-5),
+            (true, Compute::Bf16Products, 0.03),
+            (true, Compute::Bf16, 0.05),
+        ] {
+            tch::manual_seed(17);
+            let vs = nn::VarStore::new(Device::Cpu);
+            let mlp = Mlp::new(vs.root(), 24, 32, 2, Some(8), norm, Act::Silu, false);
+            let head = Tensor::randn([5, 6], (Kind::Float, Device::Cpu));
+            let tail = Tensor::randn([5, 18], (Kind::Float, Device::Cpu));
+            let w = vs.variables()["h0.lin.weight"].shallow_clone();
+            set_compute(mode);
+            let whole = mlp.forward(&Tensor::cat(&[&head, &tail], -1));
+            let split = mlp.forward_split(&head, &mlp.project_tail(&tail, 6));
+            let grad = |y: &Tensor| {
+                Tensor::run_backward(&[y.square().sum(Kind::Float)], &[&w], false, false).remove(0)
+            };
+            let (gw, gs) = (grad(&whole), grad(&split));
+            set_compute(Compute::Float32);
+            let scale = f64::try_from(whole.abs().max()).unwrap();
+            let dv = f64::try_from((&whole - &split).abs().max()).unwrap();
+            assert!(
+                dv <= tol * scale,
+                "{norm} {mode:?}: values differ by {dv} of {scale}"
+            );
+            let gscale = f64::try_from(gw.abs().max()).unwrap();
+            let dg = f64::try_from((&gw - &gs).abs().max()).unwrap();
+            assert!(
+                gscale > 0.0 && dg <= tol * gscale,
+                "{norm} {mode:?}: gradients differ by {dg} of {gscale}"
+            );
+        }
+    }
+
+    #[test]
+    fn bfloat16_activations_stay_bfloat16_between_layers_only() {
+        // DreamerV3's precision: hidden layers hand bfloat16 to each other; heads, decoder
+        // and the recurrent state are float32; the weights stay float32 and get gradients;
+        // the values are float32's to bfloat16's few parts in a hundred.
+        tch::manual_seed(19);
+        let vs = nn::VarStore::new(Device::Cpu);
+        let dense = Dense::new(vs.root() / "d", 12, 16, true, Act::Silu);
+        let mlp = Mlp::new(vs.root() / "m", 12, 16, 2, Some(4), true, Act::Silu, false);
+        let gru = NormGru::new(vs.root() / "g", 16, 8, true);
+        let dec = ConvDecoder::new(vs.root() / "dec", 12, 3, 16, 4, true, Act::Silu);
+        let enc = ConvEncoder::new(vs.root() / "enc", 3, 16, 4, true, Act::Silu);
+        let o = (Kind::Float, Device::Cpu);
+        let x = Tensor::randn([3, 12], o);
+        let h = Tensor::randn([3, 8], o);
+        let img = Tensor::rand([3, 3, 16, 16], o);
+        let run = || {
+            let d = dense.forward(&x);
+            let h2 = gru.forward(&d, &h);
+            (d, mlp.forward(&x), h2, dec.forward(&x), enc.forward(&img))
+        };
+        let exact = run();
+        set_compute(Compute::Bf16);
+        let ours = run();
+        let loss = ours.1.square().sum(Kind::Float)
+            + ours.2.square().sum(Kind::Float)
+            + ours.3.square().sum(Kind::Float)
+            + ours.4.to_kind(Kind::Float).square().sum(Kind::Float);
+        set_compute(Compute::Float32);
+        assert_eq!(ours.0.kind(), Kind::BFloat16, "a hidden layer's output");
+        assert_eq!(ours.4.kind(), Kind::BFloat16, "the image embedding");
+        assert_eq!(ours.1.kind(), Kind::Float, "a head's output");
+        assert_eq!(ours.2.kind(), Kind::Float, "the recurrent state");
+        assert_eq!(ours.3.kind(), Kind::Float, "the decoded image");
+        let close = |a: &Tensor, b: &Tensor, what: &str| {
+            let a = a.to_kind(Kind::Float);
+            let err = f64::try_from((&a - b).abs().max()).unwrap();
+            let scale = f64::try_from(b.abs().max()).unwrap();
+            assert!(
+                err > 0.0 && err < 0.05 * scale.max(1.0),
+                "{what}: {err} of {scale}"
+            );
+        };
+        close(&ours.0, &exact.0, "dense");
+        close(&ours.1, &exact.1, "mlp");
+        close(&ours.2, &exact.2, "gru");
+        close(&ours.3, &exact.3, "decoder");
+        close(&ours.4, &exact.4, "encoder");
         loss.backward();
         for (name, v) in vs.variables() {
             assert_eq!(v.kind(), Kind::Float, "{name}");
@@ -493,7 +696,7 @@ mod tests {
         let grad_of = |y: &Tensor| {
             Tensor::run_backward(&[y.square().sum(Kind::Float)], &[&weight], false, false).remove(0)
         };
-        set_bf16_products(true);
+        set_compute(Compute::Bf16Products);
         let each = unroll();
         let g_each = grad_of(&each);
         let (once, cached) = {
@@ -504,7 +707,7 @@ mod tests {
             (y, cached)
         };
         let g_once = grad_of(&once);
-        set_bf16_products(false);
+        set_compute(Compute::Float32);
         // One weight, cast once with and once without gradients.
         assert_eq!(cached, 2);
         assert!(
