@@ -4,6 +4,7 @@ mod bench_cmd;
 mod experiment_cmd;
 mod map_cmd;
 mod report;
+mod run_curves;
 mod sim_cmd;
 mod train_cmd;
 
@@ -40,19 +41,9 @@ enum Command {
     Experiment(experiment_cmd::ExperimentArgs),
     /// Speed figures, beside the peer's where one is installed
     Bench(bench_cmd::BenchArgs),
-}
-
-/// Keeps memory libtorch frees inside the process. glibc serves large blocks (a batch's
-/// activations are tens to hundreds of MB) with mmap and returns them on free, so every
-/// update faulted in and zeroed the same pages again: about a tenth of a cpu-preset
-/// update in a profile. Served from the heap and never trimmed, they are reused.
-fn keep_freed_memory() {
-    #[cfg(all(target_os = "linux", target_env = "gnu"))]
-    // SAFETY: mallopt only sets allocator parameters; called before any thread starts.
-    unsafe {
-        libc::mallopt(libc::M_MMAP_MAX, 0);
-        libc::mallopt(libc::M_TRIM_THRESHOLD, i32::MAX);
-    }
+    /// A training run's curves: its evaluations' success rate and metres per episode, its
+    /// training return (PNG), and the evaluations as CSV, written into the run's folder
+    Plot(run_curves::PlotArgs),
 }
 
 fn main() {
@@ -63,7 +54,6 @@ fn main() {
     unsafe {
         libc::signal(libc::SIGPIPE, libc::SIG_DFL);
     }
-    keep_freed_memory();
     let cli = Cli::parse();
     let result = match cli.command {
         Command::Map(args) => map_cmd::run(args),
@@ -74,6 +64,7 @@ fn main() {
         Command::Finetune(args) => train_cmd::run_finetune(args),
         Command::Experiment(args) => experiment_cmd::run(args),
         Command::Bench(args) => bench_cmd::run(args),
+        Command::Plot(args) => run_curves::run(args),
     };
     if let Err(e) = result {
         eprintln!("error: {e:#}");
@@ -82,8 +73,11 @@ fn main() {
 }
 
 /// jemalloc is the allocator of the whole process, libtorch's tensors included (the
-/// unprefixed build replaces malloc itself, which libtorch calls): glibc's malloc spends a few
-/// per cent of an update in its own bookkeeping on the many short-lived tensors of a step.
+/// unprefixed build replaces malloc itself, which libtorch calls). glibc's malloc serves
+/// large blocks (a batch's activations are tens of MB) with mmap and returns them on free,
+/// so each update faulted in and zeroed the same pages again, about a tenth of a cpu-preset
+/// update; glibc kept from that (no mmap, no trimming), jemalloc still took about 4% less
+/// per update (2026-12-16, small size in bfloat16: 840 ms against 873, three calls each).
 #[cfg(target_os = "linux")]
 #[global_allocator]
 static GLOBAL: tikv_jemallocator::Jemalloc = tikv_jemallocator::Jemalloc;

@@ -205,7 +205,19 @@ pub fn run_train(a: TrainArgs) -> Result<()> {
         init: None,
     };
     let s = train_on(&cfg, &a.map, &opts, device, stop_flag())?;
+    // The curves are a view of metrics.jsonl, which is already safe on disk: a failure to
+    // draw them is reported, not fatal.
+    let curves = crate::run_curves::write(&a.logdir);
+    if let Err(e) = &curves {
+        eprintln!("indrive: the run's curves were not drawn: {e:#}");
+    }
     if !a.json {
+        if curves.is_ok() {
+            println!(
+                "curves: eval-success.png, eval-distance.png, return.png, eval.csv in {}",
+                a.logdir.display()
+            );
+        }
         println!(
             "{} env steps ({} resumed), {} updates in {:.0} s; recent return {:.1}",
             s.env_steps, s.resumed_from_step, s.updates, s.seconds, s.recent_return
