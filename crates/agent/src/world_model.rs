@@ -402,29 +402,9 @@ impl WorldModel {
     /// (detached, flattened to B * T) to start imagination from.
     pub fn train_step(&mut self, batch: &Batch) -> (BTreeMap<String, f64>, State) {
         let cast = CastOnce::open();
-        let (post, starts) = self.posterior(batch);
-        let losses = self.losses(batch, &post);
-        drop(cast); // the step changes the weights
-        let grad_norm = self.opt.step(&losses.total, false);
-        (losses.metrics(grad_norm), starts)
-    }
-
-    /// Encoder and posterior over the batch: the posterior (for the losses) and its states
-    /// detached and flattened to B * T (to start imagination from).
-    fn posterior(&self, batch: &Batch) -> (Posterior, State) {
         let embed = self.encode(&batch.image, &batch.vector);
         let (h, z, post, prior, _) = self.observe(&embed, &batch.action, &batch.first, None);
-        let (b, t) = (h.size()[0], h.size()[1]);
-        let starts = State {
-            h: h.reshape([b * t, -1]).detach(),
-            z: z.reshape([b * t, -1]).detach(),
-        };
-        (Posterior { h, z, post, prior }, starts)
-    }
-
-    /// The world model's loss (design note section 1) on the batch's posterior.
-    fn losses(&self, batch: &Batch, p: &Posterior) -> Losses {
-        let feat = Tensor::cat(&[&p.h, &p.z], -1);
+        let feat = Tensor::cat(&[&h, &z], -1);
         let (b, t) = (feat.size()[0], feat.size()[1]);
         let flat = feat.reshape([b * t, -1]);
         let s = &self.shapes;
@@ -432,7 +412,7 @@ impl WorldModel {
         let img_target = batch
             .image
             .reshape([b * t, s.image_channels, s.image_size, s.image_size]);
-        let image = (img_pred - img_target)
+        let img_loss = (img_pred - img_target)
             .square()
             .sum_dim_intlist([1, 2, 3].as_slice(), false, Kind::Float)
             .mean(Kind::Float);
@@ -441,67 +421,40 @@ impl WorldModel {
         } else {
             batch.vector.shallow_clone()
         };
-        let vector = (self.vec_dec.forward(&feat) - vec_target)
+        let vec_loss = (self.vec_dec.forward(&feat) - vec_target)
             .square()
             .sum_dim_intlist(-1, false, Kind::Float)
             .mean(Kind::Float);
-        let reward = self.reward_loss(&feat, &batch.reward);
-        let cont = bernoulli_loss(&self.cont.forward(&feat).squeeze_dim(-1), &batch.cont)
+        let rew_loss = self.reward_loss(&feat, &batch.reward);
+        let cont_loss = bernoulli_loss(&self.cont.forward(&feat).squeeze_dim(-1), &batch.cont)
             .mean(Kind::Float);
-        let (kl_dyn, kl_rep) = kl_losses(&p.post, &p.prior, self.cfg.unimix, self.cfg.free_nats);
-        let total = &image
-            + &vector
-            + &reward
-            + &cont
-            + &kl_dyn * self.cfg.dyn_scale
-            + &kl_rep * self.cfg.rep_scale;
-        Losses {
-            total,
-            image,
-            vector,
-            reward,
-            cont,
-            kl_dyn,
-            kl_rep,
-        }
-    }
-}
-
-/// The posterior over a batch: states h [B, T, D], z [B, T, Z], posterior and prior logits.
-struct Posterior {
-    h: Tensor,
-    z: Tensor,
-    post: Tensor,
-    prior: Tensor,
-}
-
-/// The world model's loss and its terms.
-struct Losses {
-    total: Tensor,
-    image: Tensor,
-    vector: Tensor,
-    reward: Tensor,
-    cont: Tensor,
-    kl_dyn: Tensor,
-    kl_rep: Tensor,
-}
-
-impl Losses {
-    fn metrics(&self, grad_norm: f64) -> BTreeMap<String, f64> {
+        let (dyn_loss, rep_loss) = kl_losses(&post, &prior, self.cfg.unimix, self.cfg.free_nats);
+        let loss = &img_loss
+            + &vec_loss
+            + &rew_loss
+            + &cont_loss
+            + &dyn_loss * self.cfg.dyn_scale
+            + &rep_loss * self.cfg.rep_scale;
+        drop(cast); // the step changes the weights
+        let grad_norm = self.opt.step(&loss, false);
         let mut m = BTreeMap::new();
         for (k, v) in [
-            ("wm/loss", &self.total),
-            ("wm/image", &self.image),
-            ("wm/vector", &self.vector),
-            ("wm/reward", &self.reward),
-            ("wm/cont", &self.cont),
-            ("wm/kl_dyn", &self.kl_dyn),
-            ("wm/kl_rep", &self.kl_rep),
+            ("wm/loss", &loss),
+            ("wm/image", &img_loss),
+            ("wm/vector", &vec_loss),
+            ("wm/reward", &rew_loss),
+            ("wm/cont", &cont_loss),
+            ("wm/kl_dyn", &dyn_loss),
+            ("wm/kl_rep", &rep_loss),
         ] {
             m.insert(k.to_string(), f64::try_from(v.detach()).unwrap_or(f64::NAN));
         }
         m.insert("wm/grad_norm".into(), grad_norm);
-        m
+        let starts = State {
+            h: h.reshape([b * t, -1]).detach(),
+            z: z.reshape([b * t, -1]).detach(),
+        };
+        (m, starts)
     }
 }
 
