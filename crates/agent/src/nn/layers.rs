@@ -124,16 +124,30 @@ fn output(y: Tensor) -> Tensor {
     y.to_kind(Kind::Float)
 }
 
+/// A product's input in the precision this thread's products use.
+fn in_precision(x: &Tensor) -> Tensor {
+    if bf16_products() {
+        x.to_kind(Kind::BFloat16)
+    } else {
+        x.shallow_clone()
+    }
+}
+
+/// A weight (or bias) in the precision this thread's products use.
+fn weight_in_precision(w: &Tensor) -> Tensor {
+    if bf16_products() {
+        bf16_weight(w)
+    } else {
+        w.shallow_clone()
+    }
+}
+
 /// `lin` applied to `x`, in the precision this thread's products use; a hidden value.
 fn product(lin: &nn::Linear, x: &Tensor) -> Tensor {
-    if bf16_products() {
-        hidden(
-            x.to_kind(Kind::BFloat16)
-                .linear(&bf16_weight(&lin.ws), lin.bs.as_ref().map(bf16_weight)),
-        )
-    } else {
-        lin.forward(x)
-    }
+    hidden(in_precision(x).linear(
+        &weight_in_precision(&lin.ws),
+        lin.bs.as_ref().map(weight_in_precision),
+    ))
 }
 
 /// Activation and normalisation of hidden layers (DreamerV3: LayerNorm + SiLU; DreamerV2:
@@ -191,21 +205,9 @@ impl Dense {
     /// The weight in this thread's precision, split at input column `at`: (W[:, ..at],
     /// W[:, at..]).
     fn split_weight(&self, at: i64) -> (Tensor, Tensor) {
-        let w = if bf16_products() {
-            bf16_weight(&self.lin.ws)
-        } else {
-            self.lin.ws.shallow_clone()
-        };
+        let w = weight_in_precision(&self.lin.ws);
         let i = w.size()[1];
         (w.narrow(1, 0, at), w.narrow(1, at, i - at))
-    }
-
-    fn in_precision(x: &Tensor) -> Tensor {
-        if bf16_products() {
-            x.to_kind(Kind::BFloat16)
-        } else {
-            x.shallow_clone()
-        }
     }
 
     /// The part of the product that inputs from column `at` on contribute, W[:, at..] x:
@@ -213,21 +215,15 @@ impl Dense {
     /// one small one per step.
     pub fn project_tail(&self, tail: &Tensor, at: i64) -> Tensor {
         let (_, w) = self.split_weight(at);
-        hidden(Self::in_precision(tail).linear::<Tensor>(&w, None))
+        hidden(in_precision(tail).linear::<Tensor>(&w, None))
     }
 
     /// `forward` of cat([head, tail]) from the head and `project_tail(tail, head width)`.
     pub fn forward_split(&self, head: &Tensor, tail_projected: &Tensor) -> Tensor {
         let at = head.size().last().copied().unwrap_or(0);
         let (w, _) = self.split_weight(at);
-        let bias = self.lin.bs.as_ref().map(|b| {
-            if bf16_products() {
-                bf16_weight(b)
-            } else {
-                b.shallow_clone()
-            }
-        });
-        let y = hidden(Self::in_precision(head).linear(&w, bias.as_ref()));
+        let bias = self.lin.bs.as_ref().map(weight_in_precision);
+        let y = hidden(in_precision(head).linear(&w, bias.as_ref()));
         self.finish(y + tail_projected)
     }
 }
@@ -368,12 +364,15 @@ fn conv_product(conv: &nn::Conv2D, x: &Tensor) -> Tensor {
 /// oneDNN computes a transposed convolution's bias gradient in its slow reference code
 /// (seen in a profile of the cpu preset), while autograd's sum of a broadcast add is fast.
 fn deconv_product(conv: &nn::ConvTranspose2D, x: &Tensor) -> Tensor {
-    let (x, w) = if bf16_products() {
-        (x.to_kind(Kind::BFloat16), bf16_weight(&conv.ws))
-    } else {
-        (x.shallow_clone(), conv.ws.shallow_clone())
-    };
-    let y = hidden(x.conv_transpose2d(&w, None::<Tensor>, [2, 2], [1, 1], [0, 0], 1, [1, 1]));
+    let y = hidden(in_precision(x).conv_transpose2d(
+        &weight_in_precision(&conv.ws),
+        None::<Tensor>,
+        [2, 2],
+        [1, 1],
+        [0, 0],
+        1,
+        [1, 1],
+    ));
     match &conv.bs {
         // In the bias's float32 the sum would leave bfloat16 activations float32.
         Some(b) => {
