@@ -37,9 +37,16 @@ pub enum DeviceArg {
 impl DeviceArg {
     pub fn device(self) -> Result<tch::Device> {
         Ok(match self {
-            DeviceArg::Auto => tch::Device::cuda_if_available(),
+            DeviceArg::Auto => {
+                // Without libtorch's CUDA library there is no GPU to find: the CPU then.
+                let _ = crate::cuda::load_cuda();
+                tch::Device::cuda_if_available()
+            }
             DeviceArg::Cpu => tch::Device::Cpu,
             DeviceArg::Cuda => {
+                if let Err(e) = crate::cuda::load_cuda() {
+                    bail!("--device cuda: libtorch's CUDA library did not load: {e}");
+                }
                 if !tch::Cuda::is_available() {
                     bail!("--device cuda: no CUDA device is available");
                 }
