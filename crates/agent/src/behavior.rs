@@ -185,7 +185,8 @@ impl ActorCritic {
         reward: &RewardFn,
     ) -> BTreeMap<String, f64> {
         let h = self.cfg.horizon;
-        let through_dynamics = self.cfg.actor_grad == ActorGrad::Dynamics;
+        let through_dynamics = self.cfg.actor_grad != ActorGrad::Reinforce;
+        let reinforce = self.cfg.actor_grad != ActorGrad::Dynamics;
         let cast = CastOnce::open();
         // With REINFORCE no gradient flows through the imagined states, rewards or values:
         // those then record no graph (the policy's own outputs still do), which saves its
@@ -204,8 +205,10 @@ impl ActorCritic {
                 pi.rsample().detach()
             };
             entropies.push(pi.entropy());
-            if !through_dynamics {
-                logps.push(pi.log_prob(&a));
+            if reinforce {
+                // The density of the sample as drawn: its gradient reaches the policy's
+                // mean and spread only, not the sample (that is the dynamics' share).
+                logps.push(pi.log_prob(&a.detach()));
             }
             // The world clips actions to [-1, 1] and the replay holds them clipped, so the
             // model has never seen an action beyond its range: imagination clips too, or
@@ -255,10 +258,14 @@ impl ActorCritic {
         let base = values.narrow(0, 0, h).detach();
         let adv = (&ret - &base) / scale;
         let ent = Tensor::stack(&entropies, 0);
-        let actor_obj = if through_dynamics {
-            adv.shallow_clone()
-        } else {
-            Tensor::stack(&logps, 0) * adv.detach()
+        let score = || Tensor::stack(&logps, 0) * adv.detach();
+        let actor_obj = match self.cfg.actor_grad {
+            ActorGrad::Dynamics => adv.shallow_clone(),
+            ActorGrad::Reinforce => score(),
+            ActorGrad::Both => {
+                let mix = self.cfg.actor_grad_mix;
+                score() * mix + &adv * (1.0 - mix)
+            }
         };
         let actor_loss = -(&weight * (actor_obj + &ent * self.cfg.entropy)).mean(Kind::Float);
         drop(cast); // the steps change the weights
@@ -309,6 +316,53 @@ mod tests {
     fn reinforce_learns_to_prefer_the_rewarded_action() {
         // Its rollout records no graph: the actor's gradient comes from the log-densities.
         prefers_the_rewarded_action(ActorGrad::Reinforce, 300);
+    }
+
+    #[test]
+    fn the_mix_of_both_learns_to_prefer_the_rewarded_action() {
+        prefers_the_rewarded_action(ActorGrad::Both, 150);
+    }
+
+    /// The mix's actor objective is the mix of the two: with the same samples (same seed)
+    /// and the same networks, its loss is mix * REINFORCE's + (1 - mix) * the dynamics'
+    /// (and so is its gradient, the gradient being linear in the objective).
+    #[test]
+    fn the_mix_is_the_weighted_sum_of_the_two_objectives() {
+        let (model, shapes) = tiny_model();
+        let optim = OptimConfig::default();
+        tch::manual_seed(8);
+        let wm = WorldModel::new(&model, &optim, shapes, Device::Cpu);
+        let start = wm.initial(16).detach();
+        let pays = |_: &WorldModel, _: &Tensor, a: &Tensor, _: &Tensor| {
+            a.select(-1, 0) - a.select(-1, 1).square()
+        };
+        // The first update's actor loss: the same initial networks and samples each time.
+        let loss_of = |actor_grad: ActorGrad, mix: f64| {
+            let cfg = ActorCriticConfig {
+                horizon: 4,
+                actor_grad,
+                actor_grad_mix: mix,
+                return_norm: false,
+                entropy: 0.0,
+                ..Default::default()
+            };
+            tch::manual_seed(9);
+            let mut ac = ActorCritic::new(&model, &cfg, &optim, 2, Device::Cpu);
+            tch::manual_seed(10);
+            ac.train(&wm, &start, &pays)["ac/actor_loss"]
+        };
+        let (dynamics, reinforce) = (
+            loss_of(ActorGrad::Dynamics, 0.1),
+            loss_of(ActorGrad::Reinforce, 0.1),
+        );
+        for mix in [0.0, 0.3, 1.0] {
+            let both = loss_of(ActorGrad::Both, mix);
+            let expected = mix * reinforce + (1.0 - mix) * dynamics;
+            assert!(
+                (both - expected).abs() < 1e-5 * (1.0 + expected.abs()),
+                "mix {mix}: {both} against {expected}"
+            );
+        }
     }
 
     /// A world model small enough for tests: a 16 x 16 one-channel view, two actions.
@@ -395,7 +449,7 @@ mod tests {
         let (model, shapes) = tiny_model();
         let optim = OptimConfig::default();
         let wm = WorldModel::new(&model, &optim, shapes, Device::Cpu);
-        for actor_grad in [ActorGrad::Reinforce, ActorGrad::Dynamics] {
+        for actor_grad in [ActorGrad::Reinforce, ActorGrad::Dynamics, ActorGrad::Both] {
             // A spread of 3 to 5 puts most samples beyond the bounds.
             let cfg = ActorCriticConfig {
                 horizon: 4,

@@ -17,6 +17,8 @@ pub enum Algo {
 pub enum ActorGrad {
     Dynamics,
     Reinforce,
+    /// DreamerV2's mix: `actor_grad_mix` of REINFORCE, the rest through the dynamics.
+    Both,
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -101,6 +103,9 @@ pub struct ActorCriticConfig {
     pub min_std: f64,
     pub max_std: f64,
     pub actor_grad: ActorGrad,
+    /// REINFORCE's weight in the actor's objective when `actor_grad = "both"` (DreamerV2:
+    /// 0.1); the rest is the gradient through the dynamics.
+    pub actor_grad_mix: f64,
     /// Percentile return normalisation (DreamerV3); off: advantages as they are.
     pub return_norm: bool,
     /// Slow critic: EMA mix per update and weight of the regulariser toward it (DreamerV3),
@@ -126,6 +131,7 @@ impl Default for ActorCriticConfig {
             min_std: 0.1,
             max_std: 1.0,
             actor_grad: ActorGrad::Dynamics,
+            actor_grad_mix: 0.1,
             return_norm: true,
             slow_mix: 0.02,
             slow_reg: 1.0,
@@ -512,6 +518,12 @@ impl Config {
         if self.env.action_repeat == 0 {
             return bad("env.action_repeat must be at least 1".into());
         }
+        let mix = self.actor_critic.actor_grad_mix;
+        if !(0.0..=1.0).contains(&mix) {
+            return bad(format!(
+                "actor_critic.actor_grad_mix must be from 0 to 1, got {mix}"
+            ));
+        }
         if self.train.prefill_hold == 0 {
             return bad("train.prefill_hold must be at least 1".into());
         }
@@ -582,6 +594,26 @@ mod tests {
         )
         .unwrap();
         assert_eq!(c.model.precision, Precision::Bfloat16Activations);
+        let c = Config::build(
+            "tiny",
+            Algo::Dreamerv3,
+            &[
+                "actor_critic.actor_grad=both".into(),
+                "actor_critic.actor_grad_mix=0.3".into(),
+            ],
+        )
+        .unwrap();
+        assert_eq!(
+            (c.actor_critic.actor_grad, c.actor_critic.actor_grad_mix),
+            (ActorGrad::Both, 0.3)
+        );
+        let e = Config::build(
+            "tiny",
+            Algo::Dreamerv3,
+            &["actor_critic.actor_grad_mix=1.5".into()],
+        )
+        .unwrap_err();
+        assert!(e.to_string().contains("actor_grad_mix"), "{e}");
         assert!(Config::build("huge", Algo::Dreamerv3, &[]).is_err());
     }
 }

@@ -531,6 +531,22 @@ pub struct Summary {
 /// A factory of worlds: the learner knows the Env trait, not what is behind it.
 pub type MakeEnv<'a> = dyn Fn() -> Result<Box<dyn Env + Send>> + Sync + 'a;
 
+/// Resident and peak resident memory of this process in MiB (Linux: /proc/self/status).
+fn resident_memory_mb() -> Option<(f64, f64)> {
+    let status = std::fs::read_to_string("/proc/self/status").ok()?;
+    let field = |name: &str| -> Option<f64> {
+        let line = status.lines().find(|l| l.starts_with(name))?;
+        let kb: f64 = line[name.len()..]
+            .trim()
+            .trim_end_matches("kB")
+            .trim()
+            .parse()
+            .ok()?;
+        Some(kb / 1024.0)
+    };
+    Some((field("VmRSS:")?, field("VmHWM:")?))
+}
+
 fn checkpoint_path(logdir: &Path) -> PathBuf {
     logdir.join("checkpoint.safetensors")
 }
@@ -800,6 +816,11 @@ pub fn train(
                 recent.iter().sum::<f64>() / recent.len() as f64
             };
             let mut row = serde_json::json!({"env_steps": env_steps, "updates": updates, "episodes": episodes, "steps_per_s": fps, "updates_per_s": ups, "return": ret});
+            // The process's memory: a run's footprint over the hours is then on record.
+            if let Some((rss, peak)) = resident_memory_mb() {
+                row["memory/rss_mb"] = rss.into();
+                row["memory/peak_rss_mb"] = peak.into();
+            }
             for (k, v) in &last_metrics {
                 row[k] = (*v).into();
             }
@@ -1051,6 +1072,17 @@ mod tests {
                 info: StepInfo::default(),
             })
         }
+    }
+
+    #[test]
+    #[cfg(target_os = "linux")]
+    fn resident_memory_is_read_and_grows_with_an_allocation() {
+        let (before, _) = resident_memory_mb().expect("/proc/self/status");
+        // 64 MiB written to, so resident.
+        let block = vec![1u8; 64 << 20];
+        let (after, peak) = resident_memory_mb().unwrap();
+        assert!(after - before > 60.0, "{before} -> {after} MiB");
+        assert!(peak >= after && block.iter().all(|&b| b == 1));
     }
 
     #[test]
