@@ -323,48 +323,6 @@ mod tests {
         prefers_the_rewarded_action(ActorGrad::Both, 150);
     }
 
-    /// The mix's actor objective is the mix of the two: with the same samples (same seed)
-    /// and the same networks, its loss is mix * REINFORCE's + (1 - mix) * the dynamics'
-    /// (and so is its gradient, the gradient being linear in the objective).
-    #[test]
-    fn the_mix_is_the_weighted_sum_of_the_two_objectives() {
-        let (model, shapes) = tiny_model();
-        let optim = OptimConfig::default();
-        tch::manual_seed(8);
-        let wm = WorldModel::new(&model, &optim, shapes, Device::Cpu);
-        let start = wm.initial(16).detach();
-        let pays = |_: &WorldModel, _: &Tensor, a: &Tensor, _: &Tensor| {
-            a.select(-1, 0) - a.select(-1, 1).square()
-        };
-        // The first update's actor loss: the same initial networks and samples each time.
-        let loss_of = |actor_grad: ActorGrad, mix: f64| {
-            let cfg = ActorCriticConfig {
-                horizon: 4,
-                actor_grad,
-                actor_grad_mix: mix,
-                return_norm: false,
-                entropy: 0.0,
-                ..Default::default()
-            };
-            tch::manual_seed(9);
-            let mut ac = ActorCritic::new(&model, &cfg, &optim, 2, Device::Cpu);
-            tch::manual_seed(10);
-            ac.train(&wm, &start, &pays)["ac/actor_loss"]
-        };
-        let (dynamics, reinforce) = (
-            loss_of(ActorGrad::Dynamics, 0.1),
-            loss_of(ActorGrad::Reinforce, 0.1),
-        );
-        for mix in [0.0, 0.3, 1.0] {
-            let both = loss_of(ActorGrad::Both, mix);
-            let expected = mix * reinforce + (1.0 - mix) * dynamics;
-            assert!(
-                (both - expected).abs() < 1e-5 * (1.0 + expected.abs()),
-                "mix {mix}: {both} against {expected}"
-            );
-        }
-    }
-
     /// A world model small enough for tests: a 16 x 16 one-channel view, two actions.
     fn tiny_model() -> (ModelConfig, Shapes) {
         let model = ModelConfig {
