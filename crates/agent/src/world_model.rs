@@ -221,13 +221,23 @@ impl WorldModel {
 
     /// One step of the dynamics from `s` with `action` [N, A]: the prior state and logits.
     pub fn img_step(&self, s: &State, action: &Tensor) -> (State, Tensor) {
+        let h = self.recur(s, action);
+        let logits = self.prior_logits(&h);
+        let z = self.flat_z(&OneHot::new(&logits, self.cfg.unimix).sample());
+        (State { h, z }, logits)
+    }
+
+    /// The recurrent half of a step: the next deterministic state from `s` and `action`.
+    fn recur(&self, s: &State, action: &Tensor) -> Tensor {
         // Actions are divided by max(1, |a|): bounded inputs whatever the policy emits.
         let a = action / action.abs().clamp_min(1.0).detach();
         let x = self.img_in.forward(&Tensor::cat(&[&s.z, &a], -1));
-        let h = self.gru.forward(&x, &s.h);
-        let logits = self.groups(&self.prior.forward(&h));
-        let z = self.flat_z(&OneHot::new(&logits, self.cfg.unimix).sample());
-        (State { h, z }, logits)
+        self.gru.forward(&x, &s.h)
+    }
+
+    /// The prior's logits [..., G, C] from deterministic states [..., D].
+    fn prior_logits(&self, h: &Tensor) -> Tensor {
+        self.groups(&self.prior.forward(h))
     }
 
     /// The posterior step: reset where `first`, predict, correct with the embedding.
@@ -241,7 +251,9 @@ impl WorldModel {
     ) -> (State, Tensor, Tensor) {
         let init = self.initial(first.size()[0]);
         let embed = self.project_embed(embed);
-        self.obs_step_with(s, action, &embed, first, &init)
+        let (post, post_logits) = self.obs_step_with(s, action, &embed, first, &init);
+        let prior_logits = self.prior_logits(&post.h);
+        (post, post_logits, prior_logits)
     }
 
     /// The embedding's share of the posterior's first product ([..., E] -> [..., units]).
@@ -252,7 +264,10 @@ impl WorldModel {
     /// `obs_step` with the initial state of the batch given, and the embedding already
     /// through its share of the posterior's first product (`project_embed`): a sequence
     /// computes both once, the state because it is deterministic, the projection as one
-    /// product over all its steps instead of a small one per step.
+    /// product over all its steps instead of a small one per step. Returns the posterior
+    /// state and logits; the prior's logits depend on the deterministic state alone and
+    /// nothing of the next step needs them, so a sequence computes them for all its steps
+    /// at once (and draws no prior sample, which the posterior step would discard).
     fn obs_step_with(
         &self,
         s: &State,
@@ -260,7 +275,7 @@ impl WorldModel {
         embed_projected: &Tensor,
         first: &Tensor,
         init: &State,
-    ) -> (State, Tensor, Tensor) {
+    ) -> (State, Tensor) {
         let m = first.unsqueeze(-1);
         let keep = 1.0 - &m;
         let s = State {
@@ -268,17 +283,10 @@ impl WorldModel {
             z: &s.z * &keep + &init.z * &m,
         };
         let action = action * &keep;
-        let (prior_state, prior_logits) = self.img_step(&s, &action);
-        let post_logits = self.groups(&self.post.forward_split(&prior_state.h, embed_projected));
+        let h = self.recur(&s, &action);
+        let post_logits = self.groups(&self.post.forward_split(&h, embed_projected));
         let z = self.flat_z(&OneHot::new(&post_logits, self.cfg.unimix).sample());
-        (
-            State {
-                h: prior_state.h,
-                z,
-            },
-            post_logits,
-            prior_logits,
-        )
+        (State { h, z }, post_logits)
     }
 
     /// Embeddings of observations [B, T, ...] -> [B, T, E].
@@ -306,9 +314,9 @@ impl WorldModel {
         let init = self.initial(b);
         let mut s = start.unwrap_or_else(|| init.copy());
         let embed = self.project_embed(embed);
-        let (mut hs, mut zs, mut posts, mut priors) = (vec![], vec![], vec![], vec![]);
+        let (mut hs, mut zs, mut posts) = (vec![], vec![], vec![]);
         for k in 0..t {
-            let (ns, post, prior) = self.obs_step_with(
+            let (ns, post) = self.obs_step_with(
                 &s,
                 &action.select(1, k),
                 &embed.select(1, k),
@@ -318,16 +326,11 @@ impl WorldModel {
             hs.push(ns.h.shallow_clone());
             zs.push(ns.z.shallow_clone());
             posts.push(post);
-            priors.push(prior);
             s = ns;
         }
-        (
-            Tensor::stack(&hs, 1),
-            Tensor::stack(&zs, 1),
-            Tensor::stack(&posts, 1),
-            Tensor::stack(&priors, 1),
-            s,
-        )
+        let h = Tensor::stack(&hs, 1);
+        let prior = self.prior_logits(&h);
+        (h, Tensor::stack(&zs, 1), Tensor::stack(&posts, 1), prior, s)
     }
 
     /// Predicted reward of features [..., F].
