@@ -11,7 +11,7 @@ use tch::nn;
 use tch::{Device, Kind, Tensor};
 
 use crate::config::{ActorCriticConfig, ActorGrad, ModelConfig, OptimConfig};
-use crate::nn::dist::{BoundedNormal, TwoHot};
+use crate::nn::dist::{Binned, BoundedNormal, TwoHot};
 use crate::nn::layers::{CastOnce, Mlp};
 use crate::nn::optim::Adam;
 use crate::nn::returns::{lambda_returns, PercentileNormalizer};
@@ -47,6 +47,48 @@ pub struct ActorCritic {
     twohot: TwoHot,
     pub updates: u64,
     act_dim: i64,
+    /// The values of each action dimension when the policy is binned; empty: the bounded
+    /// normal.
+    bins: Vec<Tensor>,
+    unimix: f64,
+}
+
+/// The actor's distribution over actions [N, A].
+pub enum Policy {
+    Normal(BoundedNormal),
+    Binned(Binned),
+}
+
+impl Policy {
+    /// A sample whose gradient reaches the policy (reparameterised, or straight-through).
+    pub fn rsample(&self) -> Tensor {
+        match self {
+            Policy::Normal(d) => d.rsample(),
+            Policy::Binned(d) => d.rsample(),
+        }
+    }
+
+    /// The greedy action: the normal's mean, or each dimension's most likely value.
+    pub fn mode(&self) -> Tensor {
+        match self {
+            Policy::Normal(d) => d.mean.shallow_clone(),
+            Policy::Binned(d) => d.mode(),
+        }
+    }
+
+    pub fn log_prob(&self, a: &Tensor) -> Tensor {
+        match self {
+            Policy::Normal(d) => d.log_prob(a),
+            Policy::Binned(d) => d.log_prob(a),
+        }
+    }
+
+    pub fn entropy(&self) -> Tensor {
+        match self {
+            Policy::Normal(d) => d.entropy(),
+            Policy::Binned(d) => d.entropy(),
+        }
+    }
 }
 
 impl ActorCritic {
@@ -62,12 +104,30 @@ impl ActorCritic {
         let feat = model.deter + model.stoch * model.classes;
         let out = if model.twohot { model.bins } else { 1 };
         let (n, a) = (model.norm, model.act);
+        assert!(
+            cfg.action_bins.is_empty() || cfg.action_bins.len() == act_dim as usize,
+            "actor_critic.action_bins has {} lists for {act_dim} action dimensions (Config::check)",
+            cfg.action_bins.len()
+        );
+        let bins: Vec<Tensor> = cfg
+            .action_bins
+            .iter()
+            .map(|v| {
+                let v: Vec<f32> = v.iter().map(|&x| x as f32).collect();
+                Tensor::from_slice(&v).to_device(device)
+            })
+            .collect();
+        let head = if bins.is_empty() {
+            2 * act_dim
+        } else {
+            bins.iter().map(|b| b.size()[0]).sum()
+        };
         let actor = Mlp::new(
             vs.root() / "actor",
             feat,
             model.units,
             model.layers,
-            Some(2 * act_dim),
+            Some(head),
             n,
             a,
             false,
@@ -131,6 +191,8 @@ impl ActorCritic {
             twohot: TwoHot::new(model.bins, -20.0, 20.0, device),
             updates: 0,
             act_dim,
+            bins,
+            unimix: model.unimix,
         };
         ac.mix_slow(1.0);
         ac
@@ -149,10 +211,28 @@ impl ActorCritic {
     }
 
     /// The policy at features [N, F].
-    pub fn policy(&self, feat: &Tensor) -> BoundedNormal {
+    pub fn policy(&self, feat: &Tensor) -> Policy {
         let out = self.actor.forward(feat);
+        if !self.bins.is_empty() {
+            return Policy::Binned(Binned::new(&out, &self.bins, self.unimix));
+        }
         let parts = out.split(self.act_dim, -1);
-        BoundedNormal::new(&parts[0], &parts[1], self.cfg.min_std, self.cfg.max_std)
+        Policy::Normal(BoundedNormal::new(
+            &parts[0],
+            &parts[1],
+            self.cfg.min_std,
+            self.cfg.max_std,
+        ))
+    }
+
+    /// Actions [N, A] as the policy could emit them: moved to the nearest value of each
+    /// dimension when the policy is binned, unchanged otherwise (random prefill actions).
+    pub fn snap(&self, a: &Tensor) -> Tensor {
+        if self.bins.is_empty() {
+            a.shallow_clone()
+        } else {
+            Binned::snap(&self.bins, a)
+        }
     }
 
     fn value_with(&self, head: &Mlp, feat: &Tensor) -> Tensor {
@@ -309,18 +389,31 @@ mod tests {
 
     #[test]
     fn imagination_learns_to_prefer_the_rewarded_action() {
-        prefers_the_rewarded_action(ActorGrad::Dynamics, 150);
+        prefers_the_rewarded_action(ActorGrad::Dynamics, 150, vec![]);
     }
 
     #[test]
     fn reinforce_learns_to_prefer_the_rewarded_action() {
         // Its rollout records no graph: the actor's gradient comes from the log-densities.
-        prefers_the_rewarded_action(ActorGrad::Reinforce, 300);
+        prefers_the_rewarded_action(ActorGrad::Reinforce, 300, vec![]);
+    }
+
+    #[test]
+    fn binned_reinforce_learns_to_prefer_the_rewarded_action() {
+        // The greedy action must become the top value of the first dimension.
+        let bins = vec![vec![-1.0, -0.5, 0.0, 0.5, 1.0], vec![-1.0, 0.0, 1.0]];
+        prefers_the_rewarded_action(ActorGrad::Reinforce, 300, bins);
+    }
+
+    #[test]
+    fn binned_straight_through_learns_to_prefer_the_rewarded_action() {
+        let bins = vec![vec![-1.0, 0.0, 1.0], vec![-1.0, 1.0]];
+        prefers_the_rewarded_action(ActorGrad::Dynamics, 150, bins);
     }
 
     #[test]
     fn the_mix_of_both_learns_to_prefer_the_rewarded_action() {
-        prefers_the_rewarded_action(ActorGrad::Both, 150);
+        prefers_the_rewarded_action(ActorGrad::Both, 150, vec![]);
     }
 
     /// A world model small enough for tests: a 16 x 16 one-channel view, two actions.
@@ -344,7 +437,7 @@ mod tests {
     }
 
     /// A reward that pays for the first action dimension: the actor's mean must move up.
-    fn prefers_the_rewarded_action(actor_grad: ActorGrad, updates: u64) {
+    fn prefers_the_rewarded_action(actor_grad: ActorGrad, updates: u64, bins: Vec<Vec<f64>>) {
         tch::manual_seed(3);
         let (model, shapes) = tiny_model();
         let optim = OptimConfig {
@@ -353,32 +446,38 @@ mod tests {
             ..Default::default()
         };
         let wm = WorldModel::new(&model, &optim, shapes, Device::Cpu);
+        let binned = !bins.is_empty();
         let cfg = ActorCriticConfig {
             horizon: 5,
             actor_grad,
+            action_bins: bins,
             ..Default::default()
         };
         let mut ac = ActorCritic::new(&model, &cfg, &optim, 2, Device::Cpu);
         let start = wm.initial(64).detach();
+        if binned {
+            // Every action it takes is one of its values.
+            let a = ac.policy(&start.feat()).rsample();
+            assert!(a.equal(&ac.snap(&a)));
+        }
         let pays = |_: &WorldModel, _: &Tensor, a: &Tensor, _: &Tensor| a.select(-1, 0);
-        let mean0 = f64::try_from(
-            ac.policy(&start.feat())
-                .mean
-                .select(-1, 0)
-                .mean(Kind::Float),
-        )
-        .unwrap();
+        // The first dimension's expected action: the normal's mean; for bins (whose greedy
+        // action may start at the top already) the mean of 16 samples per state.
+        let first_dim = |ac: &ActorCritic| {
+            let pi = ac.policy(&start.feat());
+            let a = if binned {
+                Tensor::stack(&(0..16).map(|_| pi.rsample()).collect::<Vec<_>>(), 0)
+            } else {
+                pi.mode()
+            };
+            f64::try_from(a.select(-1, 0).mean(Kind::Float)).unwrap()
+        };
+        let mean0 = first_dim(&ac);
         let mut m = BTreeMap::new();
         for _ in 0..updates {
             m = ac.train(&wm, &start, &pays);
         }
-        let mean1 = f64::try_from(
-            ac.policy(&start.feat())
-                .mean
-                .select(-1, 0)
-                .mean(Kind::Float),
-        )
-        .unwrap();
+        let mean1 = first_dim(&ac);
         // Whatever the initial mean (tests share torch's global generator, so the start
         // varies), training closes most of the distance to the bound at 1.
         assert!(

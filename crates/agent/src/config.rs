@@ -119,6 +119,10 @@ pub struct ActorCriticConfig {
     /// it shapes REINFORCE and passes no gradient through the dynamics.
     pub steer_penalty: f64,
     pub steer_delta: f64,
+    /// A binned actor: one list of values per action dimension (steer, then acceleration),
+    /// and a categorical over each list (CarDreamer's discrete driving actions are such a
+    /// grid). Empty, the default: the bounded normal.
+    pub action_bins: Vec<Vec<f64>>,
 }
 
 impl Default for ActorCriticConfig {
@@ -138,6 +142,7 @@ impl Default for ActorCriticConfig {
             target_every: 0,
             steer_penalty: 0.0,
             steer_delta: 0.5,
+            action_bins: Vec::new(),
         }
     }
 }
@@ -518,6 +523,22 @@ impl Config {
         if self.env.action_repeat == 0 {
             return bad("env.action_repeat must be at least 1".into());
         }
+        let bins = &self.actor_critic.action_bins;
+        if !bins.is_empty() && bins.len() != crate::train::ACTION_DIM as usize {
+            return bad(format!(
+                "actor_critic.action_bins must hold {} lists (steer, acceleration) or none, got {}",
+                crate::train::ACTION_DIM,
+                bins.len()
+            ));
+        }
+        for (d, v) in bins.iter().enumerate() {
+            let ascending = v.windows(2).all(|w| w[0] < w[1]);
+            if v.len() < 2 || !ascending || v.iter().any(|x| !(-1.0..=1.0).contains(x)) {
+                return bad(format!(
+                    "actor_critic.action_bins[{d}] must be at least 2 ascending values in [-1, 1], got {v:?}"
+                ));
+            }
+        }
         let mix = self.actor_critic.actor_grad_mix;
         if !(0.0..=1.0).contains(&mix) {
             return bad(format!(
@@ -614,6 +635,23 @@ mod tests {
         )
         .unwrap_err();
         assert!(e.to_string().contains("actor_grad_mix"), "{e}");
+        let bins = |v: &str| {
+            Config::build(
+                "tiny",
+                Algo::Dreamerv3,
+                &[format!("actor_critic.action_bins={v}")],
+            )
+        };
+        let c = bins("[[-0.6, 0.0, 0.6], [-0.5, 0.0, 0.5]]").unwrap();
+        assert_eq!(c.actor_critic.action_bins[0], vec![-0.6, 0.0, 0.6]);
+        for bad in [
+            "[[-0.6, 0.0, 0.6]]",
+            "[[0.6, 0.0], [0.0, 1.0]]",
+            "[[0.0, 2.0], [0.0, 1.0]]",
+        ] {
+            let e = bins(bad).unwrap_err().to_string();
+            assert!(e.contains("actor_critic.action_bins"), "{bad}: {e}");
+        }
         assert!(Config::build("huge", Algo::Dreamerv3, &[]).is_err());
     }
 }

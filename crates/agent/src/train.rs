@@ -181,7 +181,7 @@ impl Agent {
         let (s, _, _) = self.wm.obs_step(state, prev, &embed, &first);
         let pi = self.acting().policy(&s.feat());
         let a = if greedy {
-            pi.mean.shallow_clone()
+            pi.mode()
         } else {
             pi.rsample().clamp(-1.0, 1.0)
         };
@@ -712,7 +712,15 @@ pub fn train(
         let (s, mut a) = agent.act(&state, &prev, &obs, &first, false);
         if env_steps < random_steps {
             let decision = env_steps / n as u64;
-            a = prefill_actions(tc.seed, decision, tc.prefill_hold, n, device);
+            // Drawn uniformly, then moved onto the policy's values when it is binned, so
+            // the model learns from the actions the policy can take.
+            a = agent.acting().snap(&prefill_actions(
+                tc.seed,
+                decision,
+                tc.prefill_hold,
+                n,
+                device,
+            ));
         }
         let av = Vec::<f32>::try_from(a.flatten(0, -1).to_device(Device::Cpu))?;
         let actions: Vec<Action> = av.chunks(ACTION_DIM as usize).map(to_env_action).collect();

@@ -88,6 +88,11 @@ impl OneHot {
 
     /// A one-hot sample whose gradient is that of the probabilities (straight-through).
     pub fn sample(&self) -> Tensor {
+        &self.sample_hard() + &self.probs - self.probs.detach()
+    }
+
+    /// A one-hot sample, exactly 0 and 1, with no gradient.
+    pub fn sample_hard(&self) -> Tensor {
         let size = self.probs.size();
         let classes = *size.last().unwrap();
         let flat = self.probs.detach().reshape([-1, classes]);
@@ -100,15 +105,23 @@ impl OneHot {
             .lt_tensor(&u)
             .sum_dim_intlist(-1, false, Kind::Int64)
             .clamp_max(classes - 1);
-        let hot = idx.onehot(classes).reshape(size.as_slice());
-        &hot + &self.probs - self.probs.detach()
+        idx.onehot(classes)
+            .to_kind(self.probs.kind())
+            .reshape(size.as_slice())
     }
 
     /// The most likely class of each group, one-hot, with straight-through gradient.
     pub fn mode(&self) -> Tensor {
+        &self.mode_hard() + &self.probs - self.probs.detach()
+    }
+
+    /// The most likely class of each group, one-hot, exactly 0 and 1, with no gradient.
+    pub fn mode_hard(&self) -> Tensor {
         let classes = *self.probs.size().last().unwrap();
-        let hot = self.probs.argmax(-1, false).onehot(classes);
-        &hot + &self.probs - self.probs.detach()
+        self.probs
+            .argmax(-1, false)
+            .onehot(classes)
+            .to_kind(self.probs.kind())
     }
 
     /// Entropy summed over groups.
@@ -181,6 +194,102 @@ impl BoundedNormal {
     }
 }
 
+/// The actor's binned policy: one categorical per action dimension over fixed values
+/// (CarDreamer's driving actions are such a grid of steers and accelerations), each with
+/// a uniform mix. An action is the vector of the chosen values, so the world model, the
+/// replay and the world see the same kind of action as from the bounded normal.
+#[derive(Debug)]
+pub struct Binned {
+    /// Per dimension: probabilities as [N, 1, K_d] (one group each).
+    dims: Vec<OneHot>,
+    /// Per dimension: the values [K_d], ascending.
+    values: Vec<Tensor>,
+}
+
+impl Binned {
+    /// `logits` [N, sum K_d], split in the order of `values`.
+    pub fn new(logits: &Tensor, values: &[Tensor], unimix: f64) -> Self {
+        let sizes: Vec<i64> = values.iter().map(|v| v.size()[0]).collect();
+        let dims = logits
+            .split_with_sizes(sizes.as_slice(), -1)
+            .iter()
+            .map(|l| OneHot::new(&l.unsqueeze(-2), unimix))
+            .collect();
+        Binned {
+            dims,
+            values: values.iter().map(|v| v.shallow_clone()).collect(),
+        }
+    }
+
+    /// The values picked by exact one-hot `hots` [N, 1, K_d], plus (ev - sg(ev)) for the
+    /// expected value ev: zero in the forward pass (a value minus itself), and ev's
+    /// gradient in the backward one (straight-through). Adding the gradient path to the
+    /// one-hot instead, as `OneHot::sample` does, would leave values off by a rounding
+    /// (0.49999997 for 0.5), and the replay and `snap` would then disagree.
+    fn to_values(&self, hots: Vec<Tensor>) -> Tensor {
+        let cols: Vec<Tensor> = hots
+            .iter()
+            .zip(&self.dims)
+            .zip(&self.values)
+            .map(|((h, dist), v)| {
+                let pick =
+                    |w: &Tensor| (w.squeeze_dim(-2) * v).sum_dim_intlist(-1, true, Kind::Float);
+                let ev = pick(&dist.probs);
+                pick(h) + (&ev - ev.detach())
+            })
+            .collect();
+        Tensor::cat(&cols, -1)
+    }
+
+    /// A sample [N, A]; its gradient reaches the probabilities (straight-through).
+    pub fn rsample(&self) -> Tensor {
+        self.to_values(self.dims.iter().map(OneHot::sample_hard).collect())
+    }
+
+    /// The most likely value of each dimension [N, A].
+    pub fn mode(&self) -> Tensor {
+        self.to_values(self.dims.iter().map(OneHot::mode_hard).collect())
+    }
+
+    /// Log-probability of actions [N, A], each dimension read as its nearest value.
+    pub fn log_prob(&self, a: &Tensor) -> Tensor {
+        let mut total: Option<Tensor> = None;
+        for (d, (dist, v)) in self.dims.iter().zip(&self.values).enumerate() {
+            let x = a.select(-1, d as i64).unsqueeze(-1);
+            let k = v.size()[0];
+            let idx = (x - v).abs().argmin(-1, false);
+            let hot = idx.onehot(k).to_kind(Kind::Float);
+            let lp = (hot * dist.log_probs.squeeze_dim(-2)).sum_dim_intlist(-1, false, Kind::Float);
+            total = Some(match total {
+                Some(t) => t + lp,
+                None => lp,
+            });
+        }
+        total.expect("at least one action dimension")
+    }
+
+    /// Entropy summed over action dimensions [N].
+    pub fn entropy(&self) -> Tensor {
+        let mut it = self.dims.iter().map(OneHot::entropy);
+        let first = it.next().expect("at least one action dimension");
+        it.fold(first, |acc, e| acc + e)
+    }
+
+    /// Actions [N, A] moved to the nearest value of each dimension.
+    pub fn snap(values: &[Tensor], a: &Tensor) -> Tensor {
+        let cols: Vec<Tensor> = values
+            .iter()
+            .enumerate()
+            .map(|(d, v)| {
+                let x = a.select(-1, d as i64).unsqueeze(-1);
+                let idx = (&x - v).abs().argmin(-1, true);
+                v.take(&idx)
+            })
+            .collect();
+        Tensor::cat(&cols, -1)
+    }
+}
+
 /// Bernoulli continue flag from a logit: loss is binary cross-entropy to the target.
 pub fn bernoulli_loss(logits: &Tensor, target: &Tensor) -> Tensor {
     logits.binary_cross_entropy_with_logits::<Tensor>(target, None, None, tch::Reduction::None)
@@ -217,6 +326,74 @@ mod tests {
             &[-1000.0, -3.5, 0.0, 0.25, 77.0],
             1e-3,
         );
+    }
+
+    /// Steer over [-1, 0, 1] with probabilities [1/4, 1/2, 1/4]; acceleration over
+    /// [-0.5, 0.5] with [1/4, 3/4].
+    fn binned(unimix: f64) -> (Binned, Tensor, Vec<Tensor>) {
+        let (l2, l3) = (2f32.ln(), 3f32.ln());
+        let logits = t(&[0.0, l2, 0.0, 0.0, l3])
+            .unsqueeze(0)
+            .set_requires_grad(true);
+        let values = vec![t(&[-1.0, 0.0, 1.0]), t(&[-0.5, 0.5])];
+        (Binned::new(&logits, &values, unimix), logits, values)
+    }
+
+    #[test]
+    fn binned_policy_hand_values() {
+        let (d, _, values) = binned(0.0);
+        // Each dimension read as its nearest value: 0.1 -> 0, 0.4 -> 0.5.
+        let lp = d.log_prob(&t(&[0.1, 0.4]).unsqueeze(0));
+        close(&lp, &[0.5f32.ln() + 0.75f32.ln()], 1e-6);
+        let lp = d.log_prob(&t(&[-0.9, -0.2]).unsqueeze(0));
+        close(&lp, &[0.25f32.ln() + 0.25f32.ln()], 1e-6);
+        let h = |p: &[f32]| -p.iter().map(|x| x * x.ln()).sum::<f32>();
+        close(
+            &d.entropy(),
+            &[h(&[0.25, 0.5, 0.25]) + h(&[0.25, 0.75])],
+            1e-6,
+        );
+        close(&d.mode(), &[0.0, 0.5], 0.0);
+        close(
+            &Binned::snap(&values, &t(&[0.4, -0.3, 0.6, 0.01]).reshape([2, 2])),
+            &[0.0, -0.5, 1.0, 0.5],
+            0.0,
+        );
+        // A 1% uniform mix: (1 - 0.01) p + 0.01 / K.
+        let (d, _, _) = binned(0.01);
+        let lp = d.log_prob(&t(&[1.0, -0.5]).unsqueeze(0));
+        let want = (0.99f32 * 0.25 + 0.01 / 3.0).ln() + (0.99f32 * 0.25 + 0.005).ln();
+        close(&lp, &[want], 1e-6);
+    }
+
+    #[test]
+    fn binned_samples_follow_the_probabilities_and_pass_the_gradient_straight_through() {
+        tch::manual_seed(11);
+        let (l2, l3) = (2f32.ln(), 3f32.ln());
+        let logits = t(&[0.0, l2, 0.0, 0.0, l3]).unsqueeze(0).repeat([20_000, 1]);
+        let values = vec![t(&[-1.0, 0.0, 1.0]), t(&[-0.5, 0.5])];
+        let a = Binned::new(&logits, &values, 0.0).rsample();
+        let share = |d: i64, v: f64| {
+            f64::try_from(a.select(-1, d).eq(v).to_kind(Kind::Float).mean(Kind::Float)).unwrap()
+        };
+        for (d, v, p) in [
+            (0, -1.0, 0.25),
+            (0, 0.0, 0.5),
+            (0, 1.0, 0.25),
+            (1, 0.5, 0.75),
+        ] {
+            assert!(
+                (share(d, v) - p).abs() < 0.015,
+                "dim {d} value {v}: {}",
+                share(d, v)
+            );
+        }
+        // The gradient of a sample is that of its expected value: d/dl_k of sum_k p_k v_k
+        // = p_k (v_k - E[v]). Steer: E = 0, so p_k v_k = [-1/4, 0, 1/4]; acceleration:
+        // E = 1/4, so [1/4 (-3/4), 3/4 (1/4)].
+        let (d, logits, _) = binned(0.0);
+        d.rsample().sum(Kind::Float).backward();
+        close(&logits.grad(), &[-0.25, 0.0, 0.25, -0.1875, 0.1875], 1e-6);
     }
 
     #[test]
