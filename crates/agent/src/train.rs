@@ -178,7 +178,7 @@ impl Agent {
         let embed = self.wm.encode(&image, &vector).squeeze_dim(1);
         let f: Vec<f32> = first.iter().map(|&b| b as u8 as f32).collect();
         let first = Tensor::from_slice(&f).to_device(self.device);
-        let (s, _, _) = self.wm.obs_step(state, prev, &embed, &first);
+        let (s, _) = self.wm.obs_step(state, prev, &embed, &first);
         let pi = self.acting().policy(&s.feat());
         let a = if greedy {
             pi.mode()

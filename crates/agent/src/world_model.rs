@@ -241,19 +241,17 @@ impl WorldModel {
     }
 
     /// The posterior step: reset where `first`, predict, correct with the embedding.
-    /// Returns (posterior state, posterior logits, prior logits).
+    /// Returns (posterior state, posterior logits); acting needs no prior.
     pub fn obs_step(
         &self,
         s: &State,
         action: &Tensor,
         embed: &Tensor,
         first: &Tensor,
-    ) -> (State, Tensor, Tensor) {
+    ) -> (State, Tensor) {
         let init = self.initial(first.size()[0]);
         let embed = self.project_embed(embed);
-        let (post, post_logits) = self.obs_step_with(s, action, &embed, first, &init);
-        let prior_logits = self.prior_logits(&post.h);
-        (post, post_logits, prior_logits)
+        self.obs_step_with(s, action, &embed, first, &init)
     }
 
     /// The embedding's share of the posterior's first product ([..., E] -> [..., units]).
@@ -543,10 +541,10 @@ mod tests {
         let e = Tensor::randn([2, wm.enc.out_dim + cfg.units], o);
         let a = Tensor::ones([2, 2], o);
         let first = Tensor::from_slice(&[1.0f32, 0.0]);
-        let (_, post_reset, _) = wm.obs_step(&state, &a, &e, &first);
+        let (_, post_reset) = wm.obs_step(&state, &a, &e, &first);
         // The reset row equals a step from the initial state with a zero action.
         let init = wm.initial(2);
-        let (_, post_init, _) =
+        let (_, post_init) =
             wm.obs_step(&init, &Tensor::zeros([2, 2], o), &e, &Tensor::zeros([2], o));
         let d0 = f64::try_from((post_reset.get(0) - post_init.get(0)).abs().max()).unwrap();
         let d1 = f64::try_from((post_reset.get(1) - post_init.get(1)).abs().max()).unwrap();

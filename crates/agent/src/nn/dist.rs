@@ -253,26 +253,21 @@ impl Binned {
 
     /// Log-probability of actions [N, A], each dimension read as its nearest value.
     pub fn log_prob(&self, a: &Tensor) -> Tensor {
-        let mut total: Option<Tensor> = None;
-        for (d, (dist, v)) in self.dims.iter().zip(&self.values).enumerate() {
-            let x = a.select(-1, d as i64).unsqueeze(-1);
-            let k = v.size()[0];
-            let idx = (x - v).abs().argmin(-1, false);
-            let hot = idx.onehot(k).to_kind(Kind::Float);
-            let lp = (hot * dist.log_probs.squeeze_dim(-2)).sum_dim_intlist(-1, false, Kind::Float);
-            total = Some(match total {
-                Some(t) => t + lp,
-                None => lp,
-            });
-        }
-        total.expect("at least one action dimension")
+        sum_over_dims(
+            self.dims
+                .iter()
+                .zip(&self.values)
+                .enumerate()
+                .map(|(d, (dist, v))| {
+                    let lp = dist.log_probs.squeeze_dim(-2);
+                    lp.gather(-1, &nearest(v, a, d), false).squeeze_dim(-1)
+                }),
+        )
     }
 
     /// Entropy summed over action dimensions [N].
     pub fn entropy(&self) -> Tensor {
-        let mut it = self.dims.iter().map(OneHot::entropy);
-        let first = it.next().expect("at least one action dimension");
-        it.fold(first, |acc, e| acc + e)
+        sum_over_dims(self.dims.iter().map(OneHot::entropy))
     }
 
     /// Actions [N, A] moved to the nearest value of each dimension.
@@ -280,14 +275,23 @@ impl Binned {
         let cols: Vec<Tensor> = values
             .iter()
             .enumerate()
-            .map(|(d, v)| {
-                let x = a.select(-1, d as i64).unsqueeze(-1);
-                let idx = (&x - v).abs().argmin(-1, true);
-                v.take(&idx)
-            })
+            .map(|(d, v)| v.take(&nearest(v, a, d)))
             .collect();
         Tensor::cat(&cols, -1)
     }
+}
+
+/// The index [N, 1] of the value in `v` [K] nearest to dimension `d` of actions `a` [N, A].
+fn nearest(v: &Tensor, a: &Tensor, d: usize) -> Tensor {
+    let x = a.select(-1, d as i64).unsqueeze(-1);
+    (x - v).abs().argmin(-1, true)
+}
+
+/// The sum of per-dimension terms [N].
+fn sum_over_dims(terms: impl Iterator<Item = Tensor>) -> Tensor {
+    terms
+        .reduce(|acc, t| acc + t)
+        .expect("at least one action dimension")
 }
 
 /// Bernoulli continue flag from a logit: loss is binary cross-entropy to the target.
