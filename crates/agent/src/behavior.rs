@@ -83,6 +83,14 @@ impl Policy {
         }
     }
 
+    /// Log-probability of each action dimension [N, A].
+    pub fn log_prob_dims(&self, a: &Tensor) -> Tensor {
+        match self {
+            Policy::Normal(d) => d.log_prob_dims(a),
+            Policy::Binned(d) => d.log_prob_dims(a),
+        }
+    }
+
     pub fn entropy(&self) -> Tensor {
         match self {
             Policy::Normal(d) => d.entropy(),
@@ -257,6 +265,26 @@ impl ActorCritic {
         }
     }
 
+    /// Per action dimension, REINFORCE's weight and the dynamics gradient's: (1, 0) for
+    /// REINFORCE, (0, 1) through the dynamics, (mix, 1 - mix) for both (DreamerV2).
+    fn gradient_weights(&self) -> (Vec<f64>, Vec<f64>) {
+        let dims = self.act_dim as usize;
+        let per_dim = if self.cfg.actor_grad_dims.is_empty() {
+            vec![self.cfg.actor_grad; dims]
+        } else {
+            self.cfg.actor_grad_dims.clone()
+        };
+        let mix = self.cfg.actor_grad_mix;
+        per_dim
+            .iter()
+            .map(|g| match g {
+                ActorGrad::Reinforce => (1.0, 0.0),
+                ActorGrad::Dynamics => (0.0, 1.0),
+                ActorGrad::Both => (mix, 1.0 - mix),
+            })
+            .unzip()
+    }
+
     /// One update of actor and critic from imagined rollouts starting at `start`.
     pub fn train(
         &mut self,
@@ -265,8 +293,19 @@ impl ActorCritic {
         reward: &RewardFn,
     ) -> BTreeMap<String, f64> {
         let h = self.cfg.horizon;
-        let through_dynamics = self.cfg.actor_grad != ActorGrad::Reinforce;
-        let reinforce = self.cfg.actor_grad != ActorGrad::Dynamics;
+        let (score_w, dyn_w) = self.gradient_weights();
+        let through_dynamics = dyn_w.iter().any(|&w| w > 0.0);
+        let reinforce = score_w.iter().any(|&w| w > 0.0);
+        // Each dimension's share of the gradient through the dynamics, applied to the
+        // sample's gradient (its value is unchanged); none where every share is whole.
+        let dyn_scale = (dyn_w.iter().any(|&w| w != 1.0)).then(|| {
+            Tensor::from_slice(&dyn_w)
+                .to_kind(Kind::Float)
+                .to_device(start.h.device())
+        });
+        let score_w_t = Tensor::from_slice(&score_w)
+            .to_kind(Kind::Float)
+            .to_device(start.h.device());
         let cast = CastOnce::open();
         // With REINFORCE no gradient flows through the imagined states, rewards or values:
         // those then record no graph (the policy's own outputs still do), which saves its
@@ -279,16 +318,17 @@ impl ActorCritic {
         let mut logps = Vec::new();
         for _ in 0..h {
             let pi = self.policy(&feats.last().unwrap().detach());
-            let a = if through_dynamics {
-                pi.rsample()
-            } else {
-                pi.rsample().detach()
+            let a = match (&dyn_scale, through_dynamics) {
+                (_, false) => pi.rsample().detach(),
+                (None, true) => pi.rsample(),
+                (Some(w), true) => scale_gradient(&pi.rsample(), w),
             };
             entropies.push(pi.entropy());
             if reinforce {
                 // The density of the sample as drawn: its gradient reaches the policy's
                 // mean and spread only, not the sample (that is the dynamics' share).
-                logps.push(pi.log_prob(&a.detach()));
+                let lp = pi.log_prob_dims(&a.detach()) * &score_w_t;
+                logps.push(lp.sum_dim_intlist(-1, false, Kind::Float));
             }
             // The world clips actions to [-1, 1] and the replay holds them clipped, so the
             // model has never seen an action beyond its range: imagination clips too, or
@@ -338,14 +378,13 @@ impl ActorCritic {
         let base = values.narrow(0, 0, h).detach();
         let adv = (&ret - &base) / scale;
         let ent = Tensor::stack(&entropies, 0);
-        let score = || Tensor::stack(&logps, 0) * adv.detach();
-        let actor_obj = match self.cfg.actor_grad {
-            ActorGrad::Dynamics => adv.shallow_clone(),
-            ActorGrad::Reinforce => score(),
-            ActorGrad::Both => {
-                let mix = self.cfg.actor_grad_mix;
-                score() * mix + &adv * (1.0 - mix)
-            }
+        // REINFORCE's score, weighted per dimension in the log-probabilities, and the
+        // advantage itself, whose gradient reaches the policy through the samples only,
+        // scaled per dimension there.
+        let actor_obj = match (reinforce, through_dynamics) {
+            (true, true) => Tensor::stack(&logps, 0) * adv.detach() + &adv,
+            (true, false) => Tensor::stack(&logps, 0) * adv.detach(),
+            _ => adv.shallow_clone(),
         };
         let actor_loss = -(&weight * (actor_obj + &ent * self.cfg.entropy)).mean(Kind::Float);
         drop(cast); // the steps change the weights
@@ -382,38 +421,60 @@ impl ActorCritic {
     }
 }
 
+/// `x` itself, whose gradient is multiplied by `w` (broadcast over its last dimension) on
+/// the way back: sg(x) + (x - sg(x)) w, exact in value since x - sg(x) is 0.
+fn scale_gradient(x: &Tensor, w: &Tensor) -> Tensor {
+    let sg = x.detach();
+    &sg + (x - &sg) * w
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
     use crate::world_model::Shapes;
 
     #[test]
+    fn scaled_gradient_keeps_the_value_and_scales_the_gradient() {
+        let x = Tensor::from_slice(&[0.35f32, -0.7, 0.1, 0.5])
+            .reshape([2, 2])
+            .set_requires_grad(true);
+        let w = Tensor::from_slice(&[0.0f32, 0.75]);
+        let y = scale_gradient(&x, &w);
+        assert!(y.equal(&x.detach()));
+        (&y * Tensor::from_slice(&[1.0f32, 2.0, 3.0, 4.0]).reshape([2, 2]))
+            .sum(Kind::Float)
+            .backward();
+        let g = Vec::<f32>::try_from(x.grad().flatten(0, -1)).unwrap();
+        assert_eq!(g, vec![0.0, 1.5, 0.0, 3.0]);
+    }
+
+    #[test]
     fn imagination_learns_to_prefer_the_rewarded_action() {
-        prefers_the_rewarded_action(ActorGrad::Dynamics, 150, vec![]);
+        prefers_the_rewarded_action(ActorGrad::Dynamics, 150, vec![], Paid::default());
     }
 
     #[test]
     fn reinforce_learns_to_prefer_the_rewarded_action() {
         // Its rollout records no graph: the actor's gradient comes from the log-densities.
-        prefers_the_rewarded_action(ActorGrad::Reinforce, 300, vec![]);
+        prefers_the_rewarded_action(ActorGrad::Reinforce, 300, vec![], Paid::default());
     }
 
     #[test]
     fn binned_reinforce_learns_to_prefer_the_rewarded_action() {
         // The greedy action must become the top value of the first dimension.
         let bins = vec![vec![-1.0, -0.5, 0.0, 0.5, 1.0], vec![-1.0, 0.0, 1.0]];
-        prefers_the_rewarded_action(ActorGrad::Reinforce, 300, bins);
+        prefers_the_rewarded_action(ActorGrad::Reinforce, 300, bins, Paid::default());
     }
 
     #[test]
     fn binned_straight_through_learns_to_prefer_the_rewarded_action() {
         let bins = vec![vec![-1.0, 0.0, 1.0], vec![-1.0, 1.0]];
-        prefers_the_rewarded_action(ActorGrad::Dynamics, 150, bins);
+        prefers_the_rewarded_action(ActorGrad::Dynamics, 150, bins, Paid::default());
     }
 
     #[test]
     fn the_mix_of_both_learns_to_prefer_the_rewarded_action() {
-        prefers_the_rewarded_action(ActorGrad::Both, 150, vec![]);
+        prefers_the_rewarded_action(ActorGrad::Both, 150, vec![], Paid::default());
     }
 
     /// A world model small enough for tests: a 16 x 16 one-channel view, two actions.
@@ -436,8 +497,61 @@ mod tests {
         (model, shapes)
     }
 
-    /// A reward that pays for the first action dimension: the actor's mean must move up.
-    fn prefers_the_rewarded_action(actor_grad: ActorGrad, updates: u64, bins: Vec<Vec<f64>>) {
+    #[test]
+    fn split_gradients_learn_each_dimension_their_own_way() {
+        let bins = vec![vec![-1.0, 0.0, 1.0], vec![-1.0, 0.0, 1.0]];
+        let dims = vec![ActorGrad::Reinforce, ActorGrad::Dynamics];
+        // Acceleration through the dynamics: as fast as the dynamics alone.
+        let paid = Paid {
+            dims: dims.clone(),
+            dim: 1,
+            detach: false,
+        };
+        prefers_the_rewarded_action(ActorGrad::Reinforce, 150, bins.clone(), paid);
+        // Steering by REINFORCE, which needs no gradient from the reward.
+        let paid = Paid {
+            dims,
+            dim: 0,
+            detach: true,
+        };
+        prefers_the_rewarded_action(ActorGrad::Reinforce, 300, bins, paid);
+    }
+
+    #[test]
+    fn gradient_weights_per_dimension() {
+        let (model, _) = tiny_model();
+        let optim = OptimConfig::default();
+        let cfg = ActorCriticConfig {
+            actor_grad: ActorGrad::Both,
+            actor_grad_mix: 0.25,
+            ..Default::default()
+        };
+        let ac = ActorCritic::new(&model, &cfg, &optim, 2, Device::Cpu);
+        assert_eq!(ac.gradient_weights(), (vec![0.25; 2], vec![0.75; 2]));
+        let cfg = ActorCriticConfig {
+            actor_grad_dims: vec![ActorGrad::Reinforce, ActorGrad::Both],
+            ..cfg
+        };
+        let ac = ActorCritic::new(&model, &cfg, &optim, 2, Device::Cpu);
+        assert_eq!(ac.gradient_weights(), (vec![1.0, 0.25], vec![0.0, 0.75]));
+    }
+
+    /// Which action dimension the test's reward pays for, whether the reward hides its
+    /// gradient, and the per-dimension actor gradients (none: `actor_grad` for all).
+    #[derive(Default)]
+    struct Paid {
+        dims: Vec<ActorGrad>,
+        dim: i64,
+        detach: bool,
+    }
+
+    /// A reward that pays for one action dimension: the actor's mean there must move up.
+    fn prefers_the_rewarded_action(
+        actor_grad: ActorGrad,
+        updates: u64,
+        bins: Vec<Vec<f64>>,
+        paid: Paid,
+    ) {
         tch::manual_seed(3);
         let (model, shapes) = tiny_model();
         let optim = OptimConfig {
@@ -450,6 +564,7 @@ mod tests {
         let cfg = ActorCriticConfig {
             horizon: 5,
             actor_grad,
+            actor_grad_dims: paid.dims.clone(),
             action_bins: bins,
             ..Default::default()
         };
@@ -460,7 +575,14 @@ mod tests {
             let a = ac.policy(&start.feat()).rsample();
             assert!(a.equal(&ac.snap(&a)));
         }
-        let pays = |_: &WorldModel, _: &Tensor, a: &Tensor, _: &Tensor| a.select(-1, 0);
+        let pays = |_: &WorldModel, _: &Tensor, a: &Tensor, _: &Tensor| {
+            let r = a.select(-1, paid.dim);
+            if paid.detach {
+                r.detach()
+            } else {
+                r
+            }
+        };
         // The first dimension's expected action: the normal's mean; for bins (whose greedy
         // action may start at the top already) the mean of 16 samples per state.
         let first_dim = |ac: &ActorCritic| {
@@ -470,7 +592,7 @@ mod tests {
             } else {
                 pi.mode()
             };
-            f64::try_from(a.select(-1, 0).mean(Kind::Float)).unwrap()
+            f64::try_from(a.select(-1, paid.dim).mean(Kind::Float)).unwrap()
         };
         let mean0 = first_dim(&ac);
         let mut m = BTreeMap::new();

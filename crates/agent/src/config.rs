@@ -1,6 +1,8 @@
 //! Every hyperparameter, in one tree read from TOML presets (`presets/*.toml`, built into
 //! the binary) and overridden from the command line with `--set section.key=value`.
 
+use std::collections::BTreeMap;
+
 use serde::{Deserialize, Serialize};
 
 use crate::nn::layers::Act;
@@ -106,6 +108,12 @@ pub struct ActorCriticConfig {
     /// REINFORCE's weight in the actor's objective when `actor_grad = "both"` (DreamerV2:
     /// 0.1); the rest is the gradient through the dynamics.
     pub actor_grad_mix: f64,
+    /// `actor_grad` for each action dimension (steer, then acceleration), in its place;
+    /// empty, the default: `actor_grad` for all. Driving's two dimensions differ: a
+    /// throttle's effect on speed is small per step and long-lasting, which the gradient
+    /// through a learned model of speed carries better than REINFORCE's noisy score, while
+    /// a steer's effect on the lane is what a young model gets wrong.
+    pub actor_grad_dims: Vec<ActorGrad>,
     /// Percentile return normalisation (DreamerV3); off: advantages as they are.
     pub return_norm: bool,
     /// Slow critic: EMA mix per update and weight of the regulariser toward it (DreamerV3),
@@ -136,6 +144,7 @@ impl Default for ActorCriticConfig {
             max_std: 1.0,
             actor_grad: ActorGrad::Dynamics,
             actor_grad_mix: 0.1,
+            actor_grad_dims: Vec::new(),
             return_norm: true,
             slow_mix: 0.02,
             slow_reg: 1.0,
@@ -539,6 +548,14 @@ impl Config {
                 ));
             }
         }
+        let dims = &self.actor_critic.actor_grad_dims;
+        if !dims.is_empty() && dims.len() != crate::train::ACTION_DIM as usize {
+            return bad(format!(
+                "actor_critic.actor_grad_dims must hold {} entries (steer, acceleration) or none, got {}",
+                crate::train::ACTION_DIM,
+                dims.len()
+            ));
+        }
         let mix = self.actor_critic.actor_grad_mix;
         if !(0.0..=1.0).contains(&mix) {
             return bad(format!(
@@ -559,6 +576,48 @@ impl Config {
 
     pub fn to_toml(&self) -> String {
         toml::to_string_pretty(self).expect("config serialises")
+    }
+
+    /// The keys (dotted, as `--set` names them) whose values differ from `other`'s, with
+    /// this configuration's value and the other's, in key order.
+    pub fn differences(&self, other: &Config) -> Vec<(String, String, String)> {
+        fn flatten(prefix: &str, v: &toml::Value, out: &mut BTreeMap<String, String>) {
+            match v {
+                toml::Value::Table(t) => {
+                    for (k, v) in t {
+                        let key = if prefix.is_empty() {
+                            k.clone()
+                        } else {
+                            format!("{prefix}.{k}")
+                        };
+                        flatten(&key, v, out);
+                    }
+                }
+                other => {
+                    out.insert(prefix.to_string(), other.to_string());
+                }
+            }
+        }
+        let table = |c: &Config| {
+            let mut out = BTreeMap::new();
+            flatten(
+                "",
+                &toml::Value::try_from(c).expect("configurations serialise"),
+                &mut out,
+            );
+            out
+        };
+        let (mine, theirs) = (table(self), table(other));
+        let keys: std::collections::BTreeSet<&String> = mine.keys().chain(theirs.keys()).collect();
+        let missing = || "(none)".to_string();
+        keys.into_iter()
+            .filter(|k| mine.get(*k) != theirs.get(*k))
+            .map(|k| {
+                let a = mine.get(k).cloned().unwrap_or_else(missing);
+                let b = theirs.get(k).cloned().unwrap_or_else(missing);
+                (k.clone(), a, b)
+            })
+            .collect()
     }
 }
 
@@ -652,6 +711,35 @@ mod tests {
             let e = bins(bad).unwrap_err().to_string();
             assert!(e.contains("actor_critic.action_bins"), "{bad}: {e}");
         }
+        let grads = |v: &str| {
+            Config::build(
+                "tiny",
+                Algo::Dreamerv3,
+                &[format!("actor_critic.actor_grad_dims={v}")],
+            )
+        };
+        let c = grads(r#"["reinforce", "dynamics"]"#).unwrap();
+        assert_eq!(
+            c.actor_critic.actor_grad_dims,
+            vec![ActorGrad::Reinforce, ActorGrad::Dynamics]
+        );
+        let e = grads(r#"["dynamics"]"#).unwrap_err().to_string();
+        assert!(e.contains("actor_critic.actor_grad_dims"), "{e}");
+        assert!(grads(r#"["sideways", "dynamics"]"#).is_err());
         assert!(Config::build("huge", Algo::Dreamerv3, &[]).is_err());
+    }
+
+    #[test]
+    fn differences_name_the_keys_and_both_values() {
+        let a = Config::build("tiny", Algo::Dreamerv3, &[]).unwrap();
+        assert!(a.differences(&a.clone()).is_empty());
+        let b = a
+            .with_sets(&["model.deter=96".into(), "train.batch=3".into()])
+            .unwrap();
+        let d = a.differences(&b);
+        let keys: Vec<&str> = d.iter().map(|(k, _, _)| k.as_str()).collect();
+        assert_eq!(keys, vec!["model.deter", "train.batch"]);
+        assert_eq!(d[0].2, "96");
+        assert_eq!(d[0].1, a.model.deter.to_string());
     }
 }

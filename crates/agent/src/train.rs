@@ -532,7 +532,7 @@ pub struct Summary {
 pub type MakeEnv<'a> = dyn Fn() -> Result<Box<dyn Env + Send>> + Sync + 'a;
 
 /// Resident and peak resident memory of this process in MiB (Linux: /proc/self/status).
-fn resident_memory_mb() -> Option<(f64, f64)> {
+pub fn resident_memory_mb() -> Option<(f64, f64)> {
     let status = std::fs::read_to_string("/proc/self/status").ok()?;
     let field = |name: &str| -> Option<f64> {
         let line = status.lines().find(|l| l.starts_with(name))?;

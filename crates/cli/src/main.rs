@@ -4,6 +4,8 @@ mod bench_cmd;
 mod cuda;
 mod experiment_cmd;
 mod map_cmd;
+#[cfg(target_os = "linux")]
+mod memory;
 mod report;
 mod run_curves;
 mod sim_cmd;
@@ -56,6 +58,8 @@ fn main() {
         libc::signal(libc::SIGPIPE, libc::SIG_DFL);
     }
     let cli = Cli::parse();
+    #[cfg(target_os = "linux")]
+    memory::watch();
     let result = match cli.command {
         Command::Map(args) => map_cmd::run(args),
         Command::Sim(args) => sim_cmd::run(args),
@@ -86,7 +90,8 @@ static GLOBAL: tikv_jemallocator::Jemalloc = tikv_jemallocator::Jemalloc;
 /// jemalloc's options, read at its start. Freed pages are kept, never given back to the
 /// system: with its default 10 s decay, an update touched about 500,000 fresh pages
 /// (zeroed by the kernel on each fault) and took 1.6 times as long as with glibc; kept, an
-/// update touches none, and the process holds only its peak.
+/// update touches none. Kept pages are not always reused, so `memory::watch` hands them
+/// back when they pile up.
 #[cfg(target_os = "linux")]
 #[allow(non_upper_case_globals)]
 #[export_name = "malloc_conf"]

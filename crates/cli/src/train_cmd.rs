@@ -181,6 +181,40 @@ fn run_config(resume: bool, logdir: &std::path::Path, cfg: &Config) -> Result<Co
     read_config(logdir).context("--resume")
 }
 
+/// On --resume a run goes on with the configuration it began with (DIR/config.toml). A
+/// `--set` that would change it is an error rather than dropped unsaid; a key that differs
+/// because the preset changed since is said, and the run's value kept.
+fn check_resume(resume: bool, logdir: &Path, cfg: &Config, sets: &[String]) -> Result<()> {
+    if !resume {
+        return Ok(());
+    }
+    let saved = read_config(logdir).context("--resume")?;
+    let path = logdir.join("config.toml");
+    let set_keys: Vec<&str> = sets
+        .iter()
+        .filter_map(|s| s.split_once('=').map(|(k, _)| k.trim()))
+        .collect();
+    let mut forced = Vec::new();
+    for (key, was, now) in saved.differences(cfg) {
+        if set_keys.contains(&key.as_str()) {
+            forced.push(format!("{key} = {now} (the run's: {was})"));
+        } else {
+            eprintln!(
+                "indrive: --resume: {}: {key} stays {was} as the run began (this command's preset has {now})",
+                path.display()
+            );
+        }
+    }
+    if !forced.is_empty() {
+        bail!(
+            "--resume: {}: a resumed run goes on with its own configuration, which --set would change: {}; drop those --set or train into a new --logdir",
+            path.display(),
+            forced.join(", ")
+        );
+    }
+    Ok(())
+}
+
 /// What `train` and `explore` both need: the run's configuration, its world's, the town.
 fn prepare(
     resume: bool,
@@ -201,6 +235,7 @@ pub fn run_train(a: TrainArgs) -> Result<()> {
         AlgoArg::Dreamerv2 => Algo::Dreamerv2,
     };
     let cfg = Config::build(&a.preset, algo, &a.sets)?;
+    check_resume(a.resume, &a.logdir, &cfg, &a.sets)?;
     let device = a.device.device()?;
     let opts = TrainOptions {
         task,
@@ -409,6 +444,7 @@ pub fn run_finetune(a: FinetuneArgs) -> Result<()> {
         );
     }
     let cfg = finetune_config(&a.from, &a.sets)?;
+    check_resume(a.resume, &a.logdir, &cfg, &a.sets)?;
     let opts = TrainOptions {
         task,
         steps: a.steps,
@@ -465,6 +501,7 @@ pub fn run_explore(a: ExploreArgs) -> Result<()> {
     let mut sets = vec!["env.schedule_every=10000".to_string()];
     sets.extend(a.sets.iter().cloned());
     let cfg = Config::build(&a.preset, Algo::Dreamerv3, &sets)?;
+    check_resume(a.resume, &a.logdir, &cfg, &a.sets)?;
     let device = a.device.device()?;
     let (run_cfg, wcfg, town) = prepare(a.resume, &a.logdir, &cfg, &a.map)?;
     let make_env =

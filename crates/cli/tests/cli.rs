@@ -157,6 +157,23 @@ fn train_resume_and_eval_from_the_command_line() {
     let (code, out, err) = indrive(&args);
     assert_eq!(code, 0, "{err}");
     assert_eq!(last_json(&out)["resumed_from_step"].as_u64(), Some(300));
+    // A --set that would change the resumed run is refused, naming the key, both values
+    // and the run's file; the run is left as it was.
+    let mut args = vec![
+        "train",
+        "--steps",
+        "500",
+        "--resume",
+        "--set",
+        "train.batch=3",
+    ];
+    args.extend(common);
+    let (code, _, err) = indrive(&args);
+    assert_eq!(code, 1, "{err}");
+    assert!(
+        err.contains("train.batch = 3 (the run's: ") && err.contains("config.toml"),
+        "{err}"
+    );
     let gif = dir.join("eval.gif");
     let (code, out, err) = indrive(&[
         "eval",

@@ -179,9 +179,14 @@ impl BoundedNormal {
 
     /// Log density summed over action dimensions.
     pub fn log_prob(&self, x: &Tensor) -> Tensor {
-        let z = (x - &self.mean) / &self.std;
-        (-(&z * &z) * 0.5 - self.std.log() - 0.5 * (2.0 * std::f64::consts::PI).ln())
+        self.log_prob_dims(x)
             .sum_dim_intlist(-1, false, Kind::Float)
+    }
+
+    /// Log density of each action dimension [N, A].
+    pub fn log_prob_dims(&self, x: &Tensor) -> Tensor {
+        let z = (x - &self.mean) / &self.std;
+        -(&z * &z) * 0.5 - self.std.log() - 0.5 * (2.0 * std::f64::consts::PI).ln()
     }
 
     /// Entropy summed over action dimensions.
@@ -253,16 +258,23 @@ impl Binned {
 
     /// Log-probability of actions [N, A], each dimension read as its nearest value.
     pub fn log_prob(&self, a: &Tensor) -> Tensor {
-        sum_over_dims(
-            self.dims
-                .iter()
-                .zip(&self.values)
-                .enumerate()
-                .map(|(d, (dist, v))| {
-                    let lp = dist.log_probs.squeeze_dim(-2);
-                    lp.gather(-1, &nearest(v, a, d), false).squeeze_dim(-1)
-                }),
-        )
+        self.log_prob_dims(a)
+            .sum_dim_intlist(-1, false, Kind::Float)
+    }
+
+    /// Log-probability of each dimension's nearest value [N, A].
+    pub fn log_prob_dims(&self, a: &Tensor) -> Tensor {
+        let cols: Vec<Tensor> = self
+            .dims
+            .iter()
+            .zip(&self.values)
+            .enumerate()
+            .map(|(d, (dist, v))| {
+                let lp = dist.log_probs.squeeze_dim(-2);
+                lp.gather(-1, &nearest(v, a, d), false)
+            })
+            .collect();
+        Tensor::cat(&cols, -1)
     }
 
     /// Entropy summed over action dimensions [N].
