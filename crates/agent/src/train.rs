@@ -533,18 +533,20 @@ pub type MakeEnv<'a> = dyn Fn() -> Result<Box<dyn Env + Send>> + Sync + 'a;
 
 /// Resident and peak resident memory of this process in MiB (Linux: /proc/self/status).
 pub fn resident_memory_mb() -> Option<(f64, f64)> {
+    Some((proc_status_mb("VmRSS:")?, proc_status_mb("VmHWM:")?))
+}
+
+/// One memory field of /proc/self/status (`"VmRSS:"`, `"RssAnon:"`, ...) in MiB (Linux).
+pub fn proc_status_mb(name: &str) -> Option<f64> {
     let status = std::fs::read_to_string("/proc/self/status").ok()?;
-    let field = |name: &str| -> Option<f64> {
-        let line = status.lines().find(|l| l.starts_with(name))?;
-        let kb: f64 = line[name.len()..]
-            .trim()
-            .trim_end_matches("kB")
-            .trim()
-            .parse()
-            .ok()?;
-        Some(kb / 1024.0)
-    };
-    Some((field("VmRSS:")?, field("VmHWM:")?))
+    let line = status.lines().find(|l| l.starts_with(name))?;
+    let kb: f64 = line[name.len()..]
+        .trim()
+        .trim_end_matches("kB")
+        .trim()
+        .parse()
+        .ok()?;
+    Some(kb / 1024.0)
 }
 
 fn checkpoint_path(logdir: &Path) -> PathBuf {

@@ -20,9 +20,10 @@ const SLACK_MB: f64 = 512.0;
 const EVERY: Duration = Duration::from_secs(20);
 const MIN_GAP: Duration = Duration::from_secs(300);
 
-/// The resident size of this process in MB.
+/// The anonymous part of the resident size in MB: what the allocator holds, without the
+/// mapped files (libtorch's libraries, which other threads may be loading meanwhile).
 fn resident_mb() -> Option<f64> {
-    indrive_agent::train::resident_memory_mb().map(|(rss, _peak)| rss)
+    indrive_agent::train::proc_status_mb("RssAnon:")
 }
 
 /// Returns every arena's unused dirty and muzzy pages to the system.
