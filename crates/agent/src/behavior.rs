@@ -298,7 +298,7 @@ impl ActorCritic {
         let reinforce = score_w.iter().any(|&w| w > 0.0);
         // Each dimension's share of the gradient through the dynamics, applied to the
         // sample's gradient (its value is unchanged); none where every share is whole.
-        let dyn_scale = (dyn_w.iter().any(|&w| w != 1.0)).then(|| {
+        let dyn_scale = (through_dynamics && dyn_w.iter().any(|&w| w != 1.0)).then(|| {
             Tensor::from_slice(&dyn_w)
                 .to_kind(Kind::Float)
                 .to_device(start.h.device())
@@ -318,10 +318,10 @@ impl ActorCritic {
         let mut logps = Vec::new();
         for _ in 0..h {
             let pi = self.policy(&feats.last().unwrap().detach());
-            let a = match (&dyn_scale, through_dynamics) {
-                (_, false) => pi.rsample().detach(),
-                (None, true) => pi.rsample(),
-                (Some(w), true) => scale_gradient(&pi.rsample(), w),
+            let a = match &dyn_scale {
+                _ if !through_dynamics => pi.rsample().detach(),
+                None => pi.rsample(),
+                Some(w) => scale_gradient(&pi.rsample(), w),
             };
             entropies.push(pi.entropy());
             if reinforce {

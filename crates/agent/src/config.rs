@@ -532,14 +532,18 @@ impl Config {
         if self.env.action_repeat == 0 {
             return bad("env.action_repeat must be at least 1".into());
         }
+        // Lists with one entry per action dimension, or none.
+        let per_dimension = |key: &str, what: &str, len: usize| {
+            if len != 0 && len != crate::train::ACTION_DIM as usize {
+                return bad(format!(
+                    "actor_critic.{key} must hold {} {what} (steer, acceleration) or none, got {len}",
+                    crate::train::ACTION_DIM
+                ));
+            }
+            Ok(())
+        };
         let bins = &self.actor_critic.action_bins;
-        if !bins.is_empty() && bins.len() != crate::train::ACTION_DIM as usize {
-            return bad(format!(
-                "actor_critic.action_bins must hold {} lists (steer, acceleration) or none, got {}",
-                crate::train::ACTION_DIM,
-                bins.len()
-            ));
-        }
+        per_dimension("action_bins", "lists", bins.len())?;
         for (d, v) in bins.iter().enumerate() {
             let ascending = v.windows(2).all(|w| w[0] < w[1]);
             if v.len() < 2 || !ascending || v.iter().any(|x| !(-1.0..=1.0).contains(x)) {
@@ -548,14 +552,11 @@ impl Config {
                 ));
             }
         }
-        let dims = &self.actor_critic.actor_grad_dims;
-        if !dims.is_empty() && dims.len() != crate::train::ACTION_DIM as usize {
-            return bad(format!(
-                "actor_critic.actor_grad_dims must hold {} entries (steer, acceleration) or none, got {}",
-                crate::train::ACTION_DIM,
-                dims.len()
-            ));
-        }
+        per_dimension(
+            "actor_grad_dims",
+            "entries",
+            self.actor_critic.actor_grad_dims.len(),
+        )?;
         let mix = self.actor_critic.actor_grad_mix;
         if !(0.0..=1.0).contains(&mix) {
             return bad(format!(
