@@ -14,7 +14,7 @@ use crate::config::{ActorCriticConfig, ActorGrad, ModelConfig, OptimConfig};
 use crate::nn::dist::{Binned, BoundedNormal, TwoHot};
 use crate::nn::layers::{CastOnce, Mlp};
 use crate::nn::optim::Adam;
-use crate::nn::returns::{lambda_returns, PercentileNormalizer};
+use crate::nn::returns::{lambda_returns, replay_lambda_returns, PercentileNormalizer};
 use crate::world_model::{named_params, State, WorldModel};
 
 /// Reward of imagined steps: (world model, features before [H, N, F], actions taken
@@ -30,6 +30,17 @@ pub fn head_reward(wm: &WorldModel, _before: &Tensor, _action: &Tensor, after: &
 /// |steer| > `delta`, else 0. A function of the action, so imagination applies it exactly.
 pub fn steering_penalty(action: &Tensor, delta: f64, penalty: f64) -> Tensor {
     action.select(-1, 0).abs().gt(delta).to_kind(Kind::Float) * (-penalty)
+}
+
+/// What the replayed batch itself says about returns, for DreamerV3's replay value loss:
+/// [B, T] each, in the order of the batch's posterior states (the starts of imagination),
+/// at t about the step that ends at t. `reward`: the real reward with whatever shaping
+/// imagination adds (the steering penalty of the action that led there); `terminal`,
+/// `last`: 1 where the episode ended there (`last` also where it was cut off).
+pub struct ReplayTargets {
+    pub reward: Tensor,
+    pub terminal: Tensor,
+    pub last: Tensor,
 }
 
 pub struct ActorCritic {
@@ -292,6 +303,20 @@ impl ActorCritic {
         start: &State,
         reward: &RewardFn,
     ) -> BTreeMap<String, f64> {
+        self.train_with_replay(wm, start, reward, None)
+    }
+
+    /// `train`, with the critic also regressed on lambda-returns along the replayed
+    /// sequences the starts came from (`actor_critic.replay_value` > 0 and `replay` given):
+    /// real rewards, bootstrapped from each step's imagined return, so that the critic
+    /// learns what really followed a state even where the young model dreams it wrong.
+    pub fn train_with_replay(
+        &mut self,
+        wm: &WorldModel,
+        start: &State,
+        reward: &RewardFn,
+        replay: Option<&ReplayTargets>,
+    ) -> BTreeMap<String, f64> {
         let h = self.cfg.horizon;
         let (score_w, dyn_w) = self.gradient_weights();
         let through_dynamics = dyn_w.iter().any(|&w| w > 0.0);
@@ -393,11 +418,34 @@ impl ActorCritic {
         // One forward of the critic serves both targets: the returns and the slow critic.
         let out = self.critic.forward(&feat_sg);
         let mut critic_loss = self.critic_loss_of(&out, &ret.detach());
-        if self.cfg.slow_reg > 0.0 {
-            let slow_target = tch::no_grad(|| self.value_with(&self.slow, &feat_sg));
-            critic_loss += self.critic_loss_of(&out, &slow_target) * self.cfg.slow_reg;
+        let slow_target = (self.cfg.slow_reg > 0.0)
+            .then(|| tch::no_grad(|| self.value_with(&self.slow, &feat_sg)));
+        if let Some(slow) = &slow_target {
+            critic_loss += self.critic_loss_of(&out, slow) * self.cfg.slow_reg;
         }
-        let critic_loss = (&weight * critic_loss).mean(Kind::Float);
+        let mut critic_loss = (&weight * critic_loss).mean(Kind::Float);
+        let mut replay_return = None;
+        if let Some(rp) = replay.filter(|_| self.cfg.replay_value > 0.0) {
+            let (b, t) = (rp.reward.size()[0], rp.reward.size()[1]);
+            let boot = ret.get(0).detach().reshape([b, t]);
+            let (rret, rw) = replay_lambda_returns(
+                &rp.reward,
+                &boot,
+                &rp.terminal,
+                &rp.last,
+                self.cfg.gamma,
+                self.cfg.lambda,
+            );
+            // The critic's outputs at the starts, which are the replayed steps.
+            let out0 = out.get(0).reshape([b, t, -1]).narrow(1, 0, t - 1);
+            let mut l = self.critic_loss_of(&out0, &rret);
+            if let Some(slow) = &slow_target {
+                let slow0 = slow.get(0).reshape([b, t]).narrow(1, 0, t - 1);
+                l += self.critic_loss_of(&out0, &slow0) * self.cfg.slow_reg;
+            }
+            critic_loss += (rw * l).mean(Kind::Float) * self.cfg.replay_value;
+            replay_return = Some(rret);
+        }
         let critic_norm = self.opt_critic.step(&critic_loss, false);
         self.updates += 1;
         if self.cfg.target_every > 0 {
@@ -412,6 +460,9 @@ impl ActorCritic {
         m.insert("ac/actor_loss".into(), scalar(&actor_loss));
         m.insert("ac/critic_loss".into(), scalar(&critic_loss));
         m.insert("ac/return".into(), scalar(&ret));
+        if let Some(r) = &replay_return {
+            m.insert("ac/replay_return".into(), scalar(r));
+        }
         m.insert("ac/imagined_reward".into(), scalar(&rew));
         m.insert("ac/entropy".into(), scalar(&ent));
         m.insert("ac/return_scale".into(), scale);
@@ -534,6 +585,52 @@ mod tests {
         };
         let ac = ActorCritic::new(&model, &cfg, &optim, 2, Device::Cpu);
         assert_eq!(ac.gradient_weights(), (vec![1.0, 0.25], vec![0.0, 0.75]));
+    }
+
+    #[test]
+    fn the_replay_value_loss_teaches_the_critic_what_the_replay_paid() {
+        // Imagination pays nothing; the replayed sequences pay 1 per step. Only with the
+        // replay value loss does the critic learn that the starts are worth something:
+        // with gamma 0.9 the replay's returns tend to 1 / (1 - 0.9) = 10 far from the
+        // sequence's end, and the imagined ones stay 0.
+        let value_after = |replay_value: f64| {
+            tch::manual_seed(5);
+            let (model, shapes) = tiny_model();
+            let optim = OptimConfig {
+                critic_lr: 3e-3,
+                ..Default::default()
+            };
+            let wm = WorldModel::new(&model, &optim, shapes, Device::Cpu);
+            let cfg = ActorCriticConfig {
+                horizon: 5,
+                gamma: 0.9,
+                replay_value,
+                ..Default::default()
+            };
+            let mut ac = ActorCritic::new(&model, &cfg, &optim, 2, Device::Cpu);
+            let (b, t) = (4, 8);
+            let start = wm.initial(b * t).detach();
+            let o = (Kind::Float, Device::Cpu);
+            let targets = ReplayTargets {
+                reward: Tensor::ones([b, t], o),
+                terminal: Tensor::zeros([b, t], o),
+                last: Tensor::zeros([b, t], o),
+            };
+            let nothing =
+                |_: &WorldModel, _: &Tensor, a: &Tensor, _: &Tensor| a.select(-1, 0).zeros_like();
+            let mut m = BTreeMap::new();
+            for _ in 0..100 {
+                m = ac.train_with_replay(&wm, &start, &nothing, Some(&targets));
+            }
+            assert_eq!(m.contains_key("ac/replay_return"), replay_value > 0.0);
+            f64::try_from(ac.value(&start.feat()).mean(Kind::Float)).unwrap()
+        };
+        let with = value_after(1.0);
+        let without = value_after(0.0);
+        assert!(
+            with > 0.5 && without.abs() < 0.05,
+            "with the replay value loss: {with}; imagination alone: {without}"
+        );
     }
 
     /// Which action dimension the test's reward pays for, whether the reward hides its

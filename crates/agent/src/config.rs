@@ -131,6 +131,10 @@ pub struct ActorCriticConfig {
     /// and a categorical over each list (CarDreamer's discrete driving actions are such a
     /// grid). Empty, the default: the bounded normal.
     pub action_bins: Vec<Vec<f64>>,
+    /// Weight of the replay value loss (DreamerV3's `repval`, 0.3 there): the critic also
+    /// learns lambda-returns of the real rewards along the replayed sequences. 0, the
+    /// default: imagined returns only (the design note's critic).
+    pub replay_value: f64,
 }
 
 impl Default for ActorCriticConfig {
@@ -152,6 +156,7 @@ impl Default for ActorCriticConfig {
             steer_penalty: 0.0,
             steer_delta: 0.5,
             action_bins: Vec::new(),
+            replay_value: 0.0,
         }
     }
 }
@@ -561,6 +566,12 @@ impl Config {
         if !(0.0..=1.0).contains(&mix) {
             return bad(format!(
                 "actor_critic.actor_grad_mix must be from 0 to 1, got {mix}"
+            ));
+        }
+        let rv = self.actor_critic.replay_value;
+        if !(rv.is_finite() && rv >= 0.0) {
+            return bad(format!(
+                "actor_critic.replay_value must be a weight (0 or more), got {rv}"
             ));
         }
         if self.train.prefill_hold == 0 {

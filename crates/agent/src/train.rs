@@ -23,7 +23,7 @@ use rand_chacha::ChaCha8Rng;
 use rayon::prelude::*;
 use tch::{Device, Kind, Tensor};
 
-use crate::behavior::{head_reward, steering_penalty, ActorCritic};
+use crate::behavior::{head_reward, steering_penalty, ActorCritic, ReplayTargets};
 use crate::config::{Config, WorldModelMode};
 use crate::curiosity::Curiosity;
 use crate::nn::optim::Adam;
@@ -952,6 +952,7 @@ fn update(
         .context("the replay holds no full sequence yet")?;
     let mut ids = Vec::with_capacity(b * t * seqs[0][0].image.len());
     let (mut vec, mut act, mut rew, mut cont, mut first) = (vec![], vec![], vec![], vec![], vec![]);
+    let mut last = Vec::with_capacity(b * t);
     for s in &seqs {
         for (j, st) in s.iter().enumerate() {
             ids.extend_from_slice(&st.image);
@@ -960,6 +961,13 @@ fn update(
             rew.push(st.rewards[task]);
             cont.push(if st.terminal { 0.0 } else { 1.0 });
             first.push(if j == 0 || st.first { 1.0f32 } else { 0.0 });
+            // An episode's last step: so marked, or followed by another episode's first.
+            let next_first = s.get(j + 1).is_some_and(|n| n.first);
+            last.push(if st.last || st.terminal || next_first {
+                1.0f32
+            } else {
+                0.0
+            });
         }
     }
     let d = agent.device;
@@ -1017,7 +1025,21 @@ fn update(
             r
         }
     };
-    let ac_m = agent.ac.train(&agent.wm, &starts, &task_reward);
+    // The replay value loss's rewards are shaped as imagination's: the penalty of the
+    // steer that led to each step.
+    let replay_reward = if penalty > 0.0 {
+        &batch.reward + steering_penalty(&batch.action, delta, penalty)
+    } else {
+        batch.reward.shallow_clone()
+    };
+    let targets = ReplayTargets {
+        reward: replay_reward,
+        terminal: 1.0 - &batch.cont,
+        last: Tensor::from_slice(&last).to_device(d).reshape([bi, ti]),
+    };
+    let ac_m = agent
+        .ac
+        .train_with_replay(&agent.wm, &starts, &task_reward, Some(&targets));
     m.extend(ac_m);
     Ok(m)
 }

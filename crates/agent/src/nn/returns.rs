@@ -25,6 +25,39 @@ pub fn lambda_returns(
     Tensor::stack(&out, 0)
 }
 
+/// lambda-returns along replayed sequences (DreamerV3's replay value loss): the real
+/// rewards, bootstrapped from `boot` (each step's imagined return). All [B, T]; `rewards`,
+/// `terminal` and `last` at t are those of the step that ends at t. Returns the returns
+/// and their weights, both [B, T - 1]:
+/// R_{T-1} = boot_{T-1},
+/// R_t = r_{t+1} + gamma (1 - term_{t+1}) ((1 - c) boot_{t+1} + c R_{t+1}),
+/// c = lambda (1 - last_{t+1}): an episode's last step bootstraps wholly from its own
+/// return, a terminal one from nothing. The weight is 0 at an episode's last step, whose
+/// successor in the sequence belongs to another episode.
+pub fn replay_lambda_returns(
+    rewards: &Tensor,
+    boot: &Tensor,
+    terminal: &Tensor,
+    last: &Tensor,
+    gamma: f64,
+    lambda: f64,
+) -> (Tensor, Tensor) {
+    let t = rewards.size()[1];
+    let mut next = boot.select(1, t - 1);
+    let mut out = Vec::with_capacity(t as usize - 1);
+    for k in (0..t - 1).rev() {
+        let live: Tensor = (1.0 - terminal.select(1, k + 1)) * gamma;
+        let c: Tensor = (1.0 - last.select(1, k + 1)) * lambda;
+        let mix: Tensor = (1.0 - &c) * boot.select(1, k + 1) + &c * &next;
+        let r: Tensor = rewards.select(1, k + 1) + live * mix;
+        out.push(r.shallow_clone());
+        next = r;
+    }
+    out.reverse();
+    let weight = 1.0 - last.narrow(1, 0, t - 1);
+    (Tensor::stack(&out, 1), weight)
+}
+
 /// Exponential moving averages of the 5th and 95th percentile of returns; returns are
 /// scaled by max(1, P95 - P5) (DreamerV3's return normalisation).
 #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
@@ -87,6 +120,46 @@ mod tests {
         let c = Tensor::from_slice(&[1.0f32, 1.0]);
         let ret = Vec::<f32>::try_from(lambda_returns(&r, &v, &c, 1.0, 1.0)).unwrap();
         assert_eq!(ret, vec![6.0, 5.0]);
+    }
+
+    #[test]
+    fn replay_lambda_returns_by_hand() {
+        // One sequence of 4 steps, gamma 0.5, lambda 0.5, rewards r_t = t, boot b_t = 10 t.
+        // R_3 = b_3 = 30. R_2 = r_3 + 0.5 (0.5 b_3 + 0.5 R_3) = 3 + 0.5 * 30 = 18.
+        // R_1 = 2 + 0.5 (0.5 * 20 + 0.5 * 18) = 2 + 9.5 = 11.5.
+        // R_0 = 1 + 0.5 (0.5 * 10 + 0.5 * 11.5) = 1 + 5.375 = 6.375.
+        let r = Tensor::from_slice(&[0.0f32, 1.0, 2.0, 3.0]).reshape([1, 4]);
+        let b = Tensor::from_slice(&[0.0f32, 10.0, 20.0, 30.0]).reshape([1, 4]);
+        let zero = r.zeros_like();
+        let (ret, w) = replay_lambda_returns(&r, &b, &zero, &zero, 0.5, 0.5);
+        assert_eq!(
+            Vec::<f32>::try_from(ret.flatten(0, -1)).unwrap(),
+            vec![6.375, 11.5, 18.0]
+        );
+        assert_eq!(
+            Vec::<f32>::try_from(w.flatten(0, -1)).unwrap(),
+            vec![1.0; 3]
+        );
+        // Step 2 ends its episode by the time limit (last, not terminal): R_1 bootstraps
+        // wholly from b_2, R_1 = 2 + 0.5 * 20 = 12, and R_2 (across episodes) weighs 0.
+        // R_0 = 1 + 0.5 (0.5 * 10 + 0.5 * 12) = 6.5.
+        let last = Tensor::from_slice(&[0.0f32, 0.0, 1.0, 0.0]).reshape([1, 4]);
+        let (ret, w) = replay_lambda_returns(&r, &b, &zero, &last, 0.5, 0.5);
+        assert_eq!(
+            Vec::<f32>::try_from(ret.flatten(0, -1)).unwrap()[..2],
+            [6.5, 12.0]
+        );
+        assert_eq!(
+            Vec::<f32>::try_from(w.flatten(0, -1)).unwrap(),
+            vec![1.0, 1.0, 0.0]
+        );
+        // Terminal too (a crash): nothing after it counts, R_1 = r_2 = 2,
+        // R_0 = 1 + 0.5 (0.5 * 10 + 0.5 * 2) = 4.
+        let (ret, _) = replay_lambda_returns(&r, &b, &last, &last, 0.5, 0.5);
+        assert_eq!(
+            Vec::<f32>::try_from(ret.flatten(0, -1)).unwrap()[..2],
+            [4.0, 2.0]
+        );
     }
 
     #[test]
