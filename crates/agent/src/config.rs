@@ -253,6 +253,10 @@ pub struct EnvConfig {
     /// Width of the planned route in the view, metres (0.75: a line, as CarDreamer draws
     /// it; lanes are 4 m wide).
     pub route_width: f64,
+    /// 0: the action's second number is the pedals (throttle above 0, brake below). A
+    /// speed in m/s: it is a target speed, (a + 1) / 2 times this, which a cruise control
+    /// holds (`control.rs`).
+    pub cruise_speed: f64,
 }
 
 impl Default for EnvConfig {
@@ -266,6 +270,7 @@ impl Default for EnvConfig {
             stall_seconds: 60.0,
             action_repeat: 1,
             route_width: 0.75,
+            cruise_speed: 0.0,
         }
     }
 }
@@ -566,6 +571,12 @@ impl Config {
         if !(0.0..=1.0).contains(&mix) {
             return bad(format!(
                 "actor_critic.actor_grad_mix must be from 0 to 1, got {mix}"
+            ));
+        }
+        let cs = self.env.cruise_speed;
+        if !(cs.is_finite() && (0.0..=30.0).contains(&cs)) {
+            return bad(format!(
+                "env.cruise_speed must be a speed from 0 (off) to 30 m/s, got {cs}"
             ));
         }
         let rv = self.actor_critic.replay_value;

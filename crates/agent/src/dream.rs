@@ -7,7 +7,7 @@ use indrive_world::env::Env;
 use indrive_world::sensor::classes::NUM_CLASSES;
 use tch::{Device, Kind, Tensor};
 
-use crate::train::{to_env_action, Agent, ACTION_DIM};
+use crate::train::{Agent, ACTION_DIM};
 
 /// (real, dreamed) latest frames of one episode: `context` observed steps, then up to
 /// `horizon` imagined ones.
@@ -49,7 +49,7 @@ pub fn dream(
             out.push((real, ids));
             *ds = next;
         }
-        let step = env.step(&to_env_action(&av))?;
+        let step = env.step(&agent.controls().action(&av, obs.vector[0] as f64))?;
         state = s;
         prev = a;
         obs = step.obs;

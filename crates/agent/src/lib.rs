@@ -2,10 +2,12 @@
 
 pub mod behavior;
 pub mod config;
+pub mod control;
 pub mod curiosity;
 pub mod dream;
 pub mod explore;
 pub mod nn;
+pub mod probe;
 pub mod replay;
 pub mod tb;
 pub mod toy;

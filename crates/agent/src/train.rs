@@ -34,14 +34,7 @@ use crate::world_model::{Batch, Shapes, State, WorldModel};
 /// Actions of the policy: steer and acceleration (throttle when positive, brake when not).
 pub const ACTION_DIM: i64 = 2;
 
-pub fn to_env_action(a: &[f32]) -> Action {
-    let acc = a[1] as f64;
-    Action {
-        steer: a[0] as f64,
-        throttle: acc.max(0.0),
-        brake: (-acc).max(0.0),
-    }
-}
+pub use crate::control::to_env_action;
 
 fn task_index(task: Task) -> usize {
     match task {
@@ -136,6 +129,15 @@ impl Agent {
             o.model_eps,
             o.model_clip,
         ));
+    }
+
+    /// How its actions reach the world: the pedals, or target speeds under a cruise
+    /// control (`env.cruise_speed`).
+    pub fn controls(&self) -> crate::control::Controls {
+        crate::control::Controls {
+            cruise: self.cfg.env.cruise_speed,
+            ..crate::control::Controls::pedals()
+        }
     }
 
     fn acting(&self) -> &ActorCritic {
@@ -398,6 +400,7 @@ pub fn evaluate<E: Env + ?Sized>(
     record: &mut dyn FnMut(&E),
 ) -> Result<EvalResult> {
     let mut tally = Tally::default();
+    let controls = agent.controls();
     for ep in 0..episodes {
         tch::manual_seed((seed.wrapping_mul(31).wrapping_add(ep)) as i64);
         let mut obs = env.reset(episode_seed(seed, ep));
@@ -407,7 +410,7 @@ pub fn evaluate<E: Env + ?Sized>(
         loop {
             let (s, a) = agent.act(&state, &prev, std::slice::from_ref(&obs), &[first], true);
             let av = Vec::<f32>::try_from(a.flatten(0, -1).to_device(Device::Cpu))?;
-            let step = env.step(&to_env_action(&av))?;
+            let step = env.step(&controls.action(&av, obs.vector[0] as f64))?;
             record(&*env);
             tally.add(&step);
             state = s;
@@ -425,7 +428,8 @@ pub fn evaluate<E: Env + ?Sized>(
 /// How many worlds an evaluation runs side by side at most.
 pub const EVAL_WORLDS: u64 = 16;
 
-/// The episodes of `evaluate` (the same worlds, seeds and greedy policy), run side by side
+/// The episodes of `evaluate` (the same worlds and seeds; the greedy policy when `greedy`,
+/// its samples otherwise), run side by side
 /// in `envs`, one episode per world at a time, the policy acting for all of them in one
 /// batch: with 5 to 50 episodes this is several times faster than one after another,
 /// where a batch of one spends most of its time starting threads. The latent samples
@@ -437,6 +441,7 @@ pub fn evaluate_side_by_side<E: Env + Send + ?Sized>(
     task: Task,
     episodes: u64,
     seed: u64,
+    greedy: bool,
     record: &mut dyn FnMut(&E),
 ) -> Result<EvalResult> {
     let lanes = envs.len().min(episodes as usize);
@@ -445,6 +450,7 @@ pub fn evaluate_side_by_side<E: Env + Send + ?Sized>(
         return Ok(tally.result(task, episodes));
     }
     let device = agent.device;
+    let controls = agent.controls();
     tch::manual_seed(seed.wrapping_mul(31) as i64);
     let mut next_episode = 0u64;
     // Each lane runs an episode until it ends, then takes the next one left; a lane with
@@ -460,7 +466,7 @@ pub fn evaluate_side_by_side<E: Env + Send + ?Sized>(
     let mut state = agent.wm.initial(lanes as i64);
     let mut prev = Tensor::zeros([lanes as i64, ACTION_DIM], (Kind::Float, device));
     while running.iter().any(|&r| r) {
-        let (s, a) = agent.act(&state, &prev, &obs, &first, true);
+        let (s, a) = agent.act(&state, &prev, &obs, &first, greedy);
         let av = Vec::<f32>::try_from(a.flatten(0, -1).to_device(Device::Cpu))?;
         let steps: Vec<_> = envs
             .par_iter_mut()
@@ -468,9 +474,8 @@ pub fn evaluate_side_by_side<E: Env + Send + ?Sized>(
             .enumerate()
             .map(|(lane, e)| {
                 running[lane].then(|| {
-                    let act =
-                        to_env_action(&av[lane * ACTION_DIM as usize..][..ACTION_DIM as usize]);
-                    e.step(&act)
+                    let a = &av[lane * ACTION_DIM as usize..][..ACTION_DIM as usize];
+                    e.step(&controls.action(a, obs[lane].vector[0] as f64))
                 })
             })
             .collect();
@@ -687,6 +692,7 @@ pub fn train(
     let per_update = (tc.batch * tc.seq) as f64;
     // Adapting, the few task steps are the policy's own and updates begin as soon as one
     // batch of data is there; from scratch, random actions fill the prefill.
+    let controls = agent.controls();
     let (prefill, random_steps) = if opts.init.is_some() {
         ((tc.batch * tc.seq) as u64, 0)
     } else {
@@ -725,7 +731,11 @@ pub fn train(
             ));
         }
         let av = Vec::<f32>::try_from(a.flatten(0, -1).to_device(Device::Cpu))?;
-        let actions: Vec<Action> = av.chunks(ACTION_DIM as usize).map(to_env_action).collect();
+        let actions: Vec<Action> = av
+            .chunks(ACTION_DIM as usize)
+            .zip(&obs)
+            .map(|(a, o)| controls.action(a, o.vector[0] as f64))
+            .collect();
         let steps: Vec<_> = envs
             .par_iter_mut()
             .zip(&actions)
@@ -797,6 +807,7 @@ pub fn train(
                 opts.task,
                 tc.eval_episodes,
                 seed_of(tc.seed, 3, env_steps) as u64,
+                true,
                 &mut |_| {},
             )?;
             tb.scalars(
@@ -1178,6 +1189,7 @@ mod tests {
                 Task::LaneFollowing,
                 episodes,
                 seed,
+                true,
                 &mut |_| recorded += 1,
             )
             .unwrap();

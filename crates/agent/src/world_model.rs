@@ -8,7 +8,7 @@ use tch::nn;
 use tch::{Device, Kind, Tensor};
 
 use crate::config::{ModelConfig, OptimConfig};
-use crate::nn::dist::{bernoulli_loss, kl_losses, symlog, OneHot, TwoHot};
+use crate::nn::dist::{bernoulli_loss, kl_losses, symexp, symlog, OneHot, TwoHot};
 use crate::nn::layers::{bt_apply, CastOnce, ConvDecoder, ConvEncoder, Dense, Mlp, NormGru};
 use crate::nn::optim::Adam;
 
@@ -344,6 +344,17 @@ impl WorldModel {
     /// Predicted probability that the episode continues after features [..., F].
     pub fn cont_of(&self, feat: &Tensor) -> Tensor {
         self.cont.forward(feat).squeeze_dim(-1).sigmoid()
+    }
+
+    /// Decoded vector observation [..., V] (speed, last steer, throttle, brake) of
+    /// features [..., F], in the observation's own units.
+    pub fn decode_vector(&self, feat: &Tensor) -> Tensor {
+        let out = self.vec_dec.forward(feat);
+        if self.cfg.symlog {
+            symexp(&out)
+        } else {
+            out
+        }
     }
 
     /// Decoded image [N, C, S, S] (in [0, 1] space) of features [N, F].

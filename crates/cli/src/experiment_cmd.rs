@@ -273,8 +273,10 @@ impl Runner<'_> {
                 // Every agent meets the same episodes in a town.
                 seed: 1000 + k as u64,
                 policy,
+                sample: false,
                 video: with_video.then_some(gif.as_path()),
                 dream: with_video.then_some(dream.as_path()),
+                probe: None,
             };
             let r: EvalResult = evaluate_dir(&self.dir.join(run), &spec, self.device)?;
             let row = Row {

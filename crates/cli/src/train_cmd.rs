@@ -106,10 +106,20 @@ pub struct EvalArgs {
     /// (10 observed steps, then up to 90 imagined)
     #[arg(long)]
     dream: Option<PathBuf>,
+    /// Write a Markdown table of what the model believes each acceleration does: from the
+    /// states of 5 greedy episodes (one every 10 decisions), the imagination horizon with
+    /// each value held, the model's speed and return beside the car's physics
+    #[arg(long)]
+    probe: Option<PathBuf>,
     /// task: the task actor-critic; explore: the frozen exploration policy of an
     /// `indrive explore` run (zero-shot in the first sense)
     #[arg(long, value_enum, default_value = "task")]
     policy: Policy,
+    /// Act by samples of the policy, as it acts in training, instead of its most likely
+    /// action (a binned policy's greedy action can differ from all it samples: a steer
+    /// that alternates left and right when sampled holds its likelier side when greedy)
+    #[arg(long)]
+    sample: bool,
     #[arg(long, value_enum, default_value = "auto")]
     device: DeviceArg,
     #[arg(long)]
@@ -286,14 +296,17 @@ pub struct EvalSpec<'a> {
     pub episodes: u64,
     pub seed: u64,
     pub policy: Policy,
+    /// Sampled actions instead of the greedy ones.
+    pub sample: bool,
     pub video: Option<&'a Path>,
     pub dream: Option<&'a Path>,
+    pub probe: Option<&'a Path>,
 }
 
 pub use indrive_agent::train::read_run_config as read_config;
 
 /// Evaluates the agent saved in `dir` (a --logdir of train, explore or finetune) with the
-/// greedy policy, and writes the videos asked for.
+/// greedy policy (or its samples), and writes the videos asked for.
 pub fn evaluate_dir(dir: &Path, spec: &EvalSpec, device: tch::Device) -> Result<EvalResult> {
     let cfg = read_config(dir)?;
     let wcfg = world_config(&cfg)?;
@@ -330,6 +343,7 @@ pub fn evaluate_dir(dir: &Path, spec: &EvalSpec, device: tch::Device) -> Result<
         spec.task,
         spec.episodes,
         spec.seed,
+        !spec.sample,
         &mut record,
     )?;
     let env = &mut *envs[0];
@@ -351,6 +365,27 @@ pub fn evaluate_dir(dir: &Path, spec: &EvalSpec, device: tch::Device) -> Result<
             );
         }
     }
+    if let Some(path) = spec.probe {
+        let accels = cfg
+            .actor_critic
+            .action_bins
+            .get(1)
+            .cloned()
+            .unwrap_or_else(|| vec![-1.0, -0.5, 0.0, 0.5, 1.0]);
+        let horizon = cfg.actor_critic.horizon as usize;
+        let rows = indrive_agent::probe::probe_accelerations(
+            &agent,
+            env,
+            spec.seed.wrapping_add(77),
+            5,
+            10,
+            horizon,
+            &accels,
+        )?;
+        let table = indrive_agent::probe::probe_table(&rows, horizon);
+        std::fs::write(path, &table).with_context(|| format!("writing {}", path.display()))?;
+        eprintln!("wrote {}:\n{table}", path.display());
+    }
     if let (Some(path), Some(r)) = (spec.video, rec.as_ref()) {
         r.write(path)
             .with_context(|| format!("writing {}", path.display()))?;
@@ -366,8 +401,10 @@ pub fn run_eval(a: EvalArgs) -> Result<()> {
         episodes: a.episodes,
         seed: a.seed,
         policy: a.policy,
+        sample: a.sample,
         video: a.video.as_deref(),
         dream: a.dream.as_deref(),
+        probe: a.probe.as_deref(),
     };
     let res = evaluate_dir(&a.from, &spec, a.device.device()?)?;
     if !a.json {

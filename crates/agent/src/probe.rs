@@ -1,0 +1,225 @@
+//! What the model believes each acceleration does. From posterior states met while the
+//! policy drives, the model imagines H steps with one acceleration value held (the policy
+//! steering), and the car's own physics runs the same H steps from the same real speed.
+//! Where the two speeds part, the model has not learnt what the pedals do; where the
+//! imagined returns of the values hardly differ, the actor has nothing to choose by.
+
+use anyhow::Result;
+use indrive_world::env::{Env, DT};
+use indrive_world::sim::vehicle::commanded_accel;
+use tch::{Device, Kind, Tensor};
+
+use crate::control::Controls;
+use crate::train::{Agent, ACTION_DIM};
+use crate::world_model::State;
+
+/// The real speeds (m/s) the probed states are grouped by.
+const SPEED_BANDS: [(f64, f64); 4] = [(0.0, 4.0), (4.0, 8.0), (8.0, 12.0), (12.0, f64::INFINITY)];
+
+/// One acceleration value's means over the probed states of one speed band.
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct ProbeRow {
+    pub speed_band: (f64, f64),
+    pub accel: f64,
+    pub states: usize,
+    /// The real speed at the probed states, m/s.
+    pub speed_now: f64,
+    /// The speed after `horizon` steps by the car's physics (grip ignored), m/s.
+    pub physics_speed: f64,
+    /// The speed the model decodes after `horizon` imagined steps, m/s.
+    pub model_speed: f64,
+    /// The imagined discounted sum of rewards (the reward head), and the imagined chance
+    /// that the episode is still running at the end (product of the continue head).
+    pub model_return: f64,
+    /// `model_return` plus the discounted critic value at the end: the actor's estimate of
+    /// what holding the value is worth.
+    pub model_return_value: f64,
+    pub model_alive: f64,
+}
+
+/// Speed after `steps` periods of a held action value (pedals, or a target speed under a
+/// cruise control) on a level dry road, from `v`.
+fn physics_speed(c: &Controls, accel: f64, v: f64, steps: usize) -> f64 {
+    let p = &c.vehicle;
+    let mut v = v;
+    for _ in 0..steps {
+        let a = c.action(&[0.0, accel as f32], v);
+        v = (v + commanded_accel(p, a.throttle, a.brake, v) * DT).clamp(0.0, p.max_speed);
+    }
+    v
+}
+
+/// Drives `episodes` greedy episodes of `env` (seeds `seed`, `seed` + 1, ...), takes the
+/// posterior state every `every` decisions, and probes each of `accels` from all of them.
+pub fn probe_accelerations(
+    agent: &Agent,
+    env: &mut dyn Env,
+    seed: u64,
+    episodes: u64,
+    every: usize,
+    horizon: usize,
+    accels: &[f64],
+) -> Result<Vec<ProbeRow>> {
+    let _g = tch::no_grad_guard();
+    tch::manual_seed(seed as i64);
+    let (mut hs, mut zs, mut speeds) = (vec![], vec![], vec![]);
+    for ep in 0..episodes {
+        let mut obs = env.reset(seed.wrapping_add(ep));
+        let mut state = agent.wm.initial(1);
+        let mut prev = Tensor::zeros([1, ACTION_DIM], (Kind::Float, agent.device));
+        for k in 0.. {
+            let (s, a) = agent.act(&state, &prev, std::slice::from_ref(&obs), &[k == 0], true);
+            if k % every == every - 1 {
+                hs.push(s.h.shallow_clone());
+                zs.push(s.z.shallow_clone());
+                speeds.push(obs.vector[0] as f64);
+            }
+            let av = Vec::<f32>::try_from(a.flatten(0, -1).to_device(Device::Cpu))?;
+            let step = env.step(&agent.controls().action(&av, obs.vector[0] as f64))?;
+            state = s;
+            prev = a;
+            obs = step.obs;
+            if step.end.is_some() {
+                break;
+            }
+        }
+    }
+    if hs.is_empty() {
+        return Ok(Vec::new());
+    }
+    let start = State {
+        h: Tensor::cat(&hs, 0),
+        z: Tensor::cat(&zs, 0),
+    };
+    let n = speeds.len();
+    let controls = agent.controls();
+    let gamma = agent.cfg.actor_critic.gamma;
+    let to_vec = |t: &Tensor| Vec::<f64>::try_from(t.to_kind(Kind::Double).to_device(Device::Cpu));
+    let mut rows = Vec::new();
+    for &accel in accels {
+        let mut s = start.copy();
+        let mut ret = Tensor::zeros([n as i64], (Kind::Float, agent.device));
+        let mut alive = ret.ones_like();
+        let mut disc = ret.ones_like();
+        for _ in 0..horizon {
+            let steer = agent.ac.policy(&s.feat()).mode().narrow(1, 0, 1);
+            let held = Tensor::full_like(&steer, accel);
+            let a = Tensor::cat(&[&steer, &held], 1);
+            let (next, _) = agent.wm.img_step(&s, &a);
+            let feat = next.feat();
+            ret += &disc * agent.wm.reward_of(&feat);
+            let cont = agent.wm.cont_of(&feat);
+            disc = disc * &cont * gamma;
+            alive *= cont;
+            s = next;
+        }
+        let feat = s.feat();
+        let with_value = &ret + &disc * agent.ac.value(&feat);
+        let model_speed = to_vec(&agent.wm.decode_vector(&feat).select(1, 0))?;
+        let (ret, with_value, alive) = (to_vec(&ret)?, to_vec(&with_value)?, to_vec(&alive)?);
+        for (lo, hi) in SPEED_BANDS {
+            let idx: Vec<usize> = (0..n).filter(|&i| (lo..hi).contains(&speeds[i])).collect();
+            if idx.is_empty() {
+                continue;
+            }
+            let mean = |v: &[f64]| idx.iter().map(|&i| v[i]).sum::<f64>() / idx.len() as f64;
+            let physics: Vec<f64> = speeds
+                .iter()
+                .map(|&v| physics_speed(&controls, accel, v, horizon))
+                .collect();
+            rows.push(ProbeRow {
+                speed_band: (lo, hi),
+                accel,
+                states: idx.len(),
+                speed_now: mean(&speeds),
+                physics_speed: mean(&physics),
+                model_speed: mean(&model_speed),
+                model_return: mean(&ret),
+                model_return_value: mean(&with_value),
+                model_alive: mean(&alive),
+            });
+        }
+    }
+    // Band by band, each band's values in the order given.
+    rows.sort_by(|a, b| a.speed_band.0.total_cmp(&b.speed_band.0));
+    Ok(rows)
+}
+
+/// The rows as a Markdown table.
+pub fn probe_table(rows: &[ProbeRow], horizon: usize) -> String {
+    let mut out = format!(
+        "| speed band (m/s) | acceleration held | states | speed now (m/s) | physics after {horizon} (m/s) | model after {horizon} (m/s) | imagined return | with the value after | imagined still running |\n|---|---|---|---|---|---|---|---|---|\n"
+    );
+    for r in rows {
+        let (lo, hi) = r.speed_band;
+        let band = if hi.is_finite() {
+            format!("{lo:.0}-{hi:.0}")
+        } else {
+            format!("{lo:.0}+")
+        };
+        out += &format!(
+            "| {band} | {:+.2} | {} | {:.2} | {:.2} | {:.2} | {:.2} | {:.2} | {:.2} |\n",
+            r.accel,
+            r.states,
+            r.speed_now,
+            r.physics_speed,
+            r.model_speed,
+            r.model_return,
+            r.model_return_value,
+            r.model_alive
+        );
+    }
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::config::{Algo, Config};
+    use crate::toy::{CentreEnv, SIZE};
+    use indrive_world::sim::vehicle::VehicleParams;
+
+    #[test]
+    fn physics_speed_by_hand() {
+        let p = VehicleParams {
+            rolling: 0.0,
+            aero: 0.0,
+            ..Default::default()
+        };
+        let mut c = Controls {
+            vehicle: p,
+            ..Controls::pedals()
+        };
+        // Throttle 0.5: 1.75 m/s^2, 10 periods of 0.1 s from 2 m/s: 3.75 m/s.
+        assert!((physics_speed(&c, 0.5, 2.0, 10) - 3.75).abs() < 1e-9);
+        // Brake 0.5: 4 m/s^2 stops a car at 2 m/s within 0.5 s and holds it at 0.
+        assert_eq!(physics_speed(&c, -0.5, 2.0, 10), 0.0);
+        // Coasting without drag keeps the speed.
+        assert_eq!(physics_speed(&c, 0.0, 2.0, 10), 2.0);
+        // Under a cruise control of 8 m/s, 0 is a target of 4 m/s: from 3 m/s the error
+        // falls by a fifth per period, 0.8^10 = 0.11 m/s left after 1 s.
+        c.cruise = 8.0;
+        let v = physics_speed(&c, 0.0, 3.0, 10);
+        assert!((v - (4.0 - 0.8f64.powi(10))).abs() < 1e-9, "{v}");
+    }
+
+    #[test]
+    fn one_row_per_value_from_every_probed_state() {
+        tch::manual_seed(0);
+        let cfg = Config::build("tiny", Algo::Dreamerv3, &[]).unwrap();
+        let agent = Agent::new(&cfg, 1, SIZE, Device::Cpu);
+        let mut env = CentreEnv::default();
+        let rows = probe_accelerations(&agent, &mut env, 3, 2, 10, 5, &[-0.5, 0.0, 0.5]).unwrap();
+        // The toy car stands still: one band, one row per value.
+        assert_eq!(rows.len(), 3);
+        // Two 40-step episodes, a state every 10 decisions: 8 states.
+        assert!(rows.iter().all(|r| r.states == 8), "{rows:?}");
+        assert!(rows.iter().all(|r| (0.0..=1.0).contains(&r.model_alive)));
+        assert!(rows.iter().all(|r| r.model_return_value.is_finite()));
+        assert!(rows[0].physics_speed <= rows[1].physics_speed);
+        assert!(rows[1].physics_speed < rows[2].physics_speed);
+        let table = probe_table(&rows, 5);
+        assert_eq!(table.lines().count(), 2 + 3);
+        assert!(table.contains("| 0-4 | +0.50 | 8 |"), "{table}");
+    }
+}
