@@ -36,11 +36,22 @@ pub fn steering_penalty(action: &Tensor, delta: f64, penalty: f64) -> Tensor {
 /// [B, T] each, in the order of the batch's posterior states (the starts of imagination),
 /// at t about the step that ends at t. `reward`: the real reward with whatever shaping
 /// imagination adds (the steering penalty of the action that led there); `terminal`,
-/// `last`: 1 where the episode ended there (`last` also where it was cut off).
+/// `last`: 1 where the episode ended there (`last` also where it was cut off);
+/// `action` [B, T, A]: the action that led to each step (zeros at an episode's first),
+/// the previous action of the first imagined step.
 pub struct ReplayTargets {
     pub reward: Tensor,
     pub terminal: Tensor,
     pub last: Tensor,
+    pub action: Tensor,
+}
+
+/// -`penalty` x |steer change| of each action [H, N, A] from the one before it, `prev`
+/// [N, A] before the first: [H, N].
+pub fn steer_change_penalty(actions: &Tensor, prev: &Tensor, penalty: f64) -> Tensor {
+    let h = actions.size()[0];
+    let before = Tensor::cat(&[prev.unsqueeze(0), actions.narrow(0, 0, h - 1)], 0);
+    (actions.select(-1, 0) - before.select(-1, 0)).abs() * (-penalty)
 }
 
 pub struct ActorCritic {
@@ -375,7 +386,14 @@ impl ActorCritic {
         let next = feat.narrow(0, 1, h);
         let (rew, cont, values) = {
             let _g = no_graph();
-            let rew = reward(wm, &feat.narrow(0, 0, h), &act, &next); // [H, N]
+            let mut rew = reward(wm, &feat.narrow(0, 0, h), &act, &next); // [H, N]
+            if self.cfg.steer_change_penalty > 0.0 {
+                if let Some(rp) = replay {
+                    let prev = rp.action.reshape([-1, self.act_dim]);
+                    rew +=
+                        steer_change_penalty(&act.detach(), &prev, self.cfg.steer_change_penalty);
+                }
+            }
             let cont = wm.cont_of(&next);
             // Values for the returns: the slow critic when it is a target network
             // (DreamerV2), the critic itself otherwise.
@@ -615,6 +633,7 @@ mod tests {
                 reward: Tensor::ones([b, t], o),
                 terminal: Tensor::zeros([b, t], o),
                 last: Tensor::zeros([b, t], o),
+                action: Tensor::zeros([b, t, 2], o),
             };
             let nothing =
                 |_: &WorldModel, _: &Tensor, a: &Tensor, _: &Tensor| a.select(-1, 0).zeros_like();
@@ -706,6 +725,19 @@ mod tests {
         assert!(m["ac/return"] > 0.0);
         // The slow critic follows the critic.
         assert!(ac.updates == updates);
+    }
+
+    #[test]
+    fn steer_change_penalty_by_hand() {
+        // H = 3, N = 1: steers 0.35, -0.35, -0.35 after 0.1; changes 0.25, 0.7, 0.
+        let a = Tensor::from_slice(&[0.35f32, 0.5, -0.35, 0.5, -0.35, 0.0]).reshape([3, 1, 2]);
+        let prev = Tensor::from_slice(&[0.1f32, 0.5]).reshape([1, 2]);
+        let p = Vec::<f32>::try_from(steer_change_penalty(&a, &prev, 2.0).flatten(0, -1)).unwrap();
+        let want = [-0.5f32, -1.4, 0.0];
+        assert!(
+            p.iter().zip(want).all(|(x, w)| (x - w).abs() < 1e-6),
+            "{p:?}"
+        );
     }
 
     #[test]

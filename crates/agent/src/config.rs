@@ -127,6 +127,12 @@ pub struct ActorCriticConfig {
     /// it shapes REINFORCE and passes no gradient through the dynamics.
     pub steer_penalty: f64,
     pub steer_delta: f64,
+    /// -this x |steer change| per decision on the task actor-critic's imagined reward (and
+    /// the replay value loss's real one): a comfort term against steering that swings
+    /// from one side to the other each step. 0, the default: none. Like the steering
+    /// penalty, a function of the actions, exact in imagination, with no gradient through
+    /// the dynamics.
+    pub steer_change_penalty: f64,
     /// A binned actor: one list of values per action dimension (steer, then acceleration),
     /// and a categorical over each list (CarDreamer's discrete driving actions are such a
     /// grid). Empty, the default: the bounded normal.
@@ -155,6 +161,7 @@ impl Default for ActorCriticConfig {
             target_every: 0,
             steer_penalty: 0.0,
             steer_delta: 0.5,
+            steer_change_penalty: 0.0,
             action_bins: Vec::new(),
             replay_value: 0.0,
         }
@@ -577,6 +584,12 @@ impl Config {
         if !(cs.is_finite() && (0.0..=30.0).contains(&cs)) {
             return bad(format!(
                 "env.cruise_speed must be a speed from 0 (off) to 30 m/s, got {cs}"
+            ));
+        }
+        let scp = self.actor_critic.steer_change_penalty;
+        if !(scp.is_finite() && scp >= 0.0) {
+            return bad(format!(
+                "actor_critic.steer_change_penalty must be 0 or more, got {scp}"
             ));
         }
         let rv = self.actor_critic.replay_value;

@@ -23,7 +23,9 @@ use rand_chacha::ChaCha8Rng;
 use rayon::prelude::*;
 use tch::{Device, Kind, Tensor};
 
-use crate::behavior::{head_reward, steering_penalty, ActorCritic, ReplayTargets};
+use crate::behavior::{
+    head_reward, steer_change_penalty, steering_penalty, ActorCritic, ReplayTargets,
+};
 use crate::config::{Config, WorldModelMode};
 use crate::curiosity::Curiosity;
 use crate::nn::optim::Adam;
@@ -1038,15 +1040,26 @@ fn update(
     };
     // The replay value loss's rewards are shaped as imagination's: the penalty of the
     // steer that led to each step.
-    let replay_reward = if penalty > 0.0 {
+    let mut replay_reward = if penalty > 0.0 {
         &batch.reward + steering_penalty(&batch.action, delta, penalty)
     } else {
         batch.reward.shallow_clone()
     };
+    let change = agent.cfg.actor_critic.steer_change_penalty;
+    if change > 0.0 {
+        // The change from the action before, within an episode (an episode's first step
+        // had none: its action is zeros, and its reward is weighed away).
+        let acts = batch.action.transpose(0, 1); // [T, B, A]
+        let pen =
+            steer_change_penalty(&acts.narrow(0, 1, ti - 1), &acts.get(0), change).transpose(0, 1); // [B, T - 1]
+        let pen = Tensor::cat(&[pen.narrow(1, 0, 1).zeros_like(), pen], 1);
+        replay_reward += pen * (1.0 - &batch.first);
+    }
     let targets = ReplayTargets {
         reward: replay_reward,
         terminal: 1.0 - &batch.cont,
         last: Tensor::from_slice(&last).to_device(d).reshape([bi, ti]),
+        action: batch.action.shallow_clone(),
     };
     let ac_m = agent
         .ac
