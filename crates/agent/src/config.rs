@@ -697,6 +697,21 @@ mod tests {
         assert!(e.to_string().contains("env.action_repeat"), "{e}");
         let e = Config::build("tiny", Algo::Dreamerv3, &["env.route_width=-1".into()]).unwrap_err();
         assert!(e.to_string().contains("env.route_width"), "{e}");
+        for (set, key) in [
+            ("env.cruise_speed=-1", "env.cruise_speed"),
+            ("env.cruise_speed=40", "env.cruise_speed"),
+            (
+                "actor_critic.replay_value=-0.3",
+                "actor_critic.replay_value",
+            ),
+            (
+                "actor_critic.steer_change_penalty=-1",
+                "actor_critic.steer_change_penalty",
+            ),
+        ] {
+            let e = Config::build("tiny", Algo::Dreamerv3, &[set.into()]).unwrap_err();
+            assert!(e.to_string().contains(key), "{set}: {e}");
+        }
         let e =
             Config::build("tiny", Algo::Dreamerv3, &["train.prefill_hold=0".into()]).unwrap_err();
         assert!(e.to_string().contains("train.prefill_hold"), "{e}");

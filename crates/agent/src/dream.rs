@@ -7,7 +7,9 @@ use indrive_world::env::Env;
 use indrive_world::sensor::classes::NUM_CLASSES;
 use tch::{Device, Kind, Tensor};
 
-use crate::train::{Agent, ACTION_DIM};
+use crate::episode::greedy_episode;
+use crate::train::Agent;
+use crate::world_model::State;
 
 /// (real, dreamed) latest frames of one episode: `context` observed steps, then up to
 /// `horizon` imagined ones.
@@ -18,25 +20,18 @@ pub fn dream(
     context: usize,
     horizon: usize,
 ) -> Result<Vec<(Vec<u8>, Vec<u8>)>> {
-    let _g = tch::no_grad_guard();
     tch::manual_seed(seed as i64);
     let spec = env.spec();
     let px = spec.size * spec.size;
-    let mut obs = env.reset(seed);
-    let mut state = agent.wm.initial(1);
-    let mut prev = Tensor::zeros([1, ACTION_DIM], (Kind::Float, agent.device));
-    let mut first = true;
-    let mut dreamed_state = None;
+    // The dream's state, and the previous decision's posterior and action: the dream
+    // starts from the last posterior before it and is fed the actions really taken.
+    let mut dreamed: Option<State> = None;
+    let mut before: Option<(State, Tensor)> = None;
     let mut out = Vec::new();
-    for k in 0..context + horizon {
-        let (s, a) = agent.act(&state, &prev, std::slice::from_ref(&obs), &[first], true);
-        first = false;
-        let av = Vec::<f32>::try_from(a.flatten(0, -1).to_device(Device::Cpu))?;
-        if k >= context {
-            // Predict this observation from the previous (dreamed) state and the action
-            // that led here; the dream starts from the last posterior before it.
-            let ds = dreamed_state.get_or_insert_with(|| state.copy());
-            let (next, _) = agent.wm.img_step(ds, &prev);
+    greedy_episode(agent, env, seed, context + horizon, &mut |d| {
+        if let (true, Some((prev_state, prev_action))) = (d.k >= context, &before) {
+            let ds = dreamed.get_or_insert_with(|| prev_state.copy());
+            let (next, _) = agent.wm.img_step(ds, prev_action);
             let img = agent.wm.decode_image(&next.feat());
             // The latest frame's channels, the most likely class per pixel.
             let c = NUM_CLASSES as i64;
@@ -45,18 +40,12 @@ pub fn dream(
                 .argmax(1, false)
                 .to_kind(Kind::Uint8);
             let ids = Vec::<u8>::try_from(last.flatten(0, -1).to_device(Device::Cpu))?;
-            let real = obs.bev[obs.bev.len() - px..].to_vec();
-            out.push((real, ids));
+            out.push((d.obs.bev[d.obs.bev.len() - px..].to_vec(), ids));
             *ds = next;
         }
-        let step = env.step(&agent.controls().action(&av, obs.vector[0] as f64))?;
-        state = s;
-        prev = a;
-        obs = step.obs;
-        if step.end.is_some() {
-            break;
-        }
-    }
+        before = Some((d.state.copy(), d.action.shallow_clone()));
+        Ok(true)
+    })?;
     Ok(out)
 }
 

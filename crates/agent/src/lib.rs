@@ -5,6 +5,7 @@ pub mod config;
 pub mod control;
 pub mod curiosity;
 pub mod dream;
+pub mod episode;
 pub mod explore;
 pub mod nn;
 pub mod probe;

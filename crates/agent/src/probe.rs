@@ -10,7 +10,8 @@ use indrive_world::sim::vehicle::commanded_accel;
 use tch::{Device, Kind, Tensor};
 
 use crate::control::Controls;
-use crate::train::{Agent, ACTION_DIM};
+use crate::episode::greedy_episode;
+use crate::train::Agent;
 use crate::world_model::State;
 
 /// The real speeds (m/s) the probed states are grouped by.
@@ -64,25 +65,14 @@ pub fn probe_accelerations(
     tch::manual_seed(seed as i64);
     let (mut hs, mut zs, mut speeds) = (vec![], vec![], vec![]);
     for ep in 0..episodes {
-        let mut obs = env.reset(seed.wrapping_add(ep));
-        let mut state = agent.wm.initial(1);
-        let mut prev = Tensor::zeros([1, ACTION_DIM], (Kind::Float, agent.device));
-        for k in 0.. {
-            let (s, a) = agent.act(&state, &prev, std::slice::from_ref(&obs), &[k == 0], true);
-            if k % every == every - 1 {
-                hs.push(s.h.shallow_clone());
-                zs.push(s.z.shallow_clone());
-                speeds.push(obs.vector[0] as f64);
+        greedy_episode(agent, env, seed.wrapping_add(ep), usize::MAX, &mut |d| {
+            if d.k % every == every - 1 {
+                hs.push(d.state.h.shallow_clone());
+                zs.push(d.state.z.shallow_clone());
+                speeds.push(d.obs.vector[0] as f64);
             }
-            let av = Vec::<f32>::try_from(a.flatten(0, -1).to_device(Device::Cpu))?;
-            let step = env.step(&agent.controls().action(&av, obs.vector[0] as f64))?;
-            state = s;
-            prev = a;
-            obs = step.obs;
-            if step.end.is_some() {
-                break;
-            }
-        }
+            Ok(true)
+        })?;
     }
     if hs.is_empty() {
         return Ok(Vec::new());
