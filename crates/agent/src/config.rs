@@ -131,7 +131,8 @@ pub struct ActorCriticConfig {
     /// the replay value loss's real one): a comfort term against steering that swings
     /// from one side to the other each step. 0, the default: none. Like the steering
     /// penalty, a function of the actions, exact in imagination, with no gradient through
-    /// the dynamics.
+    /// the dynamics. It needs the replayed batch (the first imagined step's change is
+    /// from the action that led to its start), which the training loop always hands in.
     pub steer_change_penalty: f64,
     /// A binned actor: one list of values per action dimension (steer, then acceleration),
     /// and a categorical over each list (CarDreamer's discrete driving actions are such a
