@@ -107,16 +107,16 @@ pub fn probe_accelerations(
         let with_value = &ret + &disc * agent.ac.value(&feat);
         let model_speed = to_vec(&agent.wm.decode_vector(&feat).select(1, 0))?;
         let (ret, with_value, alive) = (to_vec(&ret)?, to_vec(&with_value)?, to_vec(&alive)?);
+        let physics: Vec<f64> = speeds
+            .iter()
+            .map(|&v| physics_speed(&controls, accel, v, horizon))
+            .collect();
         for (lo, hi) in SPEED_BANDS {
             let idx: Vec<usize> = (0..n).filter(|&i| (lo..hi).contains(&speeds[i])).collect();
             if idx.is_empty() {
                 continue;
             }
             let mean = |v: &[f64]| idx.iter().map(|&i| v[i]).sum::<f64>() / idx.len() as f64;
-            let physics: Vec<f64> = speeds
-                .iter()
-                .map(|&v| physics_speed(&controls, accel, v, horizon))
-                .collect();
             rows.push(ProbeRow {
                 speed_band: (lo, hi),
                 accel,
