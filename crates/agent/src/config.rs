@@ -265,6 +265,11 @@ pub struct EnvConfig {
     /// speed in m/s: it is a target speed, (a + 1) / 2 times this, which a cruise control
     /// holds (`control.rs`).
     pub cruise_speed: f64,
+    /// 0: the action's first number is the steer. Above 0: it is a change of steer, the
+    /// last steer plus the number times this (`control.rs`), within +-`steer_limit`.
+    pub steer_rate: f64,
+    /// The largest steer a change reaches, with `steer_rate` > 0 (1: full lock).
+    pub steer_limit: f64,
 }
 
 impl Default for EnvConfig {
@@ -279,6 +284,8 @@ impl Default for EnvConfig {
             action_repeat: 1,
             route_width: 0.75,
             cruise_speed: 0.0,
+            steer_rate: 0.0,
+            steer_limit: 1.0,
         }
     }
 }
@@ -587,6 +594,18 @@ impl Config {
                 "env.cruise_speed must be a speed from 0 (off) to 30 m/s, got {cs}"
             ));
         }
+        let sr = self.env.steer_rate;
+        if !(sr.is_finite() && (0.0..=2.0).contains(&sr)) {
+            return bad(format!(
+                "env.steer_rate must be a change of steer from 0 (off) to 2, got {sr}"
+            ));
+        }
+        let sl = self.env.steer_limit;
+        if !(sl.is_finite() && sl > 0.0 && sl <= 1.0) {
+            return bad(format!(
+                "env.steer_limit must be a steer above 0 and at most 1, got {sl}"
+            ));
+        }
         let scp = self.actor_critic.steer_change_penalty;
         if !(scp.is_finite() && scp >= 0.0) {
             return bad(format!(
@@ -701,6 +720,10 @@ mod tests {
         for (set, key) in [
             ("env.cruise_speed=-1", "env.cruise_speed"),
             ("env.cruise_speed=40", "env.cruise_speed"),
+            ("env.steer_rate=-0.1", "env.steer_rate"),
+            ("env.steer_rate=3", "env.steer_rate"),
+            ("env.steer_limit=0", "env.steer_limit"),
+            ("env.steer_limit=1.5", "env.steer_limit"),
             (
                 "actor_critic.replay_value=-0.3",
                 "actor_critic.replay_value",

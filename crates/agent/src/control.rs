@@ -7,6 +7,12 @@
 //! the car's own limits. On the pedals a car keeps speeding up under any throttle (the
 //! drag is small), so the right pedal depends on the speed at every step and a step's
 //! choice moves the return by little; a target speed means the same at every speed.
+//!
+//! With `env.steer_rate` set the first number is a change of steer instead: the new steer
+//! is the last one (the observation reports it) plus a x steer_rate, within
+//! +-`env.steer_limit`. The steer then stays where the policy left it, so one decision
+//! moves the car for every period after it rather than for one, and steering that
+//! swings from side to side at every step cannot be had at all.
 
 use indrive_world::env::Action;
 use indrive_world::sim::vehicle::{commanded_accel, VehicleParams};
@@ -47,6 +53,11 @@ pub fn cruise_pedals(p: &VehicleParams, target: f64, speed: f64) -> (f64, f64) {
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Controls {
     pub cruise: f64,
+    /// 0: the first number is the steer itself; above 0: the largest change of steer
+    /// one decision makes.
+    pub steer_rate: f64,
+    /// The largest steer a change can reach (with `steer_rate` > 0).
+    pub steer_limit: f64,
     pub vehicle: VehicleParams,
 }
 
@@ -54,24 +65,35 @@ impl Controls {
     pub fn pedals() -> Self {
         Controls {
             cruise: 0.0,
+            steer_rate: 0.0,
+            steer_limit: 1.0,
             vehicle: VehicleParams::default(),
         }
     }
 
-    /// The world's action for the policy's `a` (steer, then pedals or target) when the car
-    /// drives at `speed` m/s.
-    pub fn action(&self, a: &[f32], speed: f64) -> Action {
-        if self.cruise <= 0.0 {
-            return to_env_action(a);
-        }
-        let target = target_speed(a[1] as f64, self.cruise);
-        let (throttle, brake) = cruise_pedals(&self.vehicle, target, speed);
-        Action {
-            steer: a[0] as f64,
-            throttle,
-            brake,
-        }
+    /// The world's action for the policy's `a` (steer or its change, then pedals or
+    /// target) given the observation's `vector` (speed in m/s, the last steer, ...).
+    pub fn action(&self, a: &[f32], vector: &[f32]) -> Action {
+        self.action_at(a, vector[0] as f64, vector[1] as f64)
     }
+
+    /// `action` at a speed (m/s) and last steer given apart.
+    pub fn action_at(&self, a: &[f32], speed: f64, last_steer: f64) -> Action {
+        let mut out = to_env_action(a);
+        if self.steer_rate > 0.0 {
+            out.steer = steer_after(a[0] as f64, last_steer, self.steer_rate, self.steer_limit);
+        }
+        if self.cruise > 0.0 {
+            let target = target_speed(a[1] as f64, self.cruise);
+            (out.throttle, out.brake) = cruise_pedals(&self.vehicle, target, speed);
+        }
+        out
+    }
+}
+
+/// The steer after a change `a` in [-1, 1] of at most `rate` from `last`, within +-`limit`.
+pub fn steer_after(a: f64, last: f64, rate: f64, limit: f64) -> f64 {
+    (last + a.clamp(-1.0, 1.0) * rate).clamp(-limit, limit)
 }
 
 #[cfg(test)]
@@ -83,8 +105,30 @@ mod tests {
     fn pedals_by_hand() {
         let a = to_env_action(&[0.25, -0.5]);
         assert_eq!((a.steer, a.throttle, a.brake), (0.25, 0.0, 0.5));
-        let a = Controls::pedals().action(&[0.0, 0.75], 12.0);
+        let a = Controls::pedals().action(&[0.0, 0.75], &[12.0, 0.3, 0.0, 0.0]);
         assert_eq!((a.throttle, a.brake), (0.75, 0.0));
+    }
+
+    #[test]
+    fn a_steer_change_moves_from_the_last_steer_within_the_limit() {
+        let c = Controls {
+            steer_rate: 0.15,
+            steer_limit: 0.7,
+            ..Controls::pedals()
+        };
+        let steer = |a: f32, last: f32| c.action(&[a, 0.5], &[5.0, last, 0.0, 0.0]).steer;
+        assert!((steer(1.0, 0.2) - 0.35).abs() < 1e-6);
+        assert!((steer(-0.5, 0.2) - 0.125).abs() < 1e-6);
+        assert!(
+            (steer(0.0, -0.3) + 0.3).abs() < 1e-6,
+            "no change holds the steer"
+        );
+        assert_eq!(steer(1.0, 0.65), 0.7, "never beyond the limit");
+        assert_eq!(steer(-3.0, -0.6), -0.7, "a change beyond 1 counts as 1");
+        // The pedals are untouched by it; without a rate the number is the steer.
+        assert_eq!(c.action(&[1.0, 0.5], &[5.0, 0.2, 0.0, 0.0]).throttle, 0.5);
+        let p = Controls::pedals().action(&[0.25, 0.0], &[5.0, 0.6, 0.0, 0.0]);
+        assert_eq!(p.steer, 0.25);
     }
 
     #[test]
@@ -120,17 +164,17 @@ mod tests {
         let p = VehicleParams::default();
         let c = Controls {
             cruise: 8.0,
-            vehicle: p,
+            ..Controls::pedals()
         };
         let mut v = 0.0;
         for _ in 0..100 {
-            let a = c.action(&[0.0, 0.5], v); // target 6 m/s
+            let a = c.action(&[0.0, 0.5], &[v as f32, 0.0, 0.0, 0.0]); // target 6 m/s
             v = (v + commanded_accel(&p, a.throttle, a.brake, v) * DT).max(0.0);
         }
         assert!((v - 6.0).abs() < 1e-3, "{v}");
         // A stop request brings it under 1 km/h within 2 s (6 * 0.8^20 = 0.07 m/s).
         for _ in 0..20 {
-            let a = c.action(&[0.0, -1.0], v);
+            let a = c.action(&[0.0, -1.0], &[v as f32, 0.0, 0.0, 0.0]);
             v = (v + commanded_accel(&p, a.throttle, a.brake, v) * DT).max(0.0);
         }
         assert!(v < 0.1, "{v}");

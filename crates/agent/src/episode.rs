@@ -45,7 +45,7 @@ pub fn greedy_episode(
             break;
         }
         let av = Vec::<f32>::try_from(a.flatten(0, -1).to_device(Device::Cpu))?;
-        let step = env.step(&controls.action(&av, obs.vector[0] as f64))?;
+        let step = env.step(&controls.action(&av, &obs.vector))?;
         state = s;
         prev = a;
         obs = step.obs;

@@ -44,7 +44,7 @@ fn physics_speed(c: &Controls, accel: f64, v: f64, steps: usize) -> f64 {
     let p = &c.vehicle;
     let mut v = v;
     for _ in 0..steps {
-        let a = c.action(&[0.0, accel as f32], v);
+        let a = c.action_at(&[0.0, accel as f32], v, 0.0);
         v = (v + commanded_accel(p, a.throttle, a.brake, v) * DT).clamp(0.0, p.max_speed);
     }
     v

@@ -138,6 +138,8 @@ impl Agent {
     pub fn controls(&self) -> crate::control::Controls {
         crate::control::Controls {
             cruise: self.cfg.env.cruise_speed,
+            steer_rate: self.cfg.env.steer_rate,
+            steer_limit: self.cfg.env.steer_limit,
             ..crate::control::Controls::pedals()
         }
     }
@@ -412,7 +414,7 @@ pub fn evaluate<E: Env + ?Sized>(
         loop {
             let (s, a) = agent.act(&state, &prev, std::slice::from_ref(&obs), &[first], true);
             let av = Vec::<f32>::try_from(a.flatten(0, -1).to_device(Device::Cpu))?;
-            let step = env.step(&controls.action(&av, obs.vector[0] as f64))?;
+            let step = env.step(&controls.action(&av, &obs.vector))?;
             record(&*env);
             tally.add(&step);
             state = s;
@@ -477,7 +479,7 @@ pub fn evaluate_side_by_side<E: Env + Send + ?Sized>(
             .map(|(lane, e)| {
                 running[lane].then(|| {
                     let a = &av[lane * ACTION_DIM as usize..][..ACTION_DIM as usize];
-                    e.step(&controls.action(a, obs[lane].vector[0] as f64))
+                    e.step(&controls.action(a, &obs[lane].vector))
                 })
             })
             .collect();
@@ -736,7 +738,7 @@ pub fn train(
         let actions: Vec<Action> = av
             .chunks(ACTION_DIM as usize)
             .zip(&obs)
-            .map(|(a, o)| controls.action(a, o.vector[0] as f64))
+            .map(|(a, o)| controls.action(a, &o.vector))
             .collect();
         let steps: Vec<_> = envs
             .par_iter_mut()
@@ -999,10 +1001,13 @@ fn update(
         cont: Tensor::from_slice(&cont).to_device(d).reshape([bi, ti]),
         first: Tensor::from_slice(&first).to_device(d).reshape([bi, ti]),
     };
+    // Wall-clock of each part, so a run's metrics say where its updates spend their time.
+    let clock = std::time::Instant::now();
     let (mut m, starts) = match agent.head_opt.as_mut() {
         Some(opt) => agent.wm.train_reward_head(&batch, opt),
         None => agent.wm.train_step(&batch),
     };
+    m.insert("time/world_model_ms".into(), ms_since(clock));
     let ex = agent.cfg.explore.clone();
     if let Some(x) = agent.explorer.as_mut() {
         let loss = x.curiosity.train(&starts, &batch.action, bi, ti);
@@ -1061,11 +1066,17 @@ fn update(
         last: Tensor::from_slice(&last).to_device(d).reshape([bi, ti]),
         action: batch.action.shallow_clone(),
     };
+    let clock = std::time::Instant::now();
     let ac_m = agent
         .ac
         .train_with_replay(&agent.wm, &starts, &task_reward, Some(&targets));
     m.extend(ac_m);
+    m.insert("time/actor_critic_ms".into(), ms_since(clock));
     Ok(m)
+}
+
+fn ms_since(t: std::time::Instant) -> f64 {
+    t.elapsed().as_secs_f64() * 1e3
 }
 
 #[cfg(test)]
