@@ -266,9 +266,13 @@ impl ActorCritic {
     }
 
     fn value_with(&self, head: &Mlp, feat: &Tensor) -> Tensor {
-        let out = head.forward(feat);
+        self.value_of_out(&head.forward(feat))
+    }
+
+    /// The value a critic's outputs stand for.
+    fn value_of_out(&self, out: &Tensor) -> Tensor {
         if self.twohot_critic {
-            self.twohot.mean(&out)
+            self.twohot.mean(out)
         } else {
             out.squeeze_dim(-1)
         }
@@ -384,6 +388,13 @@ impl ActorCritic {
         let feat = Tensor::stack(&feats, 0); // [H+1, N, F]
         let act = Tensor::stack(&actions, 0); // [H, N, A]
         let next = feat.narrow(0, 1, h);
+        // DreamerV3's returns take their values from the critic itself (DreamerV2's from
+        // the slow one): then one forward of the critic over every imagined state serves
+        // both the returns (its value, with the states' gradient through the dynamics)
+        // and, over the first H, the critic's own loss (its gradient to the critic's
+        // weights). The actor's step comes first and changes no weight of the critic, so
+        // the outputs are the same as a second forward would give.
+        let critic_out = (self.cfg.target_every == 0).then(|| self.critic.forward(&feat));
         let (rew, cont, values) = {
             let _g = no_graph();
             let mut rew = reward(wm, &feat.narrow(0, 0, h), &act, &next); // [H, N]
@@ -397,10 +408,9 @@ impl ActorCritic {
             let cont = wm.cont_of(&next);
             // Values for the returns: the slow critic when it is a target network
             // (DreamerV2), the critic itself otherwise.
-            let values = if self.cfg.target_every > 0 {
-                self.value_with(&self.slow, &feat)
-            } else {
-                self.value(&feat)
+            let values = match &critic_out {
+                Some(out) => self.value_of_out(out),
+                None => self.value_with(&self.slow, &feat),
             };
             (rew, cont, values)
         };
@@ -430,11 +440,18 @@ impl ActorCritic {
             _ => adv.shallow_clone(),
         };
         let actor_loss = -(&weight * (actor_obj + &ent * self.cfg.entropy)).mean(Kind::Float);
-        drop(cast); // the steps change the weights
-        let actor_norm = self.opt_actor.step(&actor_loss, false);
+        // The steps change the weights.
+        drop(cast);
+        // Through the dynamics the actor's loss runs through the critic's forward, which
+        // must stay for the critic's own backward.
+        let keep = through_dynamics && critic_out.is_some();
+        let actor_norm = self.opt_actor.step(&actor_loss, keep);
         let feat_sg = feat.narrow(0, 0, h).detach();
         // One forward of the critic serves both targets: the returns and the slow critic.
-        let out = self.critic.forward(&feat_sg);
+        let out = match &critic_out {
+            Some(out) => out.narrow(0, 0, h),
+            None => self.critic.forward(&feat_sg),
+        };
         let mut critic_loss = self.critic_loss_of(&out, &ret.detach());
         let slow_target = (self.cfg.slow_reg > 0.0)
             .then(|| tch::no_grad(|| self.value_with(&self.slow, &feat_sg)));
@@ -544,6 +561,47 @@ mod tests {
     #[test]
     fn the_mix_of_both_learns_to_prefer_the_rewarded_action() {
         prefers_the_rewarded_action(ActorGrad::Both, 150, vec![], Paid::default());
+    }
+
+    #[test]
+    fn the_critic_learns_the_imagined_return_with_either_actor_gradient() {
+        // A reward of 1 at every imagined step: the critic's value at the starts must
+        // climb from about 0 to the imagined return it bootstraps, whichever gradient the
+        // actor takes (through the dynamics its loss runs through the critic's forward,
+        // which the critic's own loss then reuses).
+        for grad in [ActorGrad::Reinforce, ActorGrad::Dynamics] {
+            tch::manual_seed(5);
+            let (model, shapes) = tiny_model();
+            let optim = OptimConfig {
+                critic_lr: 3e-3,
+                ..Default::default()
+            };
+            let wm = WorldModel::new(&model, &optim, shapes, Device::Cpu);
+            let cfg = ActorCriticConfig {
+                horizon: 5,
+                actor_grad: grad,
+                ..Default::default()
+            };
+            let mut ac = ActorCritic::new(&model, &cfg, &optim, 2, Device::Cpu);
+            let start = wm.initial(32).detach();
+            let ones = |_: &WorldModel, before: &Tensor, _: &Tensor, _: &Tensor| {
+                before.select(-1, 0).ones_like()
+            };
+            let value = |ac: &ActorCritic| {
+                f64::try_from(ac.value(&start.feat()).mean(Kind::Float)).unwrap()
+            };
+            let v0 = value(&ac);
+            let mut m = BTreeMap::new();
+            for _ in 0..300 {
+                m = ac.train(&wm, &start, &ones);
+            }
+            let (v1, ret) = (value(&ac), m["ac/return"]);
+            assert!(v0.abs() < 0.5, "{grad:?}: an untrained critic, {v0}");
+            assert!(
+                ret > 1.0 && (v1 - ret).abs() < 0.15 * ret,
+                "{grad:?}: value {v0:.2} -> {v1:.2}, imagined return {ret:.2}"
+            );
+        }
     }
 
     /// A world model small enough for tests: a 16 x 16 one-channel view, two actions.

@@ -343,6 +343,9 @@ pub struct EvalResult {
     /// Mean return of the same episodes under every task's reward.
     pub task_returns: BTreeMap<String, f64>,
     pub end_causes: BTreeMap<String, u64>,
+    /// Mean distance of the episodes that ended each way, metres: whether the successes
+    /// drove or crept through their time.
+    pub mean_distance_by_end_m: BTreeMap<String, f64>,
 }
 
 /// What evaluation episodes add up to: returns under every task, distance, end causes.
@@ -351,16 +354,28 @@ struct Tally {
     totals: [f64; 3],
     distance: f64,
     end_causes: BTreeMap<String, u64>,
+    /// The running episode's distance in each world evaluated side by side.
+    episode_distance: Vec<f64>,
+    distance_by_end: BTreeMap<String, f64>,
 }
 
 impl Tally {
-    fn add(&mut self, step: &indrive_world::env::Step) {
+    /// One step of the episode running in world `lane`.
+    fn add(&mut self, lane: usize, step: &indrive_world::env::Step) {
         for t in Task::ALL {
             self.totals[task_index(t)] += step.rewards.get(t);
         }
-        self.distance += step.obs.vector[0] as f64 * indrive_world::env::DT;
+        let metres = step.obs.vector[0] as f64 * indrive_world::env::DT;
+        self.distance += metres;
+        if self.episode_distance.len() <= lane {
+            self.episode_distance.resize(lane + 1, 0.0);
+        }
+        self.episode_distance[lane] += metres;
         if let Some(end) = step.end {
-            *self.end_causes.entry(end.name().to_string()).or_default() += 1;
+            let name = end.name().to_string();
+            *self.distance_by_end.entry(name.clone()).or_default() +=
+                std::mem::take(&mut self.episode_distance[lane]);
+            *self.end_causes.entry(name).or_default() += 1;
         }
     }
 
@@ -381,6 +396,11 @@ impl Tally {
             task_returns: Task::ALL
                 .iter()
                 .map(|&t| (t.short().to_string(), self.totals[task_index(t)] / n))
+                .collect(),
+            mean_distance_by_end_m: self
+                .distance_by_end
+                .iter()
+                .map(|(k, d)| (k.clone(), d / self.end_causes[k].max(1) as f64))
                 .collect(),
             end_causes: self.end_causes,
         }
@@ -416,7 +436,7 @@ pub fn evaluate<E: Env + ?Sized>(
             let av = Vec::<f32>::try_from(a.flatten(0, -1).to_device(Device::Cpu))?;
             let step = env.step(&controls.action(&av, &obs.vector))?;
             record(&*env);
-            tally.add(&step);
+            tally.add(0, &step);
             state = s;
             prev = a;
             first = false;
@@ -491,7 +511,7 @@ pub fn evaluate_side_by_side<E: Env + Send + ?Sized>(
                 first_episode_on_lane0 = step.end.is_none();
             }
             first[lane] = false;
-            tally.add(&step);
+            tally.add(lane, &step);
             obs[lane] = step.obs;
             if step.end.is_some() {
                 if next_episode < episodes {
@@ -1203,6 +1223,18 @@ mod tests {
         let mut want = std::mem::take(&mut *seeds.lock().unwrap());
         want.sort();
         assert_eq!(one.end_causes.values().sum::<u64>(), episodes);
+        // By hand: seed s drives 2 + s % 7 steps of 0.1 m and ends in success when even.
+        let mut by_end: BTreeMap<String, (f64, f64)> = BTreeMap::new();
+        for &s in &want {
+            let end = if s % 2 == 0 { "success" } else { "off_road" };
+            let e = by_end.entry(end.into()).or_default();
+            (e.0, e.1) = (e.0 + (2 + s % 7) as f64 * 0.1, e.1 + 1.0);
+        }
+        assert_eq!(one.mean_distance_by_end_m.len(), by_end.len());
+        for (end, (d, n)) in &by_end {
+            let got = one.mean_distance_by_end_m[end];
+            assert!((got - d / n).abs() < 1e-9, "{end}: {got} against {}", d / n);
+        }
         // Fewer worlds than episodes (worlds take the next episode), as many, and more.
         for lanes in [1, 3, 7, 9] {
             let mut envs: Vec<Box<Scripted>> = (0..lanes).map(|_| Box::new(world())).collect();
@@ -1223,6 +1255,13 @@ mod tests {
             assert_eq!(many.end_causes, one.end_causes, "{lanes} worlds");
             assert_eq!(many.mean_return, one.mean_return, "{lanes} worlds");
             assert_eq!(many.mean_distance_m, one.mean_distance_m, "{lanes} worlds");
+            for (end, d) in &one.mean_distance_by_end_m {
+                let got = many.mean_distance_by_end_m[end];
+                assert!(
+                    (got - d).abs() < 1e-9,
+                    "{lanes} worlds, {end}: {got} against {d}"
+                );
+            }
             assert_eq!(many.success_rate, one.success_rate, "{lanes} worlds");
             assert_eq!(many.task_returns, one.task_returns, "{lanes} worlds");
             // The first episode alone is recorded, every one of its steps.
