@@ -570,19 +570,11 @@ mod tests {
         // actor takes (through the dynamics its loss runs through the critic's forward,
         // which the critic's own loss then reuses).
         for grad in [ActorGrad::Reinforce, ActorGrad::Dynamics] {
-            tch::manual_seed(5);
-            let (model, shapes) = tiny_model();
-            let optim = OptimConfig {
-                critic_lr: 3e-3,
-                ..Default::default()
-            };
-            let wm = WorldModel::new(&model, &optim, shapes, Device::Cpu);
-            let cfg = ActorCriticConfig {
+            let (wm, mut ac) = critic_test_setup(ActorCriticConfig {
                 horizon: 5,
                 actor_grad: grad,
                 ..Default::default()
-            };
-            let mut ac = ActorCritic::new(&model, &cfg, &optim, 2, Device::Cpu);
+            });
             let start = wm.initial(32).detach();
             let ones = |_: &WorldModel, before: &Tensor, _: &Tensor, _: &Tensor| {
                 before.select(-1, 0).ones_like()
@@ -602,6 +594,20 @@ mod tests {
                 "{grad:?}: value {v0:.2} -> {v1:.2}, imagined return {ret:.2}"
             );
         }
+    }
+
+    /// The tiny world model and an actor-critic of `cfg` on it whose critic learns fast,
+    /// from a fixed seed: the critic's tests.
+    fn critic_test_setup(cfg: ActorCriticConfig) -> (WorldModel, ActorCritic) {
+        tch::manual_seed(5);
+        let (model, shapes) = tiny_model();
+        let optim = OptimConfig {
+            critic_lr: 3e-3,
+            ..Default::default()
+        };
+        let wm = WorldModel::new(&model, &optim, shapes, Device::Cpu);
+        let ac = ActorCritic::new(&model, &cfg, &optim, 2, Device::Cpu);
+        (wm, ac)
     }
 
     /// A world model small enough for tests: a 16 x 16 one-channel view, two actions.
@@ -670,20 +676,12 @@ mod tests {
         // with gamma 0.9 the replay's returns tend to 1 / (1 - 0.9) = 10 far from the
         // sequence's end, and the imagined ones stay 0.
         let value_after = |replay_value: f64| {
-            tch::manual_seed(5);
-            let (model, shapes) = tiny_model();
-            let optim = OptimConfig {
-                critic_lr: 3e-3,
-                ..Default::default()
-            };
-            let wm = WorldModel::new(&model, &optim, shapes, Device::Cpu);
-            let cfg = ActorCriticConfig {
+            let (wm, mut ac) = critic_test_setup(ActorCriticConfig {
                 horizon: 5,
                 gamma: 0.9,
                 replay_value,
                 ..Default::default()
-            };
-            let mut ac = ActorCritic::new(&model, &cfg, &optim, 2, Device::Cpu);
+            });
             let (b, t) = (4, 8);
             let start = wm.initial(b * t).detach();
             let o = (Kind::Float, Device::Cpu);
