@@ -588,45 +588,53 @@ impl Config {
                 "actor_critic.actor_grad_mix must be from 0 to 1, got {mix}"
             ));
         }
-        let cs = self.env.cruise_speed;
-        if !(cs.is_finite() && (0.0..=30.0).contains(&cs)) {
-            return bad(format!(
-                "env.cruise_speed must be a speed from 0 (off) to 30 m/s, got {cs}"
-            ));
-        }
-        let sr = self.env.steer_rate;
-        if !(sr.is_finite() && (0.0..=2.0).contains(&sr)) {
-            return bad(format!(
-                "env.steer_rate must be a change of steer from 0 (off) to 2, got {sr}"
-            ));
-        }
+        // A finite number within `range`, or an error naming the key and what it must be.
+        let within = |key: &str, v: f64, range: std::ops::RangeInclusive<f64>, what: &str| {
+            if v.is_finite() && range.contains(&v) {
+                Ok(())
+            } else {
+                bad(format!("{key} must be {what}, got {v}"))
+            }
+        };
+        within(
+            "env.cruise_speed",
+            self.env.cruise_speed,
+            0.0..=30.0,
+            "a speed from 0 (off) to 30 m/s",
+        )?;
+        within(
+            "env.steer_rate",
+            self.env.steer_rate,
+            0.0..=2.0,
+            "a change of steer from 0 (off) to 2",
+        )?;
         let sl = self.env.steer_limit;
         if !(sl.is_finite() && sl > 0.0 && sl <= 1.0) {
             return bad(format!(
                 "env.steer_limit must be a steer above 0 and at most 1, got {sl}"
             ));
         }
-        let scp = self.actor_critic.steer_change_penalty;
-        if !(scp.is_finite() && scp >= 0.0) {
-            return bad(format!(
-                "actor_critic.steer_change_penalty must be 0 or more, got {scp}"
-            ));
-        }
-        let rv = self.actor_critic.replay_value;
-        if !(rv.is_finite() && rv >= 0.0) {
-            return bad(format!(
-                "actor_critic.replay_value must be a weight (0 or more), got {rv}"
-            ));
-        }
+        within(
+            "actor_critic.steer_change_penalty",
+            self.actor_critic.steer_change_penalty,
+            0.0..=f64::INFINITY,
+            "0 or more",
+        )?;
+        within(
+            "actor_critic.replay_value",
+            self.actor_critic.replay_value,
+            0.0..=f64::INFINITY,
+            "a weight (0 or more)",
+        )?;
         if self.train.prefill_hold == 0 {
             return bad("train.prefill_hold must be at least 1".into());
         }
-        if !(self.env.route_width.is_finite() && self.env.route_width >= 0.0) {
-            return bad(format!(
-                "env.route_width must be a width in metres (0 or more), got {}",
-                self.env.route_width
-            ));
-        }
+        within(
+            "env.route_width",
+            self.env.route_width,
+            0.0..=f64::INFINITY,
+            "a width in metres (0 or more)",
+        )?;
         Ok(())
     }
 
