@@ -48,7 +48,8 @@ pub struct ModelConfig {
     /// "bfloat16", products and convolutions in bfloat16 and all between them in float32
     /// (PyTorch's autocast, sheeprl's bf16-mixed); "bfloat16_activations", the activations
     /// between layers in bfloat16 too (DreamerV3's own). Both bfloat16 modes are faster on
-    /// CPUs with AMX and on GPUs.
+    /// CPUs with AMX and on GPUs; "auto", "bfloat16" where the device has bfloat16
+    /// arithmetic of its own and "float32" elsewhere (see `Precision::resolve`).
     pub precision: Precision,
 }
 
@@ -59,17 +60,53 @@ pub enum Precision {
     Bfloat16,
     #[serde(rename = "bfloat16_activations")]
     Bfloat16Activations,
+    Auto,
 }
 
 impl Precision {
-    pub fn compute(self) -> crate::nn::layers::Compute {
-        use crate::nn::layers::Compute;
+    /// The precision to run on `device`: itself, or for `Auto` bfloat16 products where the
+    /// device computes in bfloat16 natively, float32 where it would be emulated. On a CPU
+    /// without AVX-512 BF16 (AMX chips have it; most laptops' and many servers' x86 chips
+    /// do not), libtorch widens every bfloat16 product in software: measured 2026-12-17 on
+    /// an AVX2-only AMD EPYC, `indrive bench learner --size small --updates 3` took 1,523 ms
+    /// per update in float32 and 43,766 ms with `--bf16`.
+    pub fn resolve(self, device: tch::Device) -> Precision {
         match self {
-            Precision::Float32 => Compute::Float32,
+            Precision::Auto if native_bf16(device) => Precision::Bfloat16,
+            Precision::Auto => Precision::Float32,
+            p => p,
+        }
+    }
+
+    pub fn compute(self, device: tch::Device) -> crate::nn::layers::Compute {
+        use crate::nn::layers::Compute;
+        match self.resolve(device) {
+            Precision::Float32 | Precision::Auto => Compute::Float32,
             Precision::Bfloat16 => Compute::Bf16Products,
             Precision::Bfloat16Activations => Compute::Bf16,
         }
     }
+}
+
+/// Whether `device` has bfloat16 arithmetic of its own: a GPU (CUDA's bfloat16 runs on the
+/// tensor cores since Ampere and is converted on older cards by the same kernels, never
+/// slower than by 2x), or an x86 CPU with AVX-512 BF16. Other CPUs (ARM included) are
+/// counted as without, so `auto` never picks the slow path by guess.
+pub fn native_bf16(device: tch::Device) -> bool {
+    match device {
+        tch::Device::Cpu => cpu_has_bf16(),
+        _ => true,
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+fn cpu_has_bf16() -> bool {
+    std::arch::is_x86_feature_detected!("avx512bf16")
+}
+
+#[cfg(not(target_arch = "x86_64"))]
+fn cpu_has_bf16() -> bool {
+    false
 }
 
 impl Default for ModelConfig {
@@ -810,6 +847,35 @@ mod tests {
         assert!(e.contains("actor_critic.actor_grad_dims"), "{e}");
         assert!(grads(r#"["sideways", "dynamics"]"#).is_err());
         assert!(Config::build("huge", Algo::Dreamerv3, &[]).is_err());
+    }
+    #[test]
+    fn auto_precision_is_bfloat16_only_where_the_device_has_it() {
+        let c = Config::build("cpu", Algo::Dreamerv3, &[]).unwrap();
+        assert_eq!(
+            c.model.precision,
+            Precision::Auto,
+            "the cpu preset chooses by machine"
+        );
+        let gpu = tch::Device::Cuda(0);
+        assert_eq!(Precision::Auto.resolve(gpu), Precision::Bfloat16);
+        let here = Precision::Auto.resolve(tch::Device::Cpu);
+        let expected = if native_bf16(tch::Device::Cpu) {
+            Precision::Bfloat16
+        } else {
+            Precision::Float32
+        };
+        assert_eq!(here, expected);
+        // A precision that is named is kept on every device.
+        for p in [
+            Precision::Float32,
+            Precision::Bfloat16,
+            Precision::Bfloat16Activations,
+        ] {
+            assert_eq!(p.resolve(tch::Device::Cpu), p);
+            assert_eq!(p.resolve(gpu), p);
+        }
+        let c = Config::build("tiny", Algo::Dreamerv3, &["model.precision=auto".into()]).unwrap();
+        assert_eq!(c.model.precision, Precision::Auto);
     }
 
     #[test]

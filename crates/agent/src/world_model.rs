@@ -82,7 +82,7 @@ impl WorldModel {
     pub fn new(cfg: &ModelConfig, optim: &OptimConfig, shapes: Shapes, device: Device) -> Self {
         // Every network of this agent (actor-critic and ensemble included) is built and
         // run on this thread after its world model: its precision holds for them all.
-        crate::nn::layers::set_compute(cfg.precision.compute());
+        crate::nn::layers::set_compute(cfg.precision.compute(device));
         let vs = nn::VarStore::new(device);
         let p = vs.root();
         let (n, a) = (cfg.norm, cfg.act);

@@ -7,7 +7,7 @@ use std::sync::Arc;
 
 use anyhow::{bail, Context, Result};
 use clap::{Args, ValueEnum};
-use indrive_agent::config::{Algo, Config};
+use indrive_agent::config::{native_bf16, Algo, Config, Precision};
 use indrive_agent::train::{
     evaluate_side_by_side, read_checkpoint, train, Agent, EvalResult, Summary, TrainOptions,
     EVAL_WORLDS,
@@ -418,6 +418,24 @@ pub fn run_eval(a: EvalArgs) -> Result<()> {
     Ok(())
 }
 
+/// Says what `model.precision = "auto"` chose here, and why, so that two machines' timings
+/// of the same command can be told apart.
+fn say_precision(cfg: &Config, device: tch::Device) {
+    if cfg.model.precision != Precision::Auto {
+        return;
+    }
+    let why = match device {
+        tch::Device::Cpu if native_bf16(device) => "this CPU has AVX-512 BF16",
+        tch::Device::Cpu => "this CPU has no AVX-512 BF16, where bfloat16 runs emulated",
+        _ => "a GPU",
+    };
+    let chosen = match cfg.model.precision.resolve(device) {
+        Precision::Float32 => "float32",
+        _ => "bfloat16",
+    };
+    eprintln!("indrive: model.precision = auto: {chosen} ({why})");
+}
+
 /// Trains with `cfg` on worlds of `map` (the run's own configuration decides the world on
 /// resume).
 pub fn train_on(
@@ -428,6 +446,7 @@ pub fn train_on(
     stop: Arc<AtomicBool>,
 ) -> Result<Summary> {
     let (run_cfg, wcfg, town) = prepare(opts.resume, &opts.logdir, cfg, map)?;
+    say_precision(&run_cfg, device);
     let make_env =
         || -> Result<Box<dyn Env + Send>> { Ok(Box::new(agent_world(&town, &wcfg, &run_cfg)?)) };
     train(cfg, &make_env, opts, device, stop)
