@@ -88,10 +88,10 @@ impl Precision {
     }
 }
 
-/// Whether `device` has bfloat16 arithmetic of its own: a GPU (CUDA's bfloat16 runs on the
-/// tensor cores since Ampere and is converted on older cards by the same kernels, never
-/// slower than by 2x), or an x86 CPU with AVX-512 BF16. Other CPUs (ARM included) are
-/// counted as without, so `auto` never picks the slow path by guess.
+/// Whether `device` has bfloat16 arithmetic of its own: a GPU (DreamerV3's own default
+/// there; its tensor cores take bfloat16 from Ampere on; not yet measured in this project,
+/// which has had no GPU), or an x86 CPU with AVX-512 BF16. Other CPUs (ARM included) are
+/// counted as without, so that `auto` does not pick the emulated path by guess.
 pub fn native_bf16(device: tch::Device) -> bool {
     match device {
         tch::Device::Cpu => cpu_has_bf16(),
