@@ -848,6 +848,7 @@ mod tests {
         assert!(grads(r#"["sideways", "dynamics"]"#).is_err());
         assert!(Config::build("huge", Algo::Dreamerv3, &[]).is_err());
     }
+
     #[test]
     fn auto_precision_is_bfloat16_only_where_the_device_has_it() {
         let c = Config::build("cpu", Algo::Dreamerv3, &[]).unwrap();
