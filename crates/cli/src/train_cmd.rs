@@ -225,14 +225,17 @@ fn check_resume(resume: bool, logdir: &Path, cfg: &Config, sets: &[String]) -> R
     Ok(())
 }
 
-/// What `train` and `explore` both need: the run's configuration, its world's, the town.
+/// What `train` and `explore` both need: the run's configuration (its precision said), its
+/// world's, the town.
 fn prepare(
     resume: bool,
     logdir: &std::path::Path,
     cfg: &Config,
     map: &str,
+    device: tch::Device,
 ) -> Result<(Config, WorldConfig, Arc<Town>)> {
     let run_cfg = run_config(resume, logdir, cfg)?;
+    say_precision(&run_cfg, device);
     let wcfg = world_config(&run_cfg)?;
     let town = Town::new(load_map(map)?, wcfg.bev.res);
     Ok((run_cfg, wcfg, town))
@@ -445,8 +448,7 @@ pub fn train_on(
     device: tch::Device,
     stop: Arc<AtomicBool>,
 ) -> Result<Summary> {
-    let (run_cfg, wcfg, town) = prepare(opts.resume, &opts.logdir, cfg, map)?;
-    say_precision(&run_cfg, device);
+    let (run_cfg, wcfg, town) = prepare(opts.resume, &opts.logdir, cfg, map, device)?;
     let make_env =
         || -> Result<Box<dyn Env + Send>> { Ok(Box::new(agent_world(&town, &wcfg, &run_cfg)?)) };
     train(cfg, &make_env, opts, device, stop)
@@ -559,7 +561,7 @@ pub fn run_explore(a: ExploreArgs) -> Result<()> {
     let cfg = Config::build(&a.preset, Algo::Dreamerv3, &sets)?;
     check_resume(a.resume, &a.logdir, &cfg, &a.sets)?;
     let device = a.device.device()?;
-    let (run_cfg, wcfg, town) = prepare(a.resume, &a.logdir, &cfg, &a.map)?;
+    let (run_cfg, wcfg, town) = prepare(a.resume, &a.logdir, &cfg, &a.map, device)?;
     let make_env =
         || -> Result<Box<dyn Env + Send>> { Ok(Box::new(agent_world(&town, &wcfg, &run_cfg)?)) };
     let opts = TrainOptions {
