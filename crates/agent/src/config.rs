@@ -179,6 +179,12 @@ pub struct ActorCriticConfig {
     /// learns lambda-returns of the real rewards along the replayed sequences. 0, the
     /// default: imagined returns only (the design note's critic).
     pub replay_value: f64,
+    /// Imagination starts from the last this many posterior states of each replayed
+    /// sequence only (DreamerV3's `imag_last`); 0, the default: from every one. Adjacent
+    /// states of a sequence are much alike, and the actor-critic's cost grows with its
+    /// starts: with 4 of 16 it is about a quarter, while the world model still learns
+    /// from the whole batch. The last states have seen the most of their sequence.
+    pub imag_last: i64,
 }
 
 impl Default for ActorCriticConfig {
@@ -202,6 +208,7 @@ impl Default for ActorCriticConfig {
             steer_change_penalty: 0.0,
             action_bins: Vec::new(),
             replay_value: 0.0,
+            imag_last: 0,
         }
     }
 }
@@ -663,6 +670,19 @@ impl Config {
             0.0..=f64::INFINITY,
             "a weight (0 or more)",
         )?;
+        let last = self.actor_critic.imag_last;
+        if last < 0 || last > self.train.seq {
+            return bad(format!(
+                "actor_critic.imag_last must be 0 (every state) or a number of states up to train.seq = {}, got {last}",
+                self.train.seq
+            ));
+        }
+        if last > 0 && self.actor_critic.replay_value > 0.0 {
+            return bad(format!(
+                "actor_critic.imag_last = {last} leaves the replay value loss (actor_critic.replay_value = {}) without the imagined returns of most replayed steps: set one of them to 0",
+                self.actor_critic.replay_value
+            ));
+        }
         if self.train.prefill_hold == 0 {
             return bad("train.prefill_hold must be at least 1".into());
         }
@@ -777,10 +797,28 @@ mod tests {
                 "actor_critic.steer_change_penalty=-1",
                 "actor_critic.steer_change_penalty",
             ),
+            ("actor_critic.imag_last=-1", "actor_critic.imag_last"),
+            ("actor_critic.imag_last=1000", "actor_critic.imag_last"),
         ] {
             let e = Config::build("tiny", Algo::Dreamerv3, &[set.into()]).unwrap_err();
             assert!(e.to_string().contains(key), "{set}: {e}");
         }
+        let e = Config::build(
+            "tiny",
+            Algo::Dreamerv3,
+            &[
+                "actor_critic.imag_last=2".into(),
+                "actor_critic.replay_value=0.3".into(),
+            ],
+        )
+        .unwrap_err();
+        assert!(e.to_string().contains("imag_last = 2"), "{e}");
+        assert!(Config::build(
+            "tiny",
+            Algo::Dreamerv3,
+            &["actor_critic.imag_last=2".into()]
+        )
+        .is_ok());
         let e =
             Config::build("tiny", Algo::Dreamerv3, &["train.prefill_hold=0".into()]).unwrap_err();
         assert!(e.to_string().contains("train.prefill_hold"), "{e}");

@@ -346,6 +346,12 @@ pub struct EvalResult {
     /// Mean distance of the episodes that ended each way, metres: whether the successes
     /// drove or crept through their time.
     pub mean_distance_by_end_m: BTreeMap<String, f64>,
+    /// The collisions by what was hit (`Collider::name`): they add up to
+    /// `end_causes["collision"]`.
+    pub collisions: BTreeMap<String, u64>,
+    /// Stop lines crossed on red over all the episodes (an infraction in CARLA's
+    /// leaderboard; here, as in the paper, it ends no episode).
+    pub red_lights_run: u64,
 }
 
 /// What evaluation episodes add up to: returns under every task, distance, end causes.
@@ -357,6 +363,8 @@ struct Tally {
     /// The running episode's distance in each world evaluated side by side.
     episode_distance: Vec<f64>,
     distance_by_end: BTreeMap<String, f64>,
+    collisions: BTreeMap<String, u64>,
+    red_lights_run: u64,
 }
 
 impl Tally {
@@ -376,6 +384,10 @@ impl Tally {
             *self.distance_by_end.entry(name.clone()).or_default() +=
                 std::mem::take(&mut self.episode_distance[lane]);
             *self.end_causes.entry(name).or_default() += 1;
+        }
+        self.red_lights_run += step.info.ran_red_light as u64;
+        if let Some(with) = step.info.collision {
+            *self.collisions.entry(with.name().to_string()).or_default() += 1;
         }
     }
 
@@ -403,6 +415,8 @@ impl Tally {
                 .map(|(k, d)| (k.clone(), d / self.end_causes[k].max(1) as f64))
                 .collect(),
             end_causes: self.end_causes,
+            collisions: self.collisions,
+            red_lights_run: self.red_lights_run,
         }
     }
 }
@@ -1080,11 +1094,26 @@ fn update(
         let pen = Tensor::cat(&[pen.narrow(1, 0, 1).zeros_like(), pen], 1);
         replay_reward += pen * (1.0 - &batch.first);
     }
-    let targets = ReplayTargets {
+    let mut targets = ReplayTargets {
         reward: replay_reward,
         terminal: 1.0 - &batch.cont,
         last: Tensor::from_slice(&last).to_device(d).reshape([bi, ti]),
         action: batch.action.shallow_clone(),
+    };
+    // Imagination from the last states of each sequence only (`imag_last`): the starts
+    // and what the replay says about them, cut alike.
+    let n = agent.cfg.actor_critic.imag_last;
+    let starts = if n > 0 && n < ti {
+        let cut = |x: &Tensor| x.narrow(1, ti - n, n);
+        targets = ReplayTargets {
+            reward: cut(&targets.reward),
+            terminal: cut(&targets.terminal),
+            last: cut(&targets.last),
+            action: cut(&targets.action),
+        };
+        starts.last_steps(bi, ti, n)
+    } else {
+        starts
     };
     let clock = std::time::Instant::now();
     let ac_m = agent
@@ -1103,7 +1132,7 @@ fn ms_since(t: std::time::Instant) -> f64 {
 mod tests {
     use std::sync::{Arc, Mutex};
 
-    use indrive_world::env::{EnvError, ObsSpec, Step, StepInfo};
+    use indrive_world::env::{Collider, EnvError, ObsSpec, Step, StepInfo};
     use indrive_world::task::TaskRewards;
 
     use super::*;
@@ -1140,6 +1169,8 @@ mod tests {
             let r = 1.0 + (self.seed % 3) as f64;
             let end = done.then_some(if self.seed.is_multiple_of(2) {
                 EndCause::Success
+            } else if self.seed.is_multiple_of(3) {
+                EndCause::Collision
             } else {
                 EndCause::OffRoad
             });
@@ -1153,12 +1184,60 @@ mod tests {
                     ca: 0.0,
                     lfca: r,
                 },
-                terminated: end == Some(EndCause::OffRoad),
+                terminated: end.is_some_and(|e| e != EndCause::Success),
                 truncated: end == Some(EndCause::Success),
                 end,
-                info: StepInfo::default(),
+                info: StepInfo {
+                    collision: (end == Some(EndCause::Collision)).then_some(Collider::Ahead),
+                    // Each episode runs one red light, at its first step.
+                    ran_red_light: self.t == 1,
+                    ..StepInfo::default()
+                },
             })
         }
+    }
+
+    /// One update of a tiny agent on a replay of made-up steps, with `sets` on top.
+    fn one_update(sets: &[&str]) -> BTreeMap<String, f64> {
+        let sets: Vec<String> = sets.iter().map(|s| s.to_string()).collect();
+        let cfg = Config::build("tiny", crate::config::Algo::Dreamerv3, &sets).unwrap();
+        tch::manual_seed(0);
+        let mut agent = Agent::new(&cfg, 1, 16, Device::Cpu);
+        let image_len = 16 * 16;
+        let mut replay = Replay::new(1, 1000, image_len, None).unwrap();
+        for k in 0..200u32 {
+            let x = (k % 17) as f32 / 17.0;
+            replay
+                .add(
+                    0,
+                    Stored {
+                        image: (0..image_len)
+                            .map(|i| ((i as u32 + k) % 11) as u8)
+                            .collect(),
+                        vector: [x, -x, 0.5, 0.0],
+                        action: [x * 2.0 - 1.0, 1.0 - x],
+                        rewards: [x, 0.0, x],
+                        first: k == 0,
+                        last: false,
+                        terminal: false,
+                    },
+                )
+                .unwrap();
+        }
+        update(&mut agent, &replay, 3, 1, 0).unwrap()
+    }
+
+    #[test]
+    fn imagining_from_the_last_states_leaves_the_world_model_as_it_was() {
+        let all = one_update(&[]);
+        let last = one_update(&["actor_critic.imag_last=2"]);
+        // The world model learnt from the same whole batch either way.
+        for k in ["wm/image", "wm/reward", "wm/kl_dyn", "wm/grad_norm"] {
+            assert_eq!(all[k], last[k], "{k}");
+        }
+        // Imagination started from other states: its returns differ.
+        assert!(last["ac/return"].is_finite());
+        assert_ne!(all["ac/return"], last["ac/return"]);
     }
 
     #[test]
@@ -1226,11 +1305,22 @@ mod tests {
         // By hand: seed s drives 2 + s % 7 steps of 0.1 m and ends in success when even.
         let mut by_end: BTreeMap<String, (f64, f64)> = BTreeMap::new();
         for &s in &want {
-            let end = if s % 2 == 0 { "success" } else { "off_road" };
+            let end = match (s % 2, s % 3) {
+                (0, _) => "success",
+                (_, 0) => "collision",
+                _ => "off_road",
+            };
             let e = by_end.entry(end.into()).or_default();
             (e.0, e.1) = (e.0 + (2 + s % 7) as f64 * 0.1, e.1 + 1.0);
         }
         assert_eq!(one.mean_distance_by_end_m.len(), by_end.len());
+        let collided = by_end.get("collision").map_or(0.0, |e| e.1) as u64;
+        assert!(collided > 0, "the seeds {want:?} hit nothing");
+        assert_eq!(
+            one.collisions,
+            BTreeMap::from([("car ahead".to_string(), collided)])
+        );
+        assert_eq!(one.red_lights_run, episodes);
         for (end, (d, n)) in &by_end {
             let got = one.mean_distance_by_end_m[end];
             assert!((got - d / n).abs() < 1e-9, "{end}: {got} against {}", d / n);
@@ -1253,6 +1343,8 @@ mod tests {
             got.sort();
             assert_eq!(got, want, "{lanes} worlds ran other episodes");
             assert_eq!(many.end_causes, one.end_causes, "{lanes} worlds");
+            assert_eq!(many.collisions, one.collisions, "{lanes} worlds");
+            assert_eq!(many.red_lights_run, episodes, "{lanes} worlds");
             assert_eq!(many.mean_return, one.mean_return, "{lanes} worlds");
             assert_eq!(many.mean_distance_m, one.mean_distance_m, "{lanes} worlds");
             for (end, d) in &one.mean_distance_by_end_m {

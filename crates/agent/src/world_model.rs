@@ -23,6 +23,20 @@ impl State {
     pub fn feat(&self) -> Tensor {
         Tensor::cat(&[&self.h, &self.z], -1)
     }
+    /// The states of the last `n` steps of each of `b` sequences of `t` steps, the states
+    /// laid out sequence by sequence as the posterior's are ([b * t, ...] -> [b * n, ...]).
+    pub fn last_steps(&self, b: i64, t: i64, n: i64) -> State {
+        let last = |x: &Tensor| {
+            let rest: Vec<i64> = x.size()[1..].to_vec();
+            x.reshape([b, t, -1])
+                .narrow(1, t - n, n)
+                .reshape([&[b * n][..], &rest[..]].concat())
+        };
+        State {
+            h: last(&self.h),
+            z: last(&self.z),
+        }
+    }
     pub fn detach(&self) -> State {
         State {
             h: self.h.detach(),
@@ -484,6 +498,23 @@ pub fn named_params(vs: &nn::VarStore) -> Vec<(String, Tensor)> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn last_steps_keeps_the_end_of_every_sequence() {
+        // 2 sequences of 3 steps, row r holding r: the last 2 steps are rows 1, 2, 4, 5.
+        let h = Tensor::arange(6, (Kind::Float, Device::Cpu)).reshape([6, 1]);
+        let z = (Tensor::arange(12, (Kind::Float, Device::Cpu)) / 2.0).reshape([6, 2]);
+        let s = State { h, z }.last_steps(2, 3, 2);
+        assert_eq!(
+            Vec::<f32>::try_from(s.h.flatten(0, -1)).unwrap(),
+            [1., 2., 4., 5.]
+        );
+        assert_eq!(s.z.size(), [4, 2]);
+        assert_eq!(
+            Vec::<f32>::try_from(s.z.select(1, 0)).unwrap(),
+            [1., 2., 4., 5.]
+        );
+    }
 
     fn tiny() -> (ModelConfig, Shapes) {
         let cfg = ModelConfig {

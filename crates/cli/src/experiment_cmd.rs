@@ -113,6 +113,9 @@ pub struct Row {
     /// The same episodes' mean return under every task's reward.
     pub task_returns: BTreeMap<String, f64>,
     pub end_causes: BTreeMap<String, u64>,
+    /// The collisions by what was hit (rows written before this was counted have none).
+    #[serde(default)]
+    pub collisions: BTreeMap<String, u64>,
 }
 
 /// The agents of Table II, in the report's order.
@@ -298,6 +301,7 @@ impl Runner<'_> {
                 mean_distance_m: r.mean_distance_m,
                 task_returns: r.task_returns,
                 end_causes: r.end_causes,
+                collisions: r.collisions,
             };
             indrive_world::atomic_write(&path, serde_json::to_string_pretty(&row)?.as_bytes())?;
             self.timing.add("evaluation", t.elapsed().as_secs_f64())?;

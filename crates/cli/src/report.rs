@@ -133,6 +133,15 @@ pub fn line_plot(
     Ok(())
 }
 
+/// "car ahead 3, parked car 1": what the collisions of a row were with.
+fn by_collider(collisions: &std::collections::BTreeMap<String, u64>) -> String {
+    collisions
+        .iter()
+        .map(|(k, v)| format!("{k} {v}"))
+        .collect::<Vec<_>>()
+        .join(", ")
+}
+
 fn pct(x: f64) -> String {
     format!("{x:.1}")
 }
@@ -260,7 +269,12 @@ pub fn write(dir: &Path, plan: &Plan, tasks: &[Task]) -> Result<PathBuf> {
             let causes = |r: &Row| {
                 r.end_causes
                     .iter()
-                    .map(|(k, v)| format!("{k} {v}"))
+                    .map(|(k, v)| match k.as_str() {
+                        "collision" if !r.collisions.is_empty() => {
+                            format!("{k} {v} ({})", by_collider(&r.collisions))
+                        }
+                        _ => format!("{k} {v}"),
+                    })
                     .collect::<Vec<_>>()
                     .join(", ")
             };
@@ -464,5 +478,17 @@ fn task_title(t: Task) -> &'static str {
         Task::LaneFollowing => "Lane following (LF)",
         Task::CollisionAvoidance => "Collision avoidance (CA)",
         Task::Both => "Lane following and collision avoidance (LF+CA)",
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::by_collider;
+    use std::collections::BTreeMap;
+
+    #[test]
+    fn collisions_read_by_what_was_hit() {
+        let c = BTreeMap::from([("parked car".to_string(), 1), ("car ahead".to_string(), 3)]);
+        assert_eq!(by_collider(&c), "car ahead 3, parked car 1");
     }
 }

@@ -168,6 +168,8 @@ fn sim_run(
     let mut recorder = video.as_ref().map(|_| GifRecorder::new(&env));
     let mut causes: BTreeMap<&str, u64> = BTreeMap::new();
     let mut returns = Vec::new();
+    let mut collisions: BTreeMap<&str, u64> = BTreeMap::new();
+    let mut red_lights_run = 0u64;
     for ep in 0..episodes {
         env.reset(seed.wrapping_mul(7919).wrapping_add(ep));
         let mut ret = 0.0;
@@ -178,6 +180,10 @@ fn sim_run(
             };
             let s = env.step(&a)?;
             ret += s.rewards.get(task);
+            red_lights_run += s.info.ran_red_light as u64;
+            if let Some(with) = s.info.collision {
+                *collisions.entry(with.name()).or_default() += 1;
+            }
             if ep == 0 {
                 if let Some(r) = recorder.as_mut() {
                     r.push(&env);
@@ -214,6 +220,7 @@ fn sim_run(
     }
     if !json {
         println!("success rate {success:.1}%, infraction rate {infraction:.1}%, mean return ({}) {mean_return:.1}", task.short());
+        println!("collisions with: {collisions:?}; red lights run: {red_lights_run}");
     }
     json_line(&serde_json::json!({
         "map": map,
@@ -222,6 +229,8 @@ fn sim_run(
         "success_rate": success,
         "infraction_rate": infraction,
         "end_causes": causes,
+        "collisions": collisions,
+        "red_lights_run": red_lights_run,
         "mean_return": mean_return,
     }));
     Ok(())

@@ -416,6 +416,10 @@ pub fn run_eval(a: EvalArgs) -> Result<()> {
             a.episodes, a.map, res.success_rate, res.infraction_rate, res.mean_return
         );
         println!("end causes: {:?}", res.end_causes);
+        if !res.collisions.is_empty() {
+            println!("collisions with: {:?}", res.collisions);
+        }
+        println!("red lights run: {}", res.red_lights_run);
     }
     json_line(&serde_json::to_value(&res)?);
     Ok(())

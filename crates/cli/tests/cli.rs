@@ -119,6 +119,10 @@ fn sim_run_reports_rates() {
         .map(|c| c.as_u64().unwrap())
         .sum();
     assert_eq!(total, 2);
+    // The rule-based driver stops for red lights (0 over 60 full episodes of both towns,
+    // 2026-12-17) and its collisions, if any, are counted by what was hit.
+    assert_eq!(v["red_lights_run"], 0, "{v}");
+    assert!(v["collisions"].is_object(), "{v}");
 }
 
 #[test]
@@ -192,6 +196,10 @@ fn train_resume_and_eval_from_the_command_line() {
     assert_eq!(code, 0, "{err}");
     let v = last_json(&out);
     assert!(v["success_rate"].as_f64().is_some() && v["end_causes"].is_object());
+    assert!(
+        v["collisions"].is_object() && v["red_lights_run"].is_u64(),
+        "{v}"
+    );
     assert!(std::fs::metadata(&gif).unwrap().len() > 1000);
     // A misspelt key is named.
     let (code, _, err) = indrive(&[

@@ -16,7 +16,7 @@ use crate::map::RoadMap;
 use crate::sensor::bev::{self, BevConfig, Scene};
 use crate::sensor::raster::StaticLayers;
 use crate::sim::collision::{overlap, OBox};
-use crate::sim::lights::{LightTiming, TrafficLights};
+use crate::sim::lights::{LightState, LightTiming, TrafficLights};
 use crate::sim::traffic::{point_along, LaneRules, Presence, Traffic, TrafficParams};
 use crate::sim::vehicle::{self, VehicleParams, VehicleState};
 use crate::sim::weather::Weather;
@@ -100,6 +100,53 @@ pub struct StepInfo {
     pub route_progress: f64,
     pub step: u64,
     pub skidding: bool,
+    /// What the ego hit, when the step ended in a collision.
+    pub collision: Option<Collider>,
+    /// The ego's centre crossed a stop line this step while its light was red (CARLA's
+    /// leaderboard counts this as an infraction; here it ends no episode, as in the paper).
+    pub ran_red_light: bool,
+}
+
+/// What a collision was with, seen from the ego: a parked car, or a moving car whose
+/// centre lay ahead (the ego ran into it), behind (it ran into the ego) or to a side
+/// (within 45 degrees of the ego's lateral axis). An evaluation counts them, so that
+/// whether an agent fails by tailgating, by cutting across junctions or by grazing the
+/// parked cars can be read off its figures.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+pub enum Collider {
+    Parked,
+    Ahead,
+    Behind,
+    Beside,
+}
+
+impl Collider {
+    pub const ALL: [Collider; 4] = [
+        Collider::Parked,
+        Collider::Ahead,
+        Collider::Behind,
+        Collider::Beside,
+    ];
+    pub fn name(self) -> &'static str {
+        match self {
+            Collider::Parked => "parked car",
+            Collider::Ahead => "car ahead",
+            Collider::Behind => "car behind",
+            Collider::Beside => "car beside",
+        }
+    }
+    /// A moving car whose centre is at (dx, dy) from the ego's, the ego heading `yaw`.
+    pub fn moving_at(dx: f64, dy: f64, yaw: f64) -> Collider {
+        let (s, c) = yaw.sin_cos();
+        let (along, across) = (dx * c + dy * s, -dx * s + dy * c);
+        if along.abs() < across.abs() {
+            Collider::Beside
+        } else if along > 0.0 {
+            Collider::Ahead
+        } else {
+            Collider::Behind
+        }
+    }
 }
 
 #[derive(Debug, Clone, PartialEq)]
@@ -479,7 +526,8 @@ impl DrivingEnv {
     }
 
     /// The relative speed of the first car the ego's box overlaps, if any.
-    fn collision(&self) -> Option<f64> {
+    /// The impact speed and what was hit, when the ego overlaps another car.
+    fn collision(&self) -> Option<(f64, Collider)> {
         let ego = self.ego_box();
         let (vx, vy) = (
             self.ego.speed * self.ego.yaw.cos(),
@@ -489,14 +537,15 @@ impl DrivingEnv {
             let b = self.traffic.car_box(car);
             if overlap(&ego, &b) {
                 let (ux, uy) = (car.state.speed * b.yaw.cos(), car.state.speed * b.yaw.sin());
-                return Some((vx - ux).hypot(vy - uy));
+                let with = Collider::moving_at(b.cx - ego.cx, b.cy - ego.cy, ego.yaw);
+                return Some(((vx - ux).hypot(vy - uy), with));
             }
         }
         self.traffic
             .parked
             .iter()
             .find(|b| overlap(&ego, b))
-            .map(|_| self.ego.speed)
+            .map(|_| (self.ego.speed, Collider::Parked))
     }
 
     fn off_road(&self) -> bool {
@@ -607,6 +656,11 @@ impl DrivingEnv {
     /// The latest frame alone (size x size class ids).
     pub fn latest_frame(&self) -> &[u8] {
         &self.frames[self.frame_head]
+    }
+
+    /// Seconds since the episode began (the lights' clock).
+    pub fn time(&self) -> f64 {
+        self.time
     }
 
     pub fn lights(&self) -> &TrafficLights {
@@ -724,7 +778,15 @@ impl Env for DrivingEnv {
         );
         self.skidding = report.skidding;
         self.last_action = a;
+        let (idx_before, lane_before) = (self.route.idx, self.route.lanes[self.route.idx]);
         let (lateral, heading_error, width) = self.track_route();
+        // Onto the next route lane: past the end of the last, which is a stop line where
+        // that lane has a light.
+        let ran_red_light = self.route.idx > idx_before
+            && self
+                .lights
+                .approach_of(lane_before)
+                .is_some_and(|i| self.lights.state(i, self.time) == LightState::Red);
         if lateral.abs() > 0.5 * width + 1.0 {
             // The ego took another way: plan the route on from where it now is.
             let (cx, cy) = self.ego.centre(&self.cfg.vehicle);
@@ -764,7 +826,8 @@ impl Env for DrivingEnv {
         self.extend_route();
         self.render_frame();
 
-        let impact = self.collision();
+        let hit = self.collision();
+        let impact = hit.map(|(speed, _)| speed);
         let (nearest, ttc) = self.surroundings();
         if self.ego.speed < 1.0 / 3.6 {
             self.slow_for += DT;
@@ -816,6 +879,8 @@ impl Env for DrivingEnv {
             route_progress: self.route_progress(),
             step: self.steps,
             skidding: self.skidding,
+            collision: hit.map(|(_, with)| with),
+            ran_red_light,
         };
         Ok(Step {
             obs: self.observation(),
@@ -919,5 +984,23 @@ impl VecEnv {
             out.push(Vectored { step, reset_obs });
         }
         Ok(out)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::Collider;
+    use std::f64::consts::FRAC_PI_2;
+
+    #[test]
+    fn colliders_are_told_apart_by_bearing_in_the_egos_frame() {
+        // Ego heading east: a car 4 m east is ahead, 4 m west behind, 2 m north beside.
+        assert_eq!(Collider::moving_at(4.0, 0.5, 0.0), Collider::Ahead);
+        assert_eq!(Collider::moving_at(-4.0, -0.5, 0.0), Collider::Behind);
+        assert_eq!(Collider::moving_at(1.0, 2.0, 0.0), Collider::Beside);
+        // Ego heading north: the same car 4 m east is now beside, 4 m north ahead.
+        assert_eq!(Collider::moving_at(4.0, 0.5, FRAC_PI_2), Collider::Beside);
+        assert_eq!(Collider::moving_at(0.5, 4.0, FRAC_PI_2), Collider::Ahead);
+        assert_eq!(Collider::moving_at(0.5, -4.0, FRAC_PI_2), Collider::Behind);
     }
 }

@@ -5,7 +5,7 @@ mod common;
 
 use std::sync::Arc;
 
-use indrive_world::env::{Action, Density, DrivingEnv, Env, Town, WorldConfig};
+use indrive_world::env::{Action, Collider, Density, DrivingEnv, Env, Town, WorldConfig};
 use indrive_world::map::towns;
 use indrive_world::task::EndCause;
 
@@ -87,11 +87,13 @@ fn driving_into_a_parked_car_ends_in_collision() {
         if let Some(prev) = last {
             if s.end.is_none() {
                 assert!(s.info.time_to_collision <= prev + 1e-9);
+                assert_eq!(s.info.collision, None);
             }
         }
         last = Some(s.info.time_to_collision);
         if s.end.is_some() {
             end = s.end;
+            assert_eq!(s.info.collision, Some(Collider::Parked));
             assert!(
                 s.rewards.ca < -10.0,
                 "the collision penalty scales with impact: {}",
@@ -334,4 +336,55 @@ fn the_schedule_redraws_weather_and_density() {
         rain > 1.3 * dry,
         "stopping distance dry {dry:.2} m, rain {rain:.2} m"
     );
+}
+
+/// Drives through the stop line of a lit approach once its light shows `want`: whether a
+/// step said the ego ran a red light, and how many did.
+fn cross_stop_line_at(want: indrive_world::sim::lights::LightState) -> usize {
+    let mut e = env(empty());
+    e.reset(4);
+    let a = e
+        .lights()
+        .approaches
+        .iter()
+        .position(|a| {
+            e.map().graph.lanes[a.lane].straight && e.map().graph.lanes[a.lane].length() > 20.0
+        })
+        .expect("a straight lit approach");
+    let lane = e.lights().approaches[a].lane;
+    let len = e.map().graph.lanes[lane].length();
+    e.place_ego(lane, len - 2.0, 0.0);
+    let hold = Action {
+        steer: 0.0,
+        throttle: 0.0,
+        brake: 1.0,
+    };
+    // Wait, standing, for the light; the stall limit is 60 s and a cycle is shorter.
+    let mut waited = 0;
+    while e.lights().state(a, e.time()) != want {
+        let s = e.step(&hold).unwrap();
+        assert!(s.end.is_none() && !s.info.ran_red_light);
+        waited += 1;
+        assert!(waited < 590, "the light never turned {want:?}");
+    }
+    let go = Action {
+        steer: 0.0,
+        throttle: 1.0,
+        brake: 0.0,
+    };
+    // 2 m to the line at full throttle: well within the phase that has just begun.
+    let mut ran = 0;
+    for _ in 0..20 {
+        let s = e.step(&go).unwrap();
+        ran += s.info.ran_red_light as usize;
+    }
+    assert!(e.route_ahead()[0] != lane, "the ego never crossed the line");
+    ran
+}
+
+#[test]
+fn crossing_a_stop_line_on_red_is_reported_once_and_on_green_never() {
+    use indrive_world::sim::lights::LightState;
+    assert_eq!(cross_stop_line_at(LightState::Red), 1);
+    assert_eq!(cross_stop_line_at(LightState::Green), 0);
 }
