@@ -121,12 +121,6 @@ pub enum Collider {
 }
 
 impl Collider {
-    pub const ALL: [Collider; 4] = [
-        Collider::Parked,
-        Collider::Ahead,
-        Collider::Behind,
-        Collider::Beside,
-    ];
     pub fn name(self) -> &'static str {
         match self {
             Collider::Parked => "parked car",
@@ -525,8 +519,8 @@ impl DrivingEnv {
         (nearest.sqrt(), ttc)
     }
 
-    /// The relative speed of the first car the ego's box overlaps, if any.
-    /// The impact speed and what was hit, when the ego overlaps another car.
+    /// The first car the ego's box overlaps, if any: the relative speed of the impact and
+    /// what was hit.
     fn collision(&self) -> Option<(f64, Collider)> {
         let ego = self.ego_box();
         let (vx, vy) = (
