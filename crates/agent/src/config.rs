@@ -314,6 +314,10 @@ pub struct EnvConfig {
     pub steer_rate: f64,
     /// The largest steer a change reaches, with `steer_rate` > 0 (1: full lock).
     pub steer_limit: f64,
+    /// Training episodes end when the car runs a red light, with the infraction penalty
+    /// (false: they go on, as in the paper). Evaluations always keep the paper's episode
+    /// ends, so success rates stay comparable; this only changes what training sees.
+    pub red_light_ends: bool,
 }
 
 impl Default for EnvConfig {
@@ -330,6 +334,7 @@ impl Default for EnvConfig {
             cruise_speed: 0.0,
             steer_rate: 0.0,
             steer_limit: 1.0,
+            red_light_ends: false,
         }
     }
 }

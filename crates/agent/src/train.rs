@@ -350,7 +350,7 @@ pub struct EvalResult {
     /// `end_causes["collision"]`.
     pub collisions: BTreeMap<String, u64>,
     /// Stop lines crossed on red over all the episodes (an infraction in CARLA's
-    /// leaderboard; here, as in the paper, it ends no episode).
+    /// leaderboard; in evaluations, as in the paper, it ends no episode).
     pub red_lights_run: u64,
 }
 
@@ -571,8 +571,16 @@ pub struct Summary {
     pub eval: Option<EvalResult>,
 }
 
+/// What a world is made for: training episodes may end where evaluations go on
+/// (`env.red_light_ends`); evaluations always keep the paper's episode ends.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum WorldUse {
+    Training,
+    Evaluation,
+}
+
 /// A factory of worlds: the learner knows the Env trait, not what is behind it.
-pub type MakeEnv<'a> = dyn Fn() -> Result<Box<dyn Env + Send>> + Sync + 'a;
+pub type MakeEnv<'a> = dyn Fn(WorldUse) -> Result<Box<dyn Env + Send>> + Sync + 'a;
 
 /// Resident and peak resident memory of this process in MiB (Linux: /proc/self/status).
 pub fn resident_memory_mb() -> Option<(f64, f64)> {
@@ -661,8 +669,9 @@ pub fn train(
         cfg.clone()
     };
     let tc = &cfg.train;
-    let mut envs: Vec<Box<dyn Env + Send>> =
-        (0..tc.envs).map(|_| make_env()).collect::<Result<_>>()?;
+    let mut envs: Vec<Box<dyn Env + Send>> = (0..tc.envs)
+        .map(|_| make_env(WorldUse::Training))
+        .collect::<Result<_>>()?;
     let spec = envs[0].spec();
     if spec.size != cfg.env.image || spec.frames != cfg.env.frames {
         bail!(
@@ -753,6 +762,10 @@ pub fn train(
     let mut next_log = (env_steps / tc.log_every.max(1) + 1) * tc.log_every.max(1);
     let (mut log_steps, mut log_t) = (env_steps, Instant::now());
     let mut log_updates = updates;
+    // How the training episodes ended, and the red lights run, since the last log row:
+    // what the policy does wrong while it learns, beside what the evaluations say.
+    let mut log_ends: BTreeMap<&'static str, u64> = BTreeMap::new();
+    let mut log_red_lights = 0u64;
     while env_steps < opts.steps && !stop.load(Ordering::SeqCst) {
         tch::manual_seed(seed_of(tc.seed, 2, env_steps));
         let (s, mut a) = agent.act(&state, &prev, &obs, &first, false);
@@ -784,6 +797,10 @@ pub fn train(
             let st = st?;
             let r = &st.rewards;
             running[i] += r.get(opts.task);
+            log_red_lights += st.info.ran_red_light as u64;
+            if let Some(end) = st.end {
+                *log_ends.entry(end.name()).or_default() += 1;
+            }
             let done = st.end.is_some();
             replay.add(
                 i,
@@ -837,7 +854,7 @@ pub fn train(
         if env_steps >= next_eval && tc.eval_episodes > 0 {
             next_eval += tc.eval_every.max(1);
             let mut eval_envs = (0..tc.eval_episodes.min(EVAL_WORLDS))
-                .map(|_| make_env())
+                .map(|_| make_env(WorldUse::Evaluation))
                 .collect::<Result<Vec<_>>>()?;
             let res = evaluate_side_by_side(
                 &agent,
@@ -883,6 +900,10 @@ pub fn train(
             for (k, v) in &last_metrics {
                 row[k] = (*v).into();
             }
+            for (k, v) in std::mem::take(&mut log_ends) {
+                row[format!("train/end/{k}")] = v.into();
+            }
+            row["train/red_lights_run"] = std::mem::take(&mut log_red_lights).into();
             // What the worlds report (coverage of the town), averaged over the worlds.
             let mut stats: BTreeMap<&str, f64> = BTreeMap::new();
             for e in &envs {

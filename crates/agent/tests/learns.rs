@@ -5,7 +5,7 @@ use std::sync::Arc;
 
 use indrive_agent::config::{Algo, Config};
 use indrive_agent::toy::CentreEnv;
-use indrive_agent::train::{evaluate, train, Agent, TrainOptions};
+use indrive_agent::train::{evaluate, train, Agent, TrainOptions, WorldUse};
 use indrive_world::env::Env;
 use indrive_world::task::Task;
 use tch::Device;
@@ -15,7 +15,7 @@ fn cfg(sets: &[&str]) -> Config {
     Config::build("tiny", Algo::Dreamerv3, &sets).unwrap()
 }
 
-fn make() -> anyhow::Result<Box<dyn Env + Send>> {
+fn make(_: WorldUse) -> anyhow::Result<Box<dyn Env + Send>> {
     Ok(Box::new(CentreEnv::default()))
 }
 
@@ -67,6 +67,19 @@ fn tiny_dreamer_improves_the_return() {
     )
     .unwrap();
     assert!(s.updates > 500, "{} updates", s.updates);
+    // Every training episode's end is counted once in the log rows since the one before.
+    let text = std::fs::read_to_string(dir.join("metrics.jsonl")).unwrap();
+    let rows: Vec<serde_json::Value> = text
+        .lines()
+        .filter_map(|l| serde_json::from_str(l).ok())
+        .collect();
+    let ended: u64 = rows
+        .iter()
+        .flat_map(|r| r.as_object().unwrap().iter())
+        .filter(|(k, _)| k.starts_with("train/end/"))
+        .map(|(_, v)| v.as_u64().unwrap())
+        .sum();
+    assert_eq!(Some(ended), rows.last().unwrap()["episodes"].as_u64());
     // Evaluate the saved agent.
     let mut agent = Agent::new(&c, 1, 16, Device::Cpu);
     let named = tch::Tensor::read_safetensors(dir.join("checkpoint.safetensors"))
@@ -321,4 +334,46 @@ fn adaptation_learns_the_reward_head_with_the_world_model_frozen() {
     for d in [xdir, fdir, tdir] {
         std::fs::remove_dir_all(&d).ok();
     }
+}
+
+#[test]
+fn training_and_evaluation_worlds_are_asked_for_as_such() {
+    let _turn = serial();
+    tch::set_num_threads(2);
+    let c = cfg(&[
+        "train.envs=2",
+        "train.eval_episodes=3",
+        "train.eval_every=200",
+        "train.prefill=200",
+    ]);
+    let asked = std::sync::Mutex::new(Vec::new());
+    let make_logged = |purpose: WorldUse| {
+        asked.lock().unwrap().push(purpose);
+        make(purpose)
+    };
+    let dir = logdir("purposes");
+    let opts = TrainOptions {
+        task: Task::LaneFollowing,
+        steps: 200,
+        logdir: dir.clone(),
+        resume: false,
+        progress: false,
+        explore: false,
+        init: None,
+    };
+    train(
+        &c,
+        &make_logged,
+        &opts,
+        Device::Cpu,
+        Arc::new(AtomicBool::new(false)),
+    )
+    .unwrap();
+    // Two worlds to train in, then three side by side for the evaluation at step 200.
+    use WorldUse::{Evaluation, Training};
+    assert_eq!(
+        *asked.lock().unwrap(),
+        [Training, Training, Evaluation, Evaluation, Evaluation]
+    );
+    std::fs::remove_dir_all(&dir).ok();
 }

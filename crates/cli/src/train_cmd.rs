@@ -10,7 +10,7 @@ use clap::{Args, ValueEnum};
 use indrive_agent::config::{native_bf16, Algo, Config, Precision};
 use indrive_agent::train::{
     evaluate_side_by_side, read_checkpoint, train, Agent, EvalResult, Summary, TrainOptions,
-    EVAL_WORLDS,
+    WorldUse, EVAL_WORLDS,
 };
 use indrive_world::env::{Density, DrivingEnv, Env, Town, WorldConfig};
 use indrive_world::repeat::ActionRepeat;
@@ -162,13 +162,19 @@ pub fn world_config(cfg: &Config) -> Result<WorldConfig> {
 }
 
 /// One world of `town` as the agent of `cfg` sees it: `wcfg`'s world, each decision held
-/// for the run's action repeat.
+/// for the run's action repeat; a training world ends episodes on red lights where the run
+/// asks for it (`env.red_light_ends`), an evaluation world never does.
 pub fn agent_world(
     town: &Arc<Town>,
     wcfg: &WorldConfig,
     cfg: &Config,
+    purpose: WorldUse,
 ) -> Result<ActionRepeat<DrivingEnv>> {
-    let world = DrivingEnv::new(Arc::clone(town), wcfg.clone())?;
+    let wcfg = WorldConfig {
+        red_light_ends: cfg.env.red_light_ends && purpose == WorldUse::Training,
+        ..wcfg.clone()
+    };
+    let world = DrivingEnv::new(Arc::clone(town), wcfg)?;
     Ok(ActionRepeat::new(world, cfg.env.action_repeat)?)
 }
 
@@ -316,7 +322,14 @@ pub fn evaluate_dir(dir: &Path, spec: &EvalSpec, device: tch::Device) -> Result<
     let town = Town::new(load_map(spec.map)?, wcfg.bev.res);
     // Episodes run side by side (the policy acts for all in one batch).
     let mut envs = (0..spec.episodes.clamp(1, EVAL_WORLDS))
-        .map(|_| Ok(Box::new(agent_world(&town, &wcfg, &cfg)?)))
+        .map(|_| {
+            Ok(Box::new(agent_world(
+                &town,
+                &wcfg,
+                &cfg,
+                WorldUse::Evaluation,
+            )?))
+        })
         .collect::<Result<Vec<_>>>()?;
     let env_spec = envs[0].spec();
     let mut agent = Agent::new(&cfg, env_spec.frames, env_spec.size, device);
@@ -453,8 +466,9 @@ pub fn train_on(
     stop: Arc<AtomicBool>,
 ) -> Result<Summary> {
     let (run_cfg, wcfg, town) = prepare(opts.resume, &opts.logdir, cfg, map, device)?;
-    let make_env =
-        || -> Result<Box<dyn Env + Send>> { Ok(Box::new(agent_world(&town, &wcfg, &run_cfg)?)) };
+    let make_env = |purpose| -> Result<Box<dyn Env + Send>> {
+        Ok(Box::new(agent_world(&town, &wcfg, &run_cfg, purpose)?))
+    };
     train(cfg, &make_env, opts, device, stop)
 }
 
@@ -566,8 +580,9 @@ pub fn run_explore(a: ExploreArgs) -> Result<()> {
     check_resume(a.resume, &a.logdir, &cfg, &a.sets)?;
     let device = a.device.device()?;
     let (run_cfg, wcfg, town) = prepare(a.resume, &a.logdir, &cfg, &a.map, device)?;
-    let make_env =
-        || -> Result<Box<dyn Env + Send>> { Ok(Box::new(agent_world(&town, &wcfg, &run_cfg)?)) };
+    let make_env = |purpose| -> Result<Box<dyn Env + Send>> {
+        Ok(Box::new(agent_world(&town, &wcfg, &run_cfg, purpose)?))
+    };
     let opts = TrainOptions {
         task,
         steps: a.steps,
@@ -629,7 +644,7 @@ pub fn random_coverage(
     every: u64,
 ) -> Result<(BTreeMap<&'static str, f64>, CoverageCurve)> {
     let seed = cfg.train.seed;
-    let mut env = agent_world(town, wcfg, cfg)?;
+    let mut env = agent_world(town, wcfg, cfg, WorldUse::Training)?;
     let mut rng = <rand_chacha::ChaCha8Rng as rand::SeedableRng>::seed_from_u64(seed);
     let mut ep = 0;
     env.reset(ep);
@@ -664,4 +679,27 @@ pub fn read_last_coverage(path: &std::path::Path) -> serde_json::Value {
         }
     }
     serde_json::Value::Null
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Whether a world made for `purpose` by a run that sets `env.red_light_ends` to `ends`
+    /// ends its episodes on red lights.
+    fn ends_on_red(ends: bool, purpose: WorldUse) -> bool {
+        let sets = [format!("env.red_light_ends={ends}")];
+        let cfg = Config::build("tiny", Algo::Dreamerv3, &sets).unwrap();
+        let wcfg = world_config(&cfg).unwrap();
+        let town = Town::new(load_map("town-unseen").unwrap(), wcfg.bev.res);
+        let world = agent_world(&town, &wcfg, &cfg, purpose).unwrap();
+        world.inner().cfg.red_light_ends
+    }
+
+    #[test]
+    fn only_training_worlds_end_episodes_on_red_lights() {
+        assert!(ends_on_red(true, WorldUse::Training));
+        assert!(!ends_on_red(true, WorldUse::Evaluation));
+        assert!(!ends_on_red(false, WorldUse::Training));
+    }
 }

@@ -232,6 +232,9 @@ pub struct WorldConfig {
     pub wrong_way_seconds: f64,
     pub rewards: RewardParams,
     pub lights: LightTiming,
+    /// Running a red light ends the episode (EndCause::RedLight) with the infraction
+    /// penalty. Off in the paper, whose episodes go on; for training a driver that stops.
+    pub red_light_ends: bool,
 }
 
 impl Default for WorldConfig {
@@ -251,6 +254,7 @@ impl Default for WorldConfig {
             wrong_way_seconds: 1.0,
             rewards: RewardParams::default(),
             lights: LightTiming::default(),
+            red_light_ends: false,
         }
     }
 }
@@ -838,6 +842,8 @@ impl Env for DrivingEnv {
             Some(EndCause::OffRoad)
         } else if self.wrong_for >= self.cfg.wrong_way_seconds - 1e-9 {
             Some(EndCause::WrongWay)
+        } else if self.cfg.red_light_ends && ran_red_light {
+            Some(EndCause::RedLight)
         } else if self.slow_for >= self.cfg.stall_seconds - 1e-9 {
             Some(EndCause::Stall)
         } else if self.steps >= self.cfg.episode_steps {

@@ -38,24 +38,29 @@ pub enum EndCause {
     WrongWay,
     OffRoad,
     Stall,
+    /// The ego's centre crossed a stop line while its light was red. Only where the world
+    /// is told to end episodes on it (`WorldConfig::red_light_ends`); the paper's episodes
+    /// go on.
+    RedLight,
     /// The step budget ran out with nothing wrong: the episode succeeded.
     Success,
 }
 
 impl EndCause {
-    pub const ALL: [EndCause; 5] = [
+    pub const ALL: [EndCause; 6] = [
         EndCause::Collision,
         EndCause::WrongWay,
         EndCause::OffRoad,
         EndCause::Stall,
+        EndCause::RedLight,
         EndCause::Success,
     ];
-    /// Collisions, wrong-way driving and leaving the road are infractions; a stall is a
-    /// failure but breaks no rule.
+    /// Collisions, wrong-way driving, leaving the road and running a red light are
+    /// infractions; a stall is a failure but breaks no rule.
     pub fn is_infraction(self) -> bool {
         matches!(
             self,
-            EndCause::Collision | EndCause::WrongWay | EndCause::OffRoad
+            EndCause::Collision | EndCause::WrongWay | EndCause::OffRoad | EndCause::RedLight
         )
     }
     pub fn name(self) -> &'static str {
@@ -64,6 +69,7 @@ impl EndCause {
             EndCause::WrongWay => "wrong_way",
             EndCause::OffRoad => "off_road",
             EndCause::Stall => "stall",
+            EndCause::RedLight => "red_light",
             EndCause::Success => "success",
         }
     }

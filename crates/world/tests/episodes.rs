@@ -338,10 +338,18 @@ fn the_schedule_redraws_weather_and_density() {
     );
 }
 
-/// Drives through the stop line of a lit approach once its light shows `want`: whether a
-/// step said the ego ran a red light, and how many did.
-fn cross_stop_line_at(want: indrive_world::sim::lights::LightState) -> usize {
-    let mut e = env(empty());
+/// What crossing a stop line did: steps that said the ego ran a red light, and the end
+/// and lane-following reward of the step that crossed.
+struct Crossing {
+    ran: usize,
+    end: Option<EndCause>,
+    lf: f64,
+}
+
+/// Drives through the stop line of a lit approach once its light shows `want`, in a world
+/// of `cfg` (no traffic).
+fn cross_stop_line_at(want: indrive_world::sim::lights::LightState, cfg: WorldConfig) -> Crossing {
+    let mut e = env(cfg);
     e.reset(4);
     let a = e
         .lights()
@@ -373,18 +381,48 @@ fn cross_stop_line_at(want: indrive_world::sim::lights::LightState) -> usize {
         brake: 0.0,
     };
     // 2 m to the line at full throttle: well within the phase that has just begun.
-    let mut ran = 0;
+    let mut out = Crossing {
+        ran: 0,
+        end: None,
+        lf: 0.0,
+    };
+    let mut crossed = false;
     for _ in 0..20 {
         let s = e.step(&go).unwrap();
-        ran += s.info.ran_red_light as usize;
+        out.ran += s.info.ran_red_light as usize;
+        if !crossed && e.route_ahead()[0] != lane {
+            crossed = true;
+            (out.end, out.lf) = (s.end, s.rewards.lf);
+        }
+        if s.end.is_some() {
+            break;
+        }
     }
     assert!(e.route_ahead()[0] != lane, "the ego never crossed the line");
-    ran
+    out
 }
 
 #[test]
 fn crossing_a_stop_line_on_red_is_reported_once_and_on_green_never() {
     use indrive_world::sim::lights::LightState;
-    assert_eq!(cross_stop_line_at(LightState::Red), 1);
-    assert_eq!(cross_stop_line_at(LightState::Green), 0);
+    let red = cross_stop_line_at(LightState::Red, empty());
+    assert_eq!((red.ran, red.end), (1, None), "the paper's episodes go on");
+    assert_eq!(cross_stop_line_at(LightState::Green, empty()).ran, 0);
+}
+
+#[test]
+fn a_world_told_to_end_episodes_on_red_lights_with_the_infraction_penalty() {
+    use indrive_world::sim::lights::LightState;
+    let ends = WorldConfig {
+        red_light_ends: true,
+        ..empty()
+    };
+    let red = cross_stop_line_at(LightState::Red, ends.clone());
+    assert_eq!((red.ran, red.end), (1, Some(EndCause::RedLight)));
+    // The crossing step's own reward is at most 1; the penalty takes it below -9.
+    let penalty = ends.rewards.infraction_penalty;
+    assert!(red.lf < 1.0 - penalty, "lf reward {}", red.lf);
+    let green = cross_stop_line_at(LightState::Green, ends);
+    assert_eq!((green.ran, green.end), (0, None));
+    assert!(green.lf > 0.0, "lf reward {}", green.lf);
 }
