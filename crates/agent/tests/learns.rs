@@ -67,7 +67,8 @@ fn tiny_dreamer_improves_the_return() {
     )
     .unwrap();
     assert!(s.updates > 500, "{} updates", s.updates);
-    // Every training episode's end is counted once in the log rows since the one before.
+    // Every training episode's end is counted once, in the first log row after it; a row's
+    // `episodes` counts those begun, the 4 under way among them.
     let text = std::fs::read_to_string(dir.join("metrics.jsonl")).unwrap();
     let rows: Vec<serde_json::Value> = text
         .lines()
@@ -79,7 +80,8 @@ fn tiny_dreamer_improves_the_return() {
         .filter(|(k, _)| k.starts_with("train/end/"))
         .map(|(_, v)| v.as_u64().unwrap())
         .sum();
-    assert_eq!(Some(ended), rows.last().unwrap()["episodes"].as_u64());
+    let last = rows.iter().rev().find(|r| r["episodes"].is_u64()).unwrap();
+    assert_eq!(Some(ended + 4), last["episodes"].as_u64());
     // Evaluate the saved agent.
     let mut agent = Agent::new(&c, 1, 16, Device::Cpu);
     let named = tch::Tensor::read_safetensors(dir.join("checkpoint.safetensors"))
