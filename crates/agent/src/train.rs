@@ -762,10 +762,9 @@ pub fn train(
     let mut next_log = (env_steps / tc.log_every.max(1) + 1) * tc.log_every.max(1);
     let (mut log_steps, mut log_t) = (env_steps, Instant::now());
     let mut log_updates = updates;
-    // How the training episodes ended, and the red lights run, since the last log row:
-    // what the policy does wrong while it learns, beside what the evaluations say.
-    let mut log_ends: BTreeMap<&'static str, u64> = BTreeMap::new();
-    let mut log_red_lights = 0u64;
+    // The training steps since the last log row, counted as evaluations count theirs: how
+    // the episodes ended and the red lights run, what the policy does wrong as it learns.
+    let mut log_tally = Tally::default();
     while env_steps < opts.steps && !stop.load(Ordering::SeqCst) {
         tch::manual_seed(seed_of(tc.seed, 2, env_steps));
         let (s, mut a) = agent.act(&state, &prev, &obs, &first, false);
@@ -797,10 +796,7 @@ pub fn train(
             let st = st?;
             let r = &st.rewards;
             running[i] += r.get(opts.task);
-            log_red_lights += st.info.ran_red_light as u64;
-            if let Some(end) = st.end {
-                *log_ends.entry(end.name()).or_default() += 1;
-            }
+            log_tally.add(i, &st);
             let done = st.end.is_some();
             replay.add(
                 i,
@@ -900,10 +896,11 @@ pub fn train(
             for (k, v) in &last_metrics {
                 row[k] = (*v).into();
             }
-            for (k, v) in std::mem::take(&mut log_ends) {
+            let tally = std::mem::take(&mut log_tally);
+            for (k, v) in tally.end_causes {
                 row[format!("train/end/{k}")] = v.into();
             }
-            row["train/red_lights_run"] = std::mem::take(&mut log_red_lights).into();
+            row["train/red_lights_run"] = tally.red_lights_run.into();
             // What the worlds report (coverage of the town), averaged over the worlds.
             let mut stats: BTreeMap<&str, f64> = BTreeMap::new();
             for e in &envs {
