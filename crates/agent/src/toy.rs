@@ -87,6 +87,8 @@ impl Env for CentreEnv {
             info: StepInfo {
                 lateral_offset: self.x,
                 step: self.t,
+                // No car ahead, ever.
+                time_to_collision: f64::INFINITY,
                 ..Default::default()
             },
         })

@@ -352,7 +352,20 @@ pub struct EvalResult {
     /// Stop lines crossed on red over all the episodes (an infraction in CARLA's
     /// leaderboard; in evaluations, as in the paper, it ends no episode).
     pub red_lights_run: u64,
+    /// The ego's mean speed over all steps, m/s.
+    pub mean_speed_m_s: f64,
+    /// The share of steps closing in on the car ahead: its time to collision under
+    /// `CLOSING_TTC_S`, the collision-avoidance reward's threshold.
+    pub closing_share: f64,
+    /// The ego's mean speed over those steps, m/s: a policy that slows for the car ahead
+    /// shows it here below `mean_speed_m_s`; one that drives the same speed whatever is
+    /// ahead, not.
+    pub mean_speed_closing_m_s: f64,
 }
+
+/// Seconds to collision with the car ahead under which a step counts as closing in on it:
+/// the collision-avoidance reward's default threshold (`RewardParams::ttc_threshold`).
+pub const CLOSING_TTC_S: f64 = 2.0;
 
 /// What evaluation episodes add up to: returns under every task, distance, end causes.
 #[derive(Default)]
@@ -365,6 +378,10 @@ struct Tally {
     distance_by_end: BTreeMap<String, f64>,
     collisions: BTreeMap<String, u64>,
     red_lights_run: u64,
+    steps: u64,
+    speed: f64,
+    closing_steps: u64,
+    closing_speed: f64,
 }
 
 impl Tally {
@@ -386,6 +403,12 @@ impl Tally {
             *self.end_causes.entry(name).or_default() += 1;
         }
         self.red_lights_run += step.info.ran_red_light as u64;
+        self.steps += 1;
+        self.speed += step.info.speed;
+        if step.info.time_to_collision < CLOSING_TTC_S {
+            self.closing_steps += 1;
+            self.closing_speed += step.info.speed;
+        }
         if let Some(with) = step.info.collision {
             *self.collisions.entry(with.name().to_string()).or_default() += 1;
         }
@@ -417,6 +440,9 @@ impl Tally {
             end_causes: self.end_causes,
             collisions: self.collisions,
             red_lights_run: self.red_lights_run,
+            mean_speed_m_s: self.speed / self.steps.max(1) as f64,
+            closing_share: self.closing_steps as f64 / self.steps.max(1) as f64,
+            mean_speed_closing_m_s: self.closing_speed / self.closing_steps.max(1) as f64,
         }
     }
 }
@@ -1209,6 +1235,9 @@ mod tests {
                     collision: (end == Some(EndCause::Collision)).then_some(Collider::Ahead),
                     // Each episode runs one red light, at its first step.
                     ran_red_light: self.t == 1,
+                    // and closes in on the car ahead at its second, slower.
+                    speed: if self.t == 2 { 3.0 } else { 5.0 },
+                    time_to_collision: if self.t == 2 { 1.5 } else { f64::INFINITY },
                     ..StepInfo::default()
                 },
             })
@@ -1339,6 +1368,25 @@ mod tests {
             BTreeMap::from([("car ahead".to_string(), collided)])
         );
         assert_eq!(one.red_lights_run, episodes);
+        // Every episode has a second step (at 3 m/s, closing in); the others go 5 m/s.
+        let steps: u64 = want.iter().map(|s| 2 + s % 7).sum();
+        let closing = episodes as f64 / steps as f64;
+        assert!(
+            (one.closing_share - closing).abs() < 1e-12,
+            "{}",
+            one.closing_share
+        );
+        assert!((one.mean_speed_closing_m_s - 3.0).abs() < 1e-12);
+        let mean = 3.0 * closing + 5.0 * (1.0 - closing);
+        assert!(
+            (one.mean_speed_m_s - mean).abs() < 1e-12,
+            "{}",
+            one.mean_speed_m_s
+        );
+        assert_eq!(
+            CLOSING_TTC_S,
+            indrive_world::task::RewardParams::default().ttc_threshold
+        );
         for (end, (d, n)) in &by_end {
             let got = one.mean_distance_by_end_m[end];
             assert!((got - d / n).abs() < 1e-9, "{end}: {got} against {}", d / n);
@@ -1363,6 +1411,8 @@ mod tests {
             assert_eq!(many.end_causes, one.end_causes, "{lanes} worlds");
             assert_eq!(many.collisions, one.collisions, "{lanes} worlds");
             assert_eq!(many.red_lights_run, episodes, "{lanes} worlds");
+            assert_eq!(many.closing_share, one.closing_share, "{lanes} worlds");
+            assert_eq!(many.mean_speed_m_s, one.mean_speed_m_s, "{lanes} worlds");
             assert_eq!(many.mean_return, one.mean_return, "{lanes} worlds");
             assert_eq!(many.mean_distance_m, one.mean_distance_m, "{lanes} worlds");
             for (end, d) in &one.mean_distance_by_end_m {

@@ -433,6 +433,12 @@ pub fn run_eval(a: EvalArgs) -> Result<()> {
             println!("collisions with: {:?}", res.collisions);
         }
         println!("red lights run: {}", res.red_lights_run);
+        println!(
+            "speed: {:.1} m/s on average, {:.1} m/s over the {:.1}% of steps closing in on the car ahead",
+            res.mean_speed_m_s,
+            res.mean_speed_closing_m_s,
+            100.0 * res.closing_share
+        );
     }
     json_line(&serde_json::to_value(&res)?);
     Ok(())
