@@ -379,7 +379,6 @@ struct Tally {
     collisions: BTreeMap<String, u64>,
     red_lights_run: u64,
     steps: u64,
-    speed: f64,
     closing_steps: u64,
     closing_speed: f64,
 }
@@ -404,7 +403,6 @@ impl Tally {
         }
         self.red_lights_run += step.info.ran_red_light as u64;
         self.steps += 1;
-        self.speed += step.info.speed;
         if step.info.time_to_collision < CLOSING_TTC_S {
             self.closing_steps += 1;
             self.closing_speed += step.info.speed;
@@ -440,7 +438,8 @@ impl Tally {
             end_causes: self.end_causes,
             collisions: self.collisions,
             red_lights_run: self.red_lights_run,
-            mean_speed_m_s: self.speed / self.steps.max(1) as f64,
+            // The distance is the speed summed over the steps.
+            mean_speed_m_s: self.distance / (self.steps.max(1) as f64 * indrive_world::env::DT),
             closing_share: self.closing_steps as f64 / self.steps.max(1) as f64,
             mean_speed_closing_m_s: self.closing_speed / self.closing_steps.max(1) as f64,
         }
@@ -1209,6 +1208,9 @@ mod tests {
         }
         fn step(&mut self, _: &Action) -> Result<Step, EnvError> {
             self.t += 1;
+            // 5 m/s, but 2.5 m/s at the second step: 0.5 and 0.25 m a step, which add up
+            // exactly in any order.
+            let speed = if self.t == 2 { 2.5 } else { 5.0 };
             let done = self.t >= 2 + self.seed % 7;
             let r = 1.0 + (self.seed % 3) as f64;
             let end = done.then_some(if self.seed.is_multiple_of(2) {
@@ -1221,7 +1223,7 @@ mod tests {
             Ok(Step {
                 obs: Observation {
                     bev: vec![1; 256],
-                    vector: [1.0, 0.0, 0.0, 0.0],
+                    vector: [speed as f32, 0.0, 0.0, 0.0],
                 },
                 rewards: TaskRewards {
                     lf: r,
@@ -1236,7 +1238,7 @@ mod tests {
                     // Each episode runs one red light, at its first step.
                     ran_red_light: self.t == 1,
                     // and closes in on the car ahead at its second, slower.
-                    speed: if self.t == 2 { 3.0 } else { 5.0 },
+                    speed,
                     time_to_collision: if self.t == 2 { 1.5 } else { f64::INFINITY },
                     ..StepInfo::default()
                 },
@@ -1349,7 +1351,8 @@ mod tests {
         let mut want = std::mem::take(&mut *seeds.lock().unwrap());
         want.sort();
         assert_eq!(one.end_causes.values().sum::<u64>(), episodes);
-        // By hand: seed s drives 2 + s % 7 steps of 0.1 m and ends in success when even.
+        // By hand: seed s drives 2 + s % 7 steps, 0.25 m at the second and 0.5 m at the
+        // others, and ends in success when even.
         let mut by_end: BTreeMap<String, (f64, f64)> = BTreeMap::new();
         for &s in &want {
             let end = match (s % 2, s % 3) {
@@ -1358,7 +1361,7 @@ mod tests {
                 _ => "off_road",
             };
             let e = by_end.entry(end.into()).or_default();
-            (e.0, e.1) = (e.0 + (2 + s % 7) as f64 * 0.1, e.1 + 1.0);
+            (e.0, e.1) = (e.0 + (1 + s % 7) as f64 * 0.5 + 0.25, e.1 + 1.0);
         }
         assert_eq!(one.mean_distance_by_end_m.len(), by_end.len());
         let collided = by_end.get("collision").map_or(0.0, |e| e.1) as u64;
@@ -1368,7 +1371,7 @@ mod tests {
             BTreeMap::from([("car ahead".to_string(), collided)])
         );
         assert_eq!(one.red_lights_run, episodes);
-        // Every episode has a second step (at 3 m/s, closing in); the others go 5 m/s.
+        // Every episode has a second step (at 2.5 m/s, closing in); the others go 5 m/s.
         let steps: u64 = want.iter().map(|s| 2 + s % 7).sum();
         let closing = episodes as f64 / steps as f64;
         assert!(
@@ -1376,8 +1379,8 @@ mod tests {
             "{}",
             one.closing_share
         );
-        assert!((one.mean_speed_closing_m_s - 3.0).abs() < 1e-12);
-        let mean = 3.0 * closing + 5.0 * (1.0 - closing);
+        assert!((one.mean_speed_closing_m_s - 2.5).abs() < 1e-12);
+        let mean = 2.5 * closing + 5.0 * (1.0 - closing);
         assert!(
             (one.mean_speed_m_s - mean).abs() < 1e-12,
             "{}",
