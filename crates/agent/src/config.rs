@@ -318,6 +318,11 @@ pub struct EnvConfig {
     /// (false: they go on, as in the paper). Evaluations always keep the paper's episode
     /// ends, so success rates stay comparable; this only changes what training sees.
     pub red_light_ends: bool,
+    /// The observation's vector carries the world's driving state after the car's own
+    /// speed and controls: lateral offset and heading error against the route, the
+    /// route's bearing 8 m on, the gap to the car ahead and the speed of closing on it
+    /// (`indrive_world::env::VECTOR`). False: zeros there, the view alone shows them.
+    pub driving_state: bool,
 }
 
 impl Default for EnvConfig {
@@ -335,6 +340,7 @@ impl Default for EnvConfig {
             steer_rate: 0.0,
             steer_limit: 1.0,
             red_light_ends: false,
+            driving_state: true,
         }
     }
 }

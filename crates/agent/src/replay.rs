@@ -6,6 +6,7 @@ use std::fs;
 use std::io::Read;
 use std::path::{Path, PathBuf};
 
+use indrive_world::env::VECTOR;
 use rand::Rng;
 
 /// One environment step as stored: the observation, the action that led to it, the
@@ -13,7 +14,7 @@ use rand::Rng;
 #[derive(Debug, Clone, PartialEq)]
 pub struct Stored {
     pub image: Vec<u8>,
-    pub vector: [f32; 4],
+    pub vector: [f32; VECTOR],
     pub action: [f32; 2],
     pub rewards: [f32; 3],
     pub first: bool,
@@ -36,7 +37,11 @@ impl Stored {
     }
 }
 
-const MAGIC: &[u8; 8] = b"IDRPLY01";
+/// Version 2: vectors of `VECTOR` values (version 1 had 4, before the driving state).
+const MAGIC: &[u8; 8] = b"IDRPLY02";
+const MAGIC_V1: &[u8; 8] = b"IDRPLY01";
+/// Floats per step after the image: vector, action (2), rewards (3).
+const FLOATS: usize = VECTOR + 5;
 /// Steps per chunk file.
 pub const CHUNK: usize = 1024;
 
@@ -65,7 +70,7 @@ pub enum ReplayError {
 }
 
 fn write_steps(path: &Path, steps: &[Stored], image_len: usize) -> std::io::Result<()> {
-    let mut buf = Vec::with_capacity(16 + steps.len() * (image_len + 40));
+    let mut buf = Vec::with_capacity(16 + steps.len() * (image_len + FLOATS * 4 + 1));
     buf.extend_from_slice(MAGIC);
     buf.extend_from_slice(&(steps.len() as u32).to_le_bytes());
     buf.extend_from_slice(&(image_len as u32).to_le_bytes());
@@ -86,6 +91,12 @@ fn read_steps(path: &Path, image_len: usize) -> Result<Vec<Stored>, ReplayError>
     };
     let mut buf = Vec::new();
     fs::File::open(path)?.read_to_end(&mut buf)?;
+    if buf.len() >= 16 && &buf[..8] == MAGIC_V1 {
+        return Err(bad(&format!(
+            "a replay chunk of an older indrive (vectors of 4 values, this one keeps \
+             {VECTOR}): its run cannot be resumed by this version; train into a new logdir"
+        )));
+    }
     if buf.len() < 16 || &buf[..8] != MAGIC {
         return Err(bad("not a replay chunk (bad magic)"));
     }
@@ -96,7 +107,7 @@ fn read_steps(path: &Path, image_len: usize) -> Result<Vec<Stored>, ReplayError>
             "images of {il} bytes, this run uses {image_len}"
         )));
     }
-    let rec = il + 9 * 4 + 1;
+    let rec = il + FLOATS * 4 + 1;
     if buf.len() != 16 + n * rec {
         return Err(bad(&format!(
             "holds {} bytes, {n} steps need {}",
@@ -111,9 +122,9 @@ fn read_steps(path: &Path, image_len: usize) -> Result<Vec<Stored>, ReplayError>
         let flags = b[rec - 1];
         out.push(Stored {
             image: b[..il].to_vec(),
-            vector: [f(0), f(1), f(2), f(3)],
-            action: [f(4), f(5)],
-            rewards: [f(6), f(7), f(8)],
+            vector: std::array::from_fn(f),
+            action: [f(VECTOR), f(VECTOR + 1)],
+            rewards: [f(VECTOR + 2), f(VECTOR + 3), f(VECTOR + 4)],
             first: flags & 1 != 0,
             last: flags & 2 != 0,
             terminal: flags & 4 != 0,
@@ -306,7 +317,8 @@ mod tests {
     fn step(i: usize, first: bool) -> Stored {
         Stored {
             image: vec![(i % 251) as u8; 6],
-            vector: [i as f32, 0.0, 0.0, 0.0],
+            // Every value distinct, so that a field read from the wrong place shows.
+            vector: std::array::from_fn(|j| i as f32 + 0.25 * j as f32),
             action: [0.5, -0.5],
             rewards: [1.0, 2.0, 3.0],
             first,
@@ -372,6 +384,16 @@ mod tests {
             f.write_all(b"junk").unwrap();
             let e = Replay::load(2, 1 << 20, 6, dir.clone()).err().unwrap();
             assert!(e.to_string().contains("world00-00000000.bin"), "{e}");
+            // So is one an older indrive wrote, with its shorter vectors.
+            let mut old = fs::read(&chunk).unwrap();
+            old[..8].copy_from_slice(MAGIC_V1);
+            fs::write(&chunk, old).unwrap();
+            let e = Replay::load(2, 1 << 20, 6, dir.clone()).err().unwrap();
+            assert!(
+                e.to_string().contains("world00-00000000.bin")
+                    && e.to_string().contains("older indrive"),
+                "{e}"
+            );
         }
         fs::remove_dir_all(&dir).ok();
     }

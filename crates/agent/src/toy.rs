@@ -3,7 +3,9 @@
 //! every task pays 1 - |x| per step. A policy that steers back to the centre earns about
 //! twice what a random one does, within a few thousand steps of learning.
 
-use indrive_world::env::{Action, Env, EnvError, ObsSpec, Observation, Step, StepInfo};
+use indrive_world::env::{
+    padded_vector, Action, Env, EnvError, ObsSpec, Observation, Step, StepInfo, VECTOR,
+};
 use indrive_world::sensor::classes::{Class, NUM_CLASSES};
 use indrive_world::task::{EndCause, TaskRewards};
 use rand::{Rng, SeedableRng};
@@ -43,7 +45,7 @@ impl CentreEnv {
         }
         Observation {
             bev,
-            vector: [self.x as f32, self.last.steer as f32, 0.0, 0.0],
+            vector: padded_vector(&[self.x as f32, self.last.steer as f32]),
         }
     }
 }
@@ -54,7 +56,7 @@ impl Env for CentreEnv {
             frames: 1,
             size: SIZE,
             classes: NUM_CLASSES,
-            vector: 4,
+            vector: VECTOR,
         }
     }
 

@@ -15,7 +15,7 @@ use std::sync::Arc;
 use std::time::Instant;
 
 use anyhow::{bail, Context, Result};
-use indrive_world::env::{Action, Env, Observation};
+use indrive_world::env::{Action, Env, Observation, VECTOR};
 use indrive_world::sensor::classes::NUM_CLASSES;
 use indrive_world::task::{EndCause, Task};
 use rand::SeedableRng;
@@ -75,7 +75,7 @@ impl Agent {
         let shapes = Shapes {
             image_channels: frames as i64 * NUM_CLASSES as i64,
             image_size: size as i64,
-            vector: 4,
+            vector: VECTOR as i64,
             action: ACTION_DIM,
         };
         let wm = WorldModel::new(&cfg.model, &cfg.optim, shapes, device);
@@ -180,7 +180,7 @@ impl Agent {
         let image = self.images(&ids, n).unsqueeze(1);
         let vector = Tensor::from_slice(&vec)
             .to_device(self.device)
-            .reshape([n, 1, 4]);
+            .reshape([n, 1, VECTOR as i64]);
         let embed = self.wm.encode(&image, &vector).squeeze_dim(1);
         let f: Vec<f32> = first.iter().map(|&b| b as u8 as f32).collect();
         let first = Tensor::from_slice(&f).to_device(self.device);
@@ -1070,7 +1070,9 @@ fn update(
         image: image
             .reshape([bi, ti, sz[1], sz[2], sz[3]])
             .to_kind(Kind::Float),
-        vector: Tensor::from_slice(&vec).to_device(d).reshape([bi, ti, 4]),
+        vector: Tensor::from_slice(&vec)
+            .to_device(d)
+            .reshape([bi, ti, VECTOR as i64]),
         action: Tensor::from_slice(&act)
             .to_device(d)
             .reshape([bi, ti, ACTION_DIM]),
@@ -1175,7 +1177,7 @@ fn ms_since(t: std::time::Instant) -> f64 {
 mod tests {
     use std::sync::{Arc, Mutex};
 
-    use indrive_world::env::{Collider, EnvError, ObsSpec, Step, StepInfo};
+    use indrive_world::env::{padded_vector, Collider, EnvError, ObsSpec, Step, StepInfo};
     use indrive_world::task::TaskRewards;
 
     use super::*;
@@ -1195,7 +1197,7 @@ mod tests {
                 frames: 1,
                 size: 16,
                 classes: NUM_CLASSES,
-                vector: 4,
+                vector: VECTOR,
             }
         }
         fn reset(&mut self, seed: u64) -> Observation {
@@ -1203,7 +1205,7 @@ mod tests {
             (self.seed, self.t) = (seed, 0);
             Observation {
                 bev: vec![1; 256],
-                vector: [1.0, 0.0, 0.0, 0.0],
+                vector: padded_vector(&[1.0]),
             }
         }
         fn step(&mut self, _: &Action) -> Result<Step, EnvError> {
@@ -1223,7 +1225,7 @@ mod tests {
             Ok(Step {
                 obs: Observation {
                     bev: vec![1; 256],
-                    vector: [speed as f32, 0.0, 0.0, 0.0],
+                    vector: padded_vector(&[speed as f32]),
                 },
                 rewards: TaskRewards {
                     lf: r,
@@ -1263,7 +1265,17 @@ mod tests {
                         image: (0..image_len)
                             .map(|i| ((i as u32 + k) % 11) as u8)
                             .collect(),
-                        vector: [x, -x, 0.5, 0.0],
+                        vector: padded_vector(&[
+                            x,
+                            -x,
+                            0.5,
+                            0.0,
+                            0.3 * x,
+                            -0.1,
+                            0.2,
+                            30.0 - 20.0 * x,
+                            5.0 * x,
+                        ]),
                         action: [x * 2.0 - 1.0, 1.0 - x],
                         rewards: [x, 0.0, x],
                         first: k == 0,

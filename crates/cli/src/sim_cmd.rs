@@ -310,7 +310,7 @@ fn sim_bench(
     let mut v = serde_json::json!({
         "map": map,
         "vehicles": vehicles,
-        "observation": format!("{}x{}x{} class ids + 4-vector", spec.frames, spec.size, spec.size),
+        "observation": format!("{}x{}x{} class ids + {}-vector", spec.frames, spec.size, spec.size, spec.vector),
         "steps_per_s": one,
         "steps_per_s_all_threads": all,
         "worlds": threads,

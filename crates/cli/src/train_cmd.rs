@@ -157,6 +157,7 @@ pub fn world_config(cfg: &Config) -> Result<WorldConfig> {
         episode_steps: cfg.env.episode_steps,
         schedule_every: cfg.env.schedule_every,
         stall_seconds: cfg.env.stall_seconds,
+        driving_state: cfg.env.driving_state,
         ..Default::default()
     })
 }
@@ -707,5 +708,21 @@ mod tests {
         assert!(ends_on_red(true, WorldUse::Training));
         assert!(!ends_on_red(true, WorldUse::Evaluation));
         assert!(!ends_on_red(false, WorldUse::Training));
+    }
+
+    #[test]
+    fn the_driving_state_in_the_vector_follows_the_run_config() {
+        for on in [true, false] {
+            let sets = [format!("env.driving_state={on}")];
+            let cfg = Config::build("tiny", Algo::Dreamerv3, &sets).unwrap();
+            let wcfg = world_config(&cfg).unwrap();
+            let town = Town::new(load_map("town-unseen").unwrap(), wcfg.bev.res);
+            let mut world = agent_world(&town, &wcfg, &cfg, WorldUse::Training).unwrap();
+            // The gap to the car ahead is never 0 m with the state on (at most 30 m, at
+            // least a car's length of free road at a reset); zeros all with it off.
+            let obs = world.reset(3);
+            let state = &obs.vector[indrive_world::env::VECTOR_STATE..];
+            assert_eq!(state.iter().any(|&x| x != 0.0), on, "{state:?}");
+        }
     }
 }

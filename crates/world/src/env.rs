@@ -63,13 +63,39 @@ impl Action {
     }
 }
 
+/// Values in the observation's vector: the car's own four (speed in m/s, last steer,
+/// throttle, brake), then the driving state the world measures, as the design note's
+/// "whatever low-dim state the sim offers" and as gym-carla's state vector gives it:
+/// lateral offset from the route's lane centre (m, positive left), heading error against
+/// it (rad), the bearing of the route `BEARING_AHEAD` metres on (rad, positive left), the
+/// gap to the car ahead in the ego's path (m, `GAP_RANGE` when none is nearer) and the
+/// speed the ego closes on it at (m/s, 0 when none). A policy that sees only the view must
+/// read a curve's sharpness and a stopped car's distance off a few pixels; these say it in
+/// numbers (`WorldConfig::driving_state` = false gives zeros in their place).
+pub const VECTOR: usize = 9;
+/// Where the vector's driving state begins.
+pub const VECTOR_STATE: usize = 4;
+/// How far the vector's gap to the car ahead reaches, metres.
+pub const GAP_RANGE: f64 = 30.0;
+/// How far along the route the vector's bearing looks, metres (about a car's stopping
+/// distance at the cruise speeds, and half a right turn's arc).
+pub const BEARING_AHEAD: f64 = 8.0;
+
+/// A vector with `head` first and zeros after it: for worlds that measure less (toys,
+/// tests).
+pub fn padded_vector(head: &[f32]) -> [f32; VECTOR] {
+    let mut v = [0.0; VECTOR];
+    v[..head.len()].copy_from_slice(head);
+    v
+}
+
 /// What the agent gets each step.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Observation {
     /// Class ids, `frames` x `size` x `size`, oldest frame first.
     pub bev: Vec<u8>,
-    /// Speed (m/s), last steer, throttle, brake.
-    pub vector: [f32; 4],
+    /// See `VECTOR`.
+    pub vector: [f32; VECTOR],
 }
 
 /// Shapes of the observation.
@@ -235,6 +261,9 @@ pub struct WorldConfig {
     /// Running a red light ends the episode (EndCause::RedLight) with the infraction
     /// penalty. Off in the paper, whose episodes go on; for training a driver that stops.
     pub red_light_ends: bool,
+    /// The observation's vector carries the driving state (see `VECTOR`); false: zeros
+    /// there, so that the view and the car's own controls are all an agent has.
+    pub driving_state: bool,
 }
 
 impl Default for WorldConfig {
@@ -255,6 +284,7 @@ impl Default for WorldConfig {
             rewards: RewardParams::default(),
             lights: LightTiming::default(),
             red_light_ends: false,
+            driving_state: true,
         }
     }
 }
@@ -310,6 +340,18 @@ pub(crate) struct Route {
     pub d: f64,
     /// Metres of route covered before lanes[idx].
     pub done: f64,
+}
+
+/// Other cars as the ego sees them (`DrivingEnv::surroundings`).
+struct Surroundings {
+    /// Centre to centre to the nearest car, metres.
+    nearest: f64,
+    /// Seconds until the ego reaches a car ahead in its path at the present speeds.
+    ttc: f64,
+    /// Bumper to bumper to the nearest car ahead in the ego's path within `GAP_RANGE`
+    /// (`GAP_RANGE` when none), and the speed the ego closes on it at (0 when none).
+    gap: f64,
+    closing: f64,
 }
 
 /// How far ahead the route is kept planned, metres.
@@ -453,6 +495,14 @@ impl DrivingEnv {
                 self.route.done -= plen;
             }
         }
+        self.route_error()
+    }
+
+    /// The ego centre's signed offset from the route lane's centre at its place along the
+    /// route (positive left), its heading minus the lane's, and the lane's width.
+    fn route_error(&self) -> (f64, f64, f64) {
+        let map = &self.town.map;
+        let (cx, cy) = self.ego.centre(&self.cfg.vehicle);
         let lane = self.route.lanes[self.route.idx];
         let len = map.graph.lanes[lane].length();
         let p = map.pose_along(lane, self.route.d.clamp(0.0, len));
@@ -490,12 +540,13 @@ impl DrivingEnv {
         })
     }
 
-    /// Nearest car (centre distance) and time to collision with the car ahead in the path.
-    fn surroundings(&self) -> (f64, f64) {
+    /// Nearest car, time to collision with the car ahead in the path, and its gap.
+    fn surroundings(&self) -> Surroundings {
         let ego = self.ego_box();
         let (s, c) = ego.yaw.sin_cos();
         let mut nearest = f64::INFINITY;
         let mut ttc = f64::INFINITY;
+        let (mut ahead_gap, mut ahead_closing) = (GAP_RANGE, 0.0);
         let moving = self
             .traffic
             .cars
@@ -519,8 +570,16 @@ impl DrivingEnv {
             if closing > 1e-6 {
                 ttc = ttc.min(gap / closing);
             }
+            if gap < ahead_gap {
+                (ahead_gap, ahead_closing) = (gap, closing);
+            }
         }
-        (nearest.sqrt(), ttc)
+        Surroundings {
+            nearest: nearest.sqrt(),
+            ttc,
+            gap: ahead_gap,
+            closing: ahead_closing,
+        }
     }
 
     /// The first car the ego's box overlaps, if any: the relative speed of the impact and
@@ -640,15 +699,34 @@ impl DrivingEnv {
             bev.extend_from_slice(&self.frames[(self.frame_head + i) % k]);
         }
         let a = self.last_action;
-        Observation {
-            bev,
-            vector: [
-                self.ego.speed as f32,
-                a.steer as f32,
-                a.throttle as f32,
-                a.brake as f32,
-            ],
+        let mut vector = [0.0; VECTOR];
+        vector[..VECTOR_STATE].copy_from_slice(&[
+            self.ego.speed as f32,
+            a.steer as f32,
+            a.throttle as f32,
+            a.brake as f32,
+        ]);
+        if self.cfg.driving_state {
+            vector[VECTOR_STATE..].copy_from_slice(&self.driving_state());
         }
+        Observation { bev, vector }
+    }
+
+    /// The vector's driving state (see `VECTOR`), measured where the ego now is.
+    fn driving_state(&self) -> [f32; VECTOR - VECTOR_STATE] {
+        let (lateral, heading_error, _) = self.route_error();
+        let (cx, cy) = self.ego.centre(&self.cfg.vehicle);
+        let lanes = &self.route.lanes[self.route.idx..];
+        let (tx, ty, _) = point_along(&self.town.map, lanes, self.route.d.max(0.0) + BEARING_AHEAD);
+        let bearing = wrap_angle((ty - cy).atan2(tx - cx) - self.ego.yaw);
+        let s = self.surroundings();
+        [
+            lateral as f32,
+            heading_error as f32,
+            bearing as f32,
+            s.gap as f32,
+            s.closing as f32,
+        ]
     }
 
     /// The latest frame alone (size x size class ids).
@@ -710,7 +788,7 @@ impl Env for DrivingEnv {
             frames: self.cfg.bev.frames,
             size: self.cfg.bev.size,
             classes: crate::sensor::classes::NUM_CLASSES,
-            vector: 4,
+            vector: VECTOR,
         }
     }
 
@@ -826,7 +904,7 @@ impl Env for DrivingEnv {
 
         let hit = self.collision();
         let impact = hit.map(|(speed, _)| speed);
-        let (nearest, ttc) = self.surroundings();
+        let Surroundings { nearest, ttc, .. } = self.surroundings();
         if self.ego.speed < 1.0 / 3.6 {
             self.slow_for += DT;
         } else {

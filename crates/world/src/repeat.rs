@@ -66,7 +66,7 @@ impl<E: Env> Env for ActionRepeat<E> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::env::StepInfo;
+    use crate::env::{padded_vector, StepInfo, VECTOR};
     use crate::task::EndCause;
 
     /// Pays 1, 2, 3, ... per step (every task, lfca twice), ends off the road at step
@@ -82,14 +82,14 @@ mod tests {
                 frames: 1,
                 size: 1,
                 classes: 1,
-                vector: 4,
+                vector: VECTOR,
             }
         }
         fn reset(&mut self, _: u64) -> Observation {
             self.t = 0;
             Observation {
                 bev: vec![0],
-                vector: [0.0; 4],
+                vector: [0.0; VECTOR],
             }
         }
         fn step(&mut self, a: &Action) -> Result<Step, EnvError> {
@@ -102,7 +102,7 @@ mod tests {
             Ok(Step {
                 obs: Observation {
                     bev: vec![self.t as u8],
-                    vector: [a.steer as f32, 0.0, 0.0, 0.0],
+                    vector: padded_vector(&[a.steer as f32]),
                 },
                 rewards: TaskRewards {
                     lf: r,

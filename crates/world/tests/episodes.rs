@@ -5,7 +5,10 @@ mod common;
 
 use std::sync::Arc;
 
-use indrive_world::env::{Action, Collider, Density, DrivingEnv, Env, Town, WorldConfig};
+use indrive_world::env::{
+    Action, Collider, Density, DrivingEnv, Env, Town, WorldConfig, BEARING_AHEAD, GAP_RANGE,
+    VECTOR_STATE,
+};
 use indrive_world::map::towns;
 use indrive_world::task::EndCause;
 
@@ -103,6 +106,91 @@ fn driving_into_a_parked_car_ends_in_collision() {
         }
     }
     assert_eq!(end, Some(EndCause::Collision));
+}
+
+const COAST: Action = Action {
+    steer: 0.0,
+    throttle: 0.0,
+    brake: 0.0,
+};
+
+#[test]
+fn the_vector_reports_the_gap_to_the_car_ahead_and_the_route_errors() {
+    let mut e = env(empty());
+    e.reset(2);
+    let lane = straight_lane(&e, 40.0);
+    e.place_ego(lane, 5.0, 6.0);
+    e.place_obstacle(lane, 25.0, 0.0);
+    // A car well to the side is in nobody's path: it must not count as ahead.
+    e.place_obstacle(lane, 15.0, 3.5);
+    let before = e.ego.centre(&e.cfg.vehicle);
+    let s = e.step(&COAST).unwrap();
+    let after = e.ego.centre(&e.cfg.vehicle);
+    let moved = (after.0 - before.0).hypot(after.1 - before.1);
+    let v = &s.obs.vector[VECTOR_STATE..];
+    // Centres 20 m apart less the distance moved, less half of each 4.6 m car.
+    let gap = 20.0 - moved - 4.6;
+    assert!(
+        (v[3] as f64 - gap).abs() < 1e-3,
+        "gap {} against {gap}",
+        v[3]
+    );
+    // Closing on a parked car at the ego's own speed.
+    assert!((v[4] - s.obs.vector[0]).abs() < 1e-5 && v[4] > 5.0, "{v:?}");
+    // Straight down the lane's centre: no offset, no heading error, the route dead ahead.
+    assert!(
+        v[0].abs() < 1e-3 && v[1].abs() < 1e-3 && v[2].abs() < 1e-3,
+        "{v:?}"
+    );
+    assert_eq!(v[0], s.info.lateral_offset as f32);
+    assert_eq!(v[1], s.info.heading_error as f32);
+
+    // Beyond the gap's range, or with the driving state off, the vector says so.
+    e.clear_traffic();
+    let s = e.step(&COAST).unwrap();
+    assert_eq!(s.obs.vector[VECTOR_STATE + 3] as f64, GAP_RANGE);
+    assert_eq!(s.obs.vector[VECTOR_STATE + 4], 0.0);
+    let mut off = env(WorldConfig {
+        driving_state: false,
+        ..empty()
+    });
+    let o = off.reset(2);
+    assert!(o.vector[VECTOR_STATE..].iter().all(|&x| x == 0.0));
+    assert!(o.vector[..VECTOR_STATE].iter().all(|x| x.is_finite()));
+}
+
+#[test]
+fn the_vector_bearing_turns_with_the_route() {
+    // On a turning lane (a corner, a turn through a junction) the route 8 m on lies off the car's nose, to
+    // the side the lane turns to, by the chord's angle: half the heading the arc turns
+    // through over those 8 m.
+    let mut e = env(empty());
+    e.reset(4);
+    let map = e.map();
+    let g = &map.graph;
+    let (lane, turn) = (0..g.lanes.len())
+        .filter(|&i| g.lanes[i].length() > BEARING_AHEAD + 0.5)
+        .map(|i| {
+            let h0 = map.pose_along(i, 0.0).heading;
+            let h1 = map.pose_along(i, BEARING_AHEAD).heading;
+            let turn = (h1 - h0 + std::f64::consts::PI).rem_euclid(2.0 * std::f64::consts::PI)
+                - std::f64::consts::PI;
+            (i, turn)
+        })
+        .max_by(|a, b| a.1.abs().total_cmp(&b.1.abs()))
+        .expect("a junction with a turn");
+    assert!(
+        turn.abs() > 0.3,
+        "the sharpest turn found: {turn} rad over 8 m"
+    );
+    e.place_ego(lane, 0.0, 0.0);
+    let s = e.step(&COAST).unwrap();
+    let bearing = s.obs.vector[VECTOR_STATE + 2] as f64;
+    assert!(
+        (bearing - turn / 2.0).abs() < 0.05,
+        "bearing {bearing} rad, half the turn {}",
+        turn / 2.0
+    );
 }
 
 #[test]
@@ -210,7 +298,7 @@ fn nan_actions_are_errors_and_out_of_range_is_clipped() {
             brake: -1.0,
         })
         .unwrap();
-    assert_eq!(&s.obs.vector[1..], &[1.0, 1.0, 0.0]);
+    assert_eq!(&s.obs.vector[1..4], &[1.0, 1.0, 0.0]);
 }
 
 fn episode_hash(seed: u64, steps: usize) -> (u64, usize) {
