@@ -692,7 +692,9 @@ impl DrivingEnv {
         bev::render(&self.town.layers, &self.cfg.bev, &scene, &mut self.rng, out);
     }
 
-    fn observation(&self) -> Observation {
+    /// The observation, with the other cars as `around` finds them (measured once a step,
+    /// for the step info and the vector both).
+    fn observation(&self, around: &Surroundings) -> Observation {
         let k = self.frames.len();
         let mut bev = Vec::with_capacity(k * self.frames[0].len());
         for i in 1..=k {
@@ -707,25 +709,24 @@ impl DrivingEnv {
             a.brake as f32,
         ]);
         if self.cfg.driving_state {
-            vector[VECTOR_STATE..].copy_from_slice(&self.driving_state());
+            vector[VECTOR_STATE..].copy_from_slice(&self.driving_state(around));
         }
         Observation { bev, vector }
     }
 
     /// The vector's driving state (see `VECTOR`), measured where the ego now is.
-    fn driving_state(&self) -> [f32; VECTOR - VECTOR_STATE] {
+    fn driving_state(&self, around: &Surroundings) -> [f32; VECTOR - VECTOR_STATE] {
         let (lateral, heading_error, _) = self.route_error();
         let (cx, cy) = self.ego.centre(&self.cfg.vehicle);
         let lanes = &self.route.lanes[self.route.idx..];
         let (tx, ty, _) = point_along(&self.town.map, lanes, self.route.d.max(0.0) + BEARING_AHEAD);
         let bearing = wrap_angle((ty - cy).atan2(tx - cx) - self.ego.yaw);
-        let s = self.surroundings();
         [
             lateral as f32,
             heading_error as f32,
             bearing as f32,
-            s.gap as f32,
-            s.closing as f32,
+            around.gap as f32,
+            around.closing as f32,
         ]
     }
 
@@ -833,7 +834,7 @@ impl Env for DrivingEnv {
         for _ in 0..self.frames.len() {
             self.render_frame();
         }
-        self.observation()
+        self.observation(&self.surroundings())
     }
 
     fn step(&mut self, action: &Action) -> Result<Step, EnvError> {
@@ -904,7 +905,8 @@ impl Env for DrivingEnv {
 
         let hit = self.collision();
         let impact = hit.map(|(speed, _)| speed);
-        let Surroundings { nearest, ttc, .. } = self.surroundings();
+        let around = self.surroundings();
+        let (nearest, ttc) = (around.nearest, around.ttc);
         if self.ego.speed < 1.0 / 3.6 {
             self.slow_for += DT;
         } else {
@@ -961,7 +963,7 @@ impl Env for DrivingEnv {
             ran_red_light,
         };
         Ok(Step {
-            obs: self.observation(),
+            obs: self.observation(&around),
             rewards: rw,
             terminated: end.is_some_and(|e| e != EndCause::Success),
             truncated: end == Some(EndCause::Success),
