@@ -3,6 +3,7 @@
 
 use anyhow::Result;
 use indrive_world::env::{Env, Observation};
+use indrive_world::task::EndCause;
 use tch::{Device, Kind, Tensor};
 
 use crate::train::{Agent, ACTION_DIM};
@@ -20,14 +21,15 @@ pub struct Decision<'a> {
 }
 
 /// Runs one episode of `env` from `seed` with the greedy policy, at most `max` decisions;
-/// `each` sees every decision and may stop the episode by returning false.
+/// `each` sees every decision and may stop the episode by returning false. Returns the
+/// decisions taken and how the episode ended (None: stopped by `max` or by `each`).
 pub fn greedy_episode(
     agent: &Agent,
     env: &mut dyn Env,
     seed: u64,
     max: usize,
     each: &mut dyn FnMut(&Decision) -> Result<bool>,
-) -> Result<()> {
+) -> Result<(usize, Option<EndCause>)> {
     let _g = tch::no_grad_guard();
     let controls = agent.controls();
     let mut obs = env.reset(seed);
@@ -42,7 +44,7 @@ pub fn greedy_episode(
             obs: &obs,
         })?;
         if !go_on {
-            break;
+            return Ok((k, None));
         }
         let av = Vec::<f32>::try_from(a.flatten(0, -1).to_device(Device::Cpu))?;
         let step = env.step(&controls.action(&av, &obs.vector))?;
@@ -50,8 +52,8 @@ pub fn greedy_episode(
         prev = a;
         obs = step.obs;
         if step.end.is_some() {
-            break;
+            return Ok((k + 1, step.end));
         }
     }
-    Ok(())
+    Ok((max, None))
 }

@@ -3,10 +3,13 @@
 //! steering), and the car's own physics runs the same H steps from the same real speed.
 //! Where the two speeds part, the model has not learnt what the pedals do; where the
 //! imagined returns of the values hardly differ, the actor has nothing to choose by.
+//! The states where the car closes in on the car ahead are probed apart as well (all of
+//! them, not one in `every`): there, and only there, slowing down should pay.
 
 use anyhow::Result;
-use indrive_world::env::{Env, DT};
+use indrive_world::env::{Env, Observation, DT, VECTOR, VECTOR_STATE};
 use indrive_world::sim::vehicle::commanded_accel;
+use indrive_world::task::EndCause;
 use tch::{Device, Kind, Tensor};
 
 use crate::control::Controls;
@@ -17,10 +20,24 @@ use crate::world_model::State;
 /// The real speeds (m/s) the probed states are grouped by.
 const SPEED_BANDS: [(f64, f64); 4] = [(0.0, 4.0), (4.0, 8.0), (8.0, 12.0), (12.0, f64::INFINITY)];
 
+/// Closing in on the car ahead: under this gap (bumper to bumper, m) and over this closing
+/// speed (m/s), the car meets it within about 3 s unless it slows down.
+const CLOSING_GAP: f64 = 12.0;
+const CLOSING_SPEED: f64 = 1.0;
+
+/// Whether the observation's driving state says the car closes in on the car ahead (never
+/// where the vector carries no driving state: its gap is then 0 and so is its closing).
+fn closing_in(obs: &Observation) -> bool {
+    let (gap, closing) = (VECTOR - VECTOR_STATE + 3, VECTOR - 1);
+    (obs.vector[gap] as f64) < CLOSING_GAP && obs.vector[closing] as f64 > CLOSING_SPEED
+}
+
 /// One acceleration value's means over the probed states of one speed band.
 #[derive(Debug, Clone, PartialEq, serde::Serialize)]
 pub struct ProbeRow {
     pub speed_band: (f64, f64),
+    /// The band's states closing in on the car ahead (all met), or one in `every` of all.
+    pub closing_in: bool,
     pub accel: f64,
     pub states: usize,
     /// The real speed at the probed states, m/s.
@@ -36,6 +53,12 @@ pub struct ProbeRow {
     /// what holding the value is worth.
     pub model_return_value: f64,
     pub model_alive: f64,
+    /// The share of these states whose episode really went on for `horizon` more decisions
+    /// (or reached its step budget): ended by a collision, leaving the road, driving the
+    /// wrong way or a stall within them, it did not. Held against `model_alive`, it shows
+    /// whether the continue head sees the ends coming (the policy's acceleration, not the
+    /// held one, drove the real episode).
+    pub real_alive: f64,
 }
 
 /// Speed after `steps` periods of a held action value (pedals, or a target speed under a
@@ -50,8 +73,16 @@ fn physics_speed(c: &Controls, accel: f64, v: f64, steps: usize) -> f64 {
     v
 }
 
+/// Whether an episode of `decisions` decisions that ended by `end` went on for `horizon`
+/// decisions after decision `k` (counted from 0), or reached its budget within them.
+fn went_on(decisions: usize, end: Option<EndCause>, k: usize, horizon: usize) -> bool {
+    let failed = end.is_some_and(|e| e != EndCause::Success);
+    !(failed && decisions - k <= horizon)
+}
+
 /// Drives `episodes` greedy episodes of `env` (seeds `seed`, `seed` + 1, ...), takes the
-/// posterior state every `every` decisions, and probes each of `accels` from all of them.
+/// posterior state every `every` decisions and at every decision closing in on the car
+/// ahead, and probes each of `accels` from all of them.
 pub fn probe_accelerations(
     agent: &Agent,
     env: &mut dyn Env,
@@ -63,16 +94,32 @@ pub fn probe_accelerations(
 ) -> Result<Vec<ProbeRow>> {
     let _g = tch::no_grad_guard();
     tch::manual_seed(seed as i64);
-    let (mut hs, mut zs, mut speeds) = (vec![], vec![], vec![]);
+    let (mut hs, mut zs, mut speeds, mut groups) = (vec![], vec![], vec![], vec![]);
+    // Whether each state's episode went on `horizon` more decisions, known at its end.
+    let mut real_alive: Vec<f64> = vec![];
     for ep in 0..episodes {
-        greedy_episode(agent, env, seed.wrapping_add(ep), usize::MAX, &mut |d| {
-            if d.k % every == every - 1 {
-                hs.push(d.state.h.shallow_clone());
-                zs.push(d.state.z.shallow_clone());
-                speeds.push(d.obs.vector[0] as f64);
-            }
-            Ok(true)
-        })?;
+        let mut taken_at: Vec<usize> = vec![];
+        let (decisions, end) =
+            greedy_episode(agent, env, seed.wrapping_add(ep), usize::MAX, &mut |d| {
+                // A state can be in both groups.
+                for (closing, taken) in
+                    [(false, d.k % every == every - 1), (true, closing_in(d.obs))]
+                {
+                    if taken {
+                        hs.push(d.state.h.shallow_clone());
+                        zs.push(d.state.z.shallow_clone());
+                        speeds.push(d.obs.vector[0] as f64);
+                        groups.push(closing);
+                        taken_at.push(d.k);
+                    }
+                }
+                Ok(true)
+            })?;
+        real_alive.extend(
+            taken_at
+                .iter()
+                .map(|&k| f64::from(went_on(decisions, end, k, horizon))),
+        );
     }
     if hs.is_empty() {
         return Ok(Vec::new());
@@ -111,44 +158,57 @@ pub fn probe_accelerations(
             .iter()
             .map(|&v| physics_speed(&controls, accel, v, horizon))
             .collect();
-        for (lo, hi) in SPEED_BANDS {
-            let idx: Vec<usize> = (0..n).filter(|&i| (lo..hi).contains(&speeds[i])).collect();
-            if idx.is_empty() {
-                continue;
+        for closing in [false, true] {
+            for (lo, hi) in SPEED_BANDS {
+                let idx: Vec<usize> = (0..n)
+                    .filter(|&i| groups[i] == closing && (lo..hi).contains(&speeds[i]))
+                    .collect();
+                if idx.is_empty() {
+                    continue;
+                }
+                let mean = |v: &[f64]| idx.iter().map(|&i| v[i]).sum::<f64>() / idx.len() as f64;
+                rows.push(ProbeRow {
+                    speed_band: (lo, hi),
+                    closing_in: closing,
+                    accel,
+                    states: idx.len(),
+                    speed_now: mean(&speeds),
+                    physics_speed: mean(&physics),
+                    model_speed: mean(&model_speed),
+                    model_return: mean(&ret),
+                    model_return_value: mean(&with_value),
+                    model_alive: mean(&alive),
+                    real_alive: mean(&real_alive),
+                });
             }
-            let mean = |v: &[f64]| idx.iter().map(|&i| v[i]).sum::<f64>() / idx.len() as f64;
-            rows.push(ProbeRow {
-                speed_band: (lo, hi),
-                accel,
-                states: idx.len(),
-                speed_now: mean(&speeds),
-                physics_speed: mean(&physics),
-                model_speed: mean(&model_speed),
-                model_return: mean(&ret),
-                model_return_value: mean(&with_value),
-                model_alive: mean(&alive),
-            });
         }
     }
-    // Band by band, each band's values in the order given.
-    rows.sort_by(|a, b| a.speed_band.0.total_cmp(&b.speed_band.0));
+    // All states band by band, then those closing in; each band's values in the order given.
+    rows.sort_by(|a, b| {
+        (a.closing_in, a.speed_band.0)
+            .partial_cmp(&(b.closing_in, b.speed_band.0))
+            .expect("speed bands are finite at the low end")
+    });
     Ok(rows)
 }
 
 /// The rows as a Markdown table.
 pub fn probe_table(rows: &[ProbeRow], horizon: usize) -> String {
     let mut out = format!(
-        "| speed band (m/s) | acceleration held | states | speed now (m/s) | physics after {horizon} (m/s) | model after {horizon} (m/s) | imagined return | with the value after | imagined still running |\n|---|---|---|---|---|---|---|---|---|\n"
+        "| speed band (m/s) | acceleration held | states | speed now (m/s) | physics after {horizon} (m/s) | model after {horizon} (m/s) | imagined return | with the value after | imagined still running | really still running |\n|---|---|---|---|---|---|---|---|---|---|\n"
     );
     for r in rows {
         let (lo, hi) = r.speed_band;
-        let band = if hi.is_finite() {
+        let mut band = if hi.is_finite() {
             format!("{lo:.0}-{hi:.0}")
         } else {
             format!("{lo:.0}+")
         };
+        if r.closing_in {
+            band += ", closing in";
+        }
         out += &format!(
-            "| {band} | {:+.2} | {} | {:.2} | {:.2} | {:.2} | {:.2} | {:.2} | {:.2} |\n",
+            "| {band} | {:+.2} | {} | {:.2} | {:.2} | {:.2} | {:.2} | {:.2} | {:.2} | {:.2} |\n",
             r.accel,
             r.states,
             r.speed_now,
@@ -156,7 +216,8 @@ pub fn probe_table(rows: &[ProbeRow], horizon: usize) -> String {
             r.model_speed,
             r.model_return,
             r.model_return_value,
-            r.model_alive
+            r.model_alive,
+            r.real_alive
         );
     }
     out
@@ -191,6 +252,22 @@ mod tests {
         c.cruise = 8.0;
         let v = physics_speed(&c, 0.0, 3.0, 10);
         assert!((v - (4.0 - 0.8f64.powi(10))).abs() < 1e-9, "{v}");
+    }
+
+    #[test]
+    fn an_end_within_the_horizon_is_seen_from_the_states_before_it() {
+        // 100 decisions (0..=99), the step after the last one a collision. From decision
+        // 85 the 15 imagined steps are those of decisions 85..=99, the crash among them;
+        // from 84 they are 84..=98 and the crash comes one step later.
+        let crash = Some(EndCause::Collision);
+        assert!(!went_on(100, crash, 99, 15));
+        assert!(!went_on(100, crash, 85, 15));
+        assert!(went_on(100, crash, 84, 15));
+        assert!(went_on(100, crash, 50, 15));
+        // A success or an episode cut short went on, however near its end.
+        assert!(went_on(100, Some(EndCause::Success), 99, 15));
+        assert!(went_on(100, None, 99, 15));
+        assert!(!went_on(100, Some(EndCause::Stall), 90, 15));
     }
 
     #[test]

@@ -107,8 +107,9 @@ pub struct EvalArgs {
     #[arg(long)]
     dream: Option<PathBuf>,
     /// Write a Markdown table of what the model believes each acceleration does: from the
-    /// states of 5 greedy episodes (one every 10 decisions), the imagination horizon with
-    /// each value held, the model's speed and return beside the car's physics
+    /// states of 20 greedy episodes (one every 10 decisions, and apart every one closing in
+    /// on the car ahead), the imagination horizon with each value held, the model's speed,
+    /// return and chance of going on beside the car's physics and what really happened
     #[arg(long)]
     probe: Option<PathBuf>,
     /// task: the task actor-critic; explore: the frozen exploration policy of an
@@ -394,7 +395,7 @@ pub fn evaluate_dir(dir: &Path, spec: &EvalSpec, device: tch::Device) -> Result<
             &agent,
             env,
             spec.seed.wrapping_add(77),
-            5,
+            20,
             10,
             horizon,
             &accels,
