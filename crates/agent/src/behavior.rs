@@ -44,6 +44,22 @@ pub struct ReplayTargets {
     pub terminal: Tensor,
     pub last: Tensor,
     pub action: Tensor,
+    /// The replayed steps before the starts, where imagination starts from the last
+    /// states of each sequence only (`imag_last`) and the replay value loss is on.
+    pub earlier: Option<EarlierSteps>,
+}
+
+/// The replayed steps before imagination's starts (the first T - n of each sequence, where
+/// it starts from the last n): their posterior features [B, T - n, F] and what the replay
+/// says about them, [B, T - n] each as in `ReplayTargets`. With them the replay value loss
+/// runs along whole sequences, bootstrapped from the critic's own value where there is no
+/// imagined return (plain TD(lambda) on the replayed steps), so that it still sees what
+/// followed every replayed state while imagination starts from a quarter of them.
+pub struct EarlierSteps {
+    pub feat: Tensor,
+    pub reward: Tensor,
+    pub terminal: Tensor,
+    pub last: Tensor,
 }
 
 /// -`penalty` x |steer change| of each action [H, N, A] from the one before it, `prev`
@@ -461,22 +477,45 @@ impl ActorCritic {
         let mut critic_loss = (&weight * critic_loss).mean(Kind::Float);
         let mut replay_return = None;
         if let Some(rp) = replay.filter(|_| self.cfg.replay_value > 0.0) {
-            let (b, t) = (rp.reward.size()[0], rp.reward.size()[1]);
-            let boot = ret.get(0).detach().reshape([b, t]);
+            let (b, n) = (rp.reward.size()[0], rp.reward.size()[1]);
+            // At the starts: the critic's outputs and the imagined returns.
+            let mut outs = out.get(0).reshape([b, n, -1]);
+            let mut boot = ret.get(0).detach().reshape([b, n]);
+            let mut slows = slow_target.as_ref().map(|s| s.get(0).reshape([b, n]));
+            let (mut reward, mut terminal, mut last) = (
+                rp.reward.shallow_clone(),
+                rp.terminal.shallow_clone(),
+                rp.last.shallow_clone(),
+            );
+            if let Some(e) = &rp.earlier {
+                // Before them: the critic's outputs and its own values.
+                let e_out = self.critic.forward(&e.feat.detach());
+                let before_after = |x: &Tensor, y: &Tensor| Tensor::cat(&[x, y], 1);
+                boot = before_after(&self.value_of_out(&e_out).detach(), &boot);
+                outs = before_after(&e_out, &outs);
+                slows = slows.map(|s| {
+                    let e_slow = tch::no_grad(|| self.value_with(&self.slow, &e.feat));
+                    before_after(&e_slow, &s)
+                });
+                reward = before_after(&e.reward, &reward);
+                terminal = before_after(&e.terminal, &terminal);
+                last = before_after(&e.last, &last);
+            }
+            let t = reward.size()[1];
             let (rret, rw) = replay_lambda_returns(
-                &rp.reward,
+                &reward,
                 &boot,
-                &rp.terminal,
-                &rp.last,
+                &terminal,
+                &last,
                 self.cfg.gamma,
                 self.cfg.lambda,
             );
-            // The critic's outputs at the starts, which are the replayed steps.
-            let out0 = out.get(0).reshape([b, t, -1]).narrow(1, 0, t - 1);
+            // The critic's outputs at the replayed steps, the last of each sequence apart
+            // (it has no successor to learn from).
+            let out0 = outs.narrow(1, 0, t - 1);
             let mut l = self.critic_loss_of(&out0, &rret);
-            if let Some(slow) = &slow_target {
-                let slow0 = slow.get(0).reshape([b, t]).narrow(1, 0, t - 1);
-                l += self.critic_loss_of(&out0, &slow0) * self.cfg.slow_reg;
+            if let Some(slow) = &slows {
+                l += self.critic_loss_of(&out0, &slow.narrow(1, 0, t - 1)) * self.cfg.slow_reg;
             }
             critic_loss += (rw * l).mean(Kind::Float) * self.cfg.replay_value;
             replay_return = Some(rret);
@@ -690,6 +729,7 @@ mod tests {
                 terminal: Tensor::zeros([b, t], o),
                 last: Tensor::zeros([b, t], o),
                 action: Tensor::zeros([b, t, 2], o),
+                earlier: None,
             };
             let nothing =
                 |_: &WorldModel, _: &Tensor, a: &Tensor, _: &Tensor| a.select(-1, 0).zeros_like();
@@ -705,6 +745,56 @@ mod tests {
         assert!(
             with > 0.5 && without.abs() < 0.05,
             "with the replay value loss: {with}; imagination alone: {without}"
+        );
+    }
+
+    #[test]
+    fn with_imag_last_the_replay_value_loss_still_learns_the_steps_before_the_starts() {
+        // Sequences of 8, imagination from the last 2. The replay pays 1 per step before
+        // the starts and nothing from them on, imagination nothing: only the steps before
+        // the starts tell the critic that anything is paid, and it learns that there only
+        // when they are handed in.
+        let (b, t, n) = (4, 8, 2);
+        let value_there = |with_earlier: bool| {
+            let (wm, mut ac) = critic_test_setup(ActorCriticConfig {
+                horizon: 5,
+                gamma: 0.9,
+                replay_value: 1.0,
+                ..Default::default()
+            });
+            let start = wm.initial(b * n).detach();
+            let o = (Kind::Float, Device::Cpu);
+            let f = start.feat().size()[1];
+            tch::manual_seed(9);
+            let feat = Tensor::randn([b, t - n, f], o);
+            let earlier = with_earlier.then(|| EarlierSteps {
+                feat: feat.shallow_clone(),
+                reward: Tensor::ones([b, t - n], o),
+                terminal: Tensor::zeros([b, t - n], o),
+                last: Tensor::zeros([b, t - n], o),
+            });
+            let targets = ReplayTargets {
+                reward: Tensor::zeros([b, n], o),
+                terminal: Tensor::zeros([b, n], o),
+                last: Tensor::zeros([b, n], o),
+                action: Tensor::zeros([b, n, 2], o),
+                earlier,
+            };
+            let nothing =
+                |_: &WorldModel, _: &Tensor, a: &Tensor, _: &Tensor| a.select(-1, 0).zeros_like();
+            for _ in 0..100 {
+                ac.train_with_replay(&wm, &start, &nothing, Some(&targets));
+            }
+            f64::try_from(ac.value(&feat).mean(Kind::Float)).unwrap()
+        };
+        let with = value_there(true);
+        let without = value_there(false);
+        // The replay's returns at the steps before the starts: 1 + 0.9 + ... + 0.9^4 = 4.1
+        // at the first (five paid steps follow it), 0 at the last (the start after it
+        // pays nothing and its imagined return is 0); 2.2 on average.
+        assert!(
+            with > 1.0 && without.abs() < 0.2,
+            "with the steps before the starts: {with}; without them: {without}"
         );
     }
 

@@ -176,8 +176,10 @@ pub struct ActorCriticConfig {
     /// grid). Empty, the default: the bounded normal.
     pub action_bins: Vec<Vec<f64>>,
     /// Weight of the replay value loss (DreamerV3's `repval`, 0.3 there): the critic also
-    /// learns lambda-returns of the real rewards along the replayed sequences. 0, the
-    /// default: imagined returns only (the design note's critic).
+    /// learns lambda-returns of the real rewards along the replayed sequences, bootstrapped
+    /// from each start's imagined return (with `imag_last`, from the critic's own value at
+    /// the steps before the starts). 0, the default: imagined returns only (the design
+    /// note's critic).
     pub replay_value: f64,
     /// Imagination starts from the last this many posterior states of each replayed
     /// sequence only (DreamerV3's `imag_last`); 0, the default: from every one. Adjacent
@@ -688,12 +690,6 @@ impl Config {
                 self.train.seq
             ));
         }
-        if last > 0 && self.actor_critic.replay_value > 0.0 {
-            return bad(format!(
-                "actor_critic.imag_last = {last} leaves the replay value loss (actor_critic.replay_value = {}) without the imagined returns of most replayed steps: set one of them to 0",
-                self.actor_critic.replay_value
-            ));
-        }
         if self.train.prefill_hold == 0 {
             return bad("train.prefill_hold must be at least 1".into());
         }
@@ -814,20 +810,14 @@ mod tests {
             let e = Config::build("tiny", Algo::Dreamerv3, &[set.into()]).unwrap_err();
             assert!(e.to_string().contains(key), "{set}: {e}");
         }
-        let e = Config::build(
+        // The replay value loss runs along whole sequences with imag_last too.
+        assert!(Config::build(
             "tiny",
             Algo::Dreamerv3,
             &[
                 "actor_critic.imag_last=2".into(),
                 "actor_critic.replay_value=0.3".into(),
             ],
-        )
-        .unwrap_err();
-        assert!(e.to_string().contains("imag_last = 2"), "{e}");
-        assert!(Config::build(
-            "tiny",
-            Algo::Dreamerv3,
-            &["actor_critic.imag_last=2".into()]
         )
         .is_ok());
         let e =

@@ -24,7 +24,7 @@ use rayon::prelude::*;
 use tch::{Device, Kind, Tensor};
 
 use crate::behavior::{
-    head_reward, steer_change_penalty, steering_penalty, ActorCritic, ReplayTargets,
+    head_reward, steer_change_penalty, steering_penalty, ActorCritic, EarlierSteps, ReplayTargets,
 };
 use crate::config::{Config, WorldModelMode};
 use crate::curiosity::Curiosity;
@@ -1144,17 +1144,33 @@ fn update(
         terminal: 1.0 - &batch.cont,
         last: Tensor::from_slice(&last).to_device(d).reshape([bi, ti]),
         action: batch.action.shallow_clone(),
+        earlier: None,
     };
     // Imagination from the last states of each sequence only (`imag_last`): the starts
-    // and what the replay says about them, cut alike.
+    // and what the replay says about them, cut alike; the replay value loss keeps the
+    // steps before them apart, to run along the whole sequences.
     let n = agent.cfg.actor_critic.imag_last;
     let starts = if n > 0 && n < ti {
-        let cut = |x: &Tensor| x.narrow(1, ti - n, n);
+        let (cut, before) = (
+            |x: &Tensor| x.narrow(1, ti - n, n),
+            |x: &Tensor| x.narrow(1, 0, ti - n),
+        );
+        let earlier = (agent.cfg.actor_critic.replay_value > 0.0).then(|| EarlierSteps {
+            feat: starts
+                .steps(bi, ti, 0, ti - n)
+                .feat()
+                .reshape([bi, ti - n, -1])
+                .detach(),
+            reward: before(&targets.reward),
+            terminal: before(&targets.terminal),
+            last: before(&targets.last),
+        });
         targets = ReplayTargets {
             reward: cut(&targets.reward),
             terminal: cut(&targets.terminal),
             last: cut(&targets.last),
             action: cut(&targets.action),
+            earlier,
         };
         starts.last_steps(bi, ti, n)
     } else {

@@ -26,15 +26,20 @@ impl State {
     /// The states of the last `n` steps of each of `b` sequences of `t` steps, the states
     /// laid out sequence by sequence as the posterior's are ([b * t, ...] -> [b * n, ...]).
     pub fn last_steps(&self, b: i64, t: i64, n: i64) -> State {
-        let last = |x: &Tensor| {
+        self.steps(b, t, t - n, n)
+    }
+    /// The states of steps `from..from + n` of each of `b` sequences of `t` steps, laid
+    /// out as in `last_steps`.
+    pub fn steps(&self, b: i64, t: i64, from: i64, n: i64) -> State {
+        let cut = |x: &Tensor| {
             let rest: Vec<i64> = x.size()[1..].to_vec();
             x.reshape([b, t, -1])
-                .narrow(1, t - n, n)
+                .narrow(1, from, n)
                 .reshape([&[b * n][..], &rest[..]].concat())
         };
         State {
-            h: last(&self.h),
-            z: last(&self.z),
+            h: cut(&self.h),
+            z: cut(&self.z),
         }
     }
     pub fn detach(&self) -> State {
@@ -504,10 +509,17 @@ mod tests {
         // 2 sequences of 3 steps, row r holding r: the last 2 steps are rows 1, 2, 4, 5.
         let h = Tensor::arange(6, (Kind::Float, Device::Cpu)).reshape([6, 1]);
         let z = (Tensor::arange(12, (Kind::Float, Device::Cpu)) / 2.0).reshape([6, 2]);
-        let s = State { h, z }.last_steps(2, 3, 2);
+        let all = State { h, z };
+        let s = all.last_steps(2, 3, 2);
         assert_eq!(
             Vec::<f32>::try_from(s.h.flatten(0, -1)).unwrap(),
             [1., 2., 4., 5.]
+        );
+        // The first step of each: rows 0 and 3.
+        let first = all.steps(2, 3, 0, 1);
+        assert_eq!(
+            Vec::<f32>::try_from(first.h.flatten(0, -1)).unwrap(),
+            [0., 3.]
         );
         assert_eq!(s.z.size(), [4, 2]);
         assert_eq!(
