@@ -7,7 +7,7 @@
 //! them, not one in `every`): there, and only there, slowing down should pay.
 
 use anyhow::Result;
-use indrive_world::env::{Env, Observation, DT, VECTOR, VECTOR_STATE};
+use indrive_world::env::{Env, Observation, DT, VECTOR_STATE};
 use indrive_world::sim::vehicle::commanded_accel;
 use indrive_world::task::EndCause;
 use tch::{Device, Kind, Tensor};
@@ -28,7 +28,8 @@ const CLOSING_SPEED: f64 = 1.0;
 /// Whether the observation's driving state says the car closes in on the car ahead (never
 /// where the vector carries no driving state: its gap is then 0 and so is its closing).
 fn closing_in(obs: &Observation) -> bool {
-    let (gap, closing) = (VECTOR - VECTOR_STATE + 3, VECTOR - 1);
+    // The driving state is lateral offset, heading error, bearing, gap, closing speed.
+    let (gap, closing) = (VECTOR_STATE + 3, VECTOR_STATE + 4);
     (obs.vector[gap] as f64) < CLOSING_GAP && obs.vector[closing] as f64 > CLOSING_SPEED
 }
 
@@ -185,9 +186,9 @@ pub fn probe_accelerations(
     }
     // All states band by band, then those closing in; each band's values in the order given.
     rows.sort_by(|a, b| {
-        (a.closing_in, a.speed_band.0)
-            .partial_cmp(&(b.closing_in, b.speed_band.0))
-            .expect("speed bands are finite at the low end")
+        a.closing_in
+            .cmp(&b.closing_in)
+            .then(a.speed_band.0.total_cmp(&b.speed_band.0))
     });
     Ok(rows)
 }
@@ -252,6 +253,22 @@ mod tests {
         c.cruise = 8.0;
         let v = physics_speed(&c, 0.0, 3.0, 10);
         assert!((v - (4.0 - 0.8f64.powi(10))).abs() < 1e-9, "{v}");
+    }
+
+    #[test]
+    fn closing_in_reads_the_gap_and_the_closing_speed() {
+        // 6 m/s, then lateral 0.2, heading 0.1, bearing 0.3 (none of them near the limits).
+        let obs = |gap: f32, closing: f32| Observation {
+            bev: vec![],
+            vector: [6.0, 0.0, 0.5, 0.0, 0.2, 0.1, 0.3, gap, closing],
+        };
+        assert!(closing_in(&obs(8.0, 3.0)));
+        // Too far, too slow a closing, or no car ahead (the gap's range, closing 0).
+        assert!(!closing_in(&obs(20.0, 3.0)));
+        assert!(!closing_in(&obs(8.0, 0.5)));
+        assert!(!closing_in(&obs(30.0, 0.0)));
+        // No driving state: zeros.
+        assert!(!closing_in(&obs(0.0, 0.0)));
     }
 
     #[test]
