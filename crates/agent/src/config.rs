@@ -40,6 +40,14 @@ pub struct ModelConfig {
     pub free_nats: f64,
     pub dyn_scale: f64,
     pub rep_scale: f64,
+    /// Weights of the reward and continue heads' losses in the world model's loss
+    /// (DreamerV3's `loss_scales.rew` and `.con`, both 1). The image's loss is summed over
+    /// its pixels, so beside it these two are small, and the episode's rare ends (a
+    /// collision, leaving the road) shape the shared state little; a weight above 1 gives
+    /// them more of its gradient. Each head's own weights are trained by Adam, which does
+    /// not see a constant weight, so what changes is the shared state.
+    pub reward_scale: f64,
+    pub cont_scale: f64,
     /// Symlog the vector inputs and targets; two-hot reward and value heads (DreamerV3).
     pub symlog: bool,
     pub twohot: bool,
@@ -124,6 +132,8 @@ impl Default for ModelConfig {
             free_nats: 1.0,
             dyn_scale: 0.5,
             rep_scale: 0.1,
+            reward_scale: 1.0,
+            cont_scale: 1.0,
             symlog: true,
             twohot: true,
             bins: 255,
@@ -325,6 +335,10 @@ pub struct EnvConfig {
     /// route's bearing 8 m on, the gap to the car ahead and the speed of closing on it
     /// (`indrive_world::env::VECTOR`). False: zeros there, the view alone shows them.
     pub driving_state: bool,
+    /// Subtracted from every task's reward at an infraction's end (a collision, leaving
+    /// the road, driving the wrong way; `indrive_world::task::RewardParams`, 10 there).
+    /// Success rates do not depend on it, returns do.
+    pub infraction_penalty: f64,
 }
 
 impl Default for EnvConfig {
@@ -343,6 +357,7 @@ impl Default for EnvConfig {
             steer_limit: 1.0,
             red_light_ends: false,
             driving_state: true,
+            infraction_penalty: indrive_world::task::RewardParams::default().infraction_penalty,
         }
     }
 }
@@ -677,6 +692,25 @@ impl Config {
             0.0..=f64::INFINITY,
             "0 or more",
         )?;
+        for (key, v, what) in [
+            (
+                "model.reward_scale",
+                self.model.reward_scale,
+                "a weight (0 or more)",
+            ),
+            (
+                "model.cont_scale",
+                self.model.cont_scale,
+                "a weight (0 or more)",
+            ),
+            (
+                "env.infraction_penalty",
+                self.env.infraction_penalty,
+                "a penalty (0 or more)",
+            ),
+        ] {
+            within(key, v, 0.0..=f64::INFINITY, what)?;
+        }
         within(
             "actor_critic.replay_value",
             self.actor_critic.replay_value,
@@ -764,6 +798,29 @@ mod tests {
         let v2 = Config::build("cpu", Algo::Dreamerv2, &[]).unwrap();
         assert!(!v2.model.twohot && !v2.model.symlog && v2.model.unimix == 0.0);
         assert_eq!(v2.model.act, Act::Elu);
+    }
+
+    #[test]
+    fn loss_scales_and_the_infraction_penalty_are_weights() {
+        let c = Config::build(
+            "tiny",
+            Algo::Dreamerv3,
+            &[
+                "model.cont_scale=5".into(),
+                "env.infraction_penalty=30".into(),
+            ],
+        )
+        .unwrap();
+        assert_eq!((c.model.cont_scale, c.model.reward_scale), (5.0, 1.0));
+        assert_eq!(c.env.infraction_penalty, 30.0);
+        for key in [
+            "model.reward_scale",
+            "model.cont_scale",
+            "env.infraction_penalty",
+        ] {
+            let e = Config::build("tiny", Algo::Dreamerv3, &[format!("{key}=-1")]).unwrap_err();
+            assert!(e.to_string().contains(key), "{e}");
+        }
     }
 
     #[test]

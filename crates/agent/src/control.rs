@@ -74,7 +74,8 @@ impl Controls {
     /// The world's action for the policy's `a` (steer or its change, then pedals or
     /// target) given the observation's `vector` (speed in m/s, the last steer, ...).
     pub fn action(&self, a: &[f32], vector: &[f32]) -> Action {
-        self.action_at(a, vector[0] as f64, vector[1] as f64)
+        use indrive_world::env::slot;
+        self.action_at(a, vector[slot::SPEED] as f64, vector[slot::STEER] as f64)
     }
 
     /// `action` at a speed (m/s) and last steer given apart.

@@ -1,13 +1,14 @@
 //! What the model believes each acceleration does. From posterior states met while the
-//! policy drives, the model imagines H steps with one acceleration value held (the policy
-//! steering), and the car's own physics runs the same H steps from the same real speed.
+//! policy drives, the model imagines H decisions with one acceleration value held (the
+//! policy steering), and the car's own physics runs the same H decisions (their periods,
+//! with an action repeat) from the same real speed.
 //! Where the two speeds part, the model has not learnt what the pedals do; where the
 //! imagined returns of the values hardly differ, the actor has nothing to choose by.
 //! The states where the car closes in on the car ahead are probed apart as well (all of
 //! them, not one in `every`): there, and only there, slowing down should pay.
 
 use anyhow::Result;
-use indrive_world::env::{Env, Observation, DT, VECTOR_STATE};
+use indrive_world::env::{slot, Env, Observation, DT};
 use indrive_world::sim::vehicle::commanded_accel;
 use indrive_world::task::EndCause;
 use tch::{Device, Kind, Tensor};
@@ -28,9 +29,7 @@ const CLOSING_SPEED: f64 = 1.0;
 /// Whether the observation's driving state says the car closes in on the car ahead (never
 /// where the vector carries no driving state: its gap is then 0 and so is its closing).
 fn closing_in(obs: &Observation) -> bool {
-    // The driving state is lateral offset, heading error, bearing, gap, closing speed.
-    let (gap, closing) = (VECTOR_STATE + 3, VECTOR_STATE + 4);
-    (obs.vector[gap] as f64) < CLOSING_GAP && obs.vector[closing] as f64 > CLOSING_SPEED
+    (obs.vector[slot::GAP] as f64) < CLOSING_GAP && obs.vector[slot::CLOSING] as f64 > CLOSING_SPEED
 }
 
 /// One acceleration value's means over the probed states of one speed band.
@@ -43,7 +42,7 @@ pub struct ProbeRow {
     pub states: usize,
     /// The real speed at the probed states, m/s.
     pub speed_now: f64,
-    /// The speed after `horizon` steps by the car's physics (grip ignored), m/s.
+    /// The speed after `horizon` decisions by the car's physics (grip ignored), m/s.
     pub physics_speed: f64,
     /// The speed the model decodes after `horizon` imagined steps, m/s.
     pub model_speed: f64,
@@ -109,7 +108,7 @@ pub fn probe_accelerations(
                     if taken {
                         hs.push(d.state.h.shallow_clone());
                         zs.push(d.state.z.shallow_clone());
-                        speeds.push(d.obs.vector[0] as f64);
+                        speeds.push(d.obs.vector[slot::SPEED] as f64);
                         groups.push(closing);
                         taken_at.push(d.k);
                     }
@@ -153,11 +152,13 @@ pub fn probe_accelerations(
         }
         let feat = s.feat();
         let with_value = &ret + &disc * agent.ac.value(&feat);
-        let model_speed = to_vec(&agent.wm.decode_vector(&feat).select(1, 0))?;
+        let model_speed = to_vec(&agent.wm.decode_vector(&feat).select(1, slot::SPEED as i64))?;
         let (ret, with_value, alive) = (to_vec(&ret)?, to_vec(&with_value)?, to_vec(&alive)?);
+        // The world runs `action_repeat` periods per decision.
+        let periods = horizon * agent.cfg.env.action_repeat as usize;
         let physics: Vec<f64> = speeds
             .iter()
-            .map(|&v| physics_speed(&controls, accel, v, horizon))
+            .map(|&v| physics_speed(&controls, accel, v, periods))
             .collect();
         for closing in [false, true] {
             for (lo, hi) in SPEED_BANDS {
@@ -291,7 +292,7 @@ mod tests {
     fn one_row_per_value_from_every_probed_state() {
         tch::manual_seed(0);
         let cfg = Config::build("tiny", Algo::Dreamerv3, &[]).unwrap();
-        let agent = Agent::new(&cfg, 1, SIZE, Device::Cpu);
+        let mut agent = Agent::new(&cfg, 1, SIZE, Device::Cpu);
         let mut env = CentreEnv::default();
         let rows = probe_accelerations(&agent, &mut env, 3, 2, 10, 5, &[-0.5, 0.0, 0.5]).unwrap();
         // The toy car stands still: one band, one row per value.
@@ -305,5 +306,23 @@ mod tests {
         let table = probe_table(&rows, 5);
         assert_eq!(table.lines().count(), 2 + 3);
         assert!(table.contains("| 0-4 | +0.50 | 8 |"), "{table}");
+        // The physics runs every period of the held decisions: held 2 periods each, the
+        // 5 decisions are 10 periods of accelerating. The states' speeds may differ a
+        // little between the two probes (the posterior samples draw from libtorch's
+        // generator, which other tests share); the physics is near linear in the start
+        // speed over this range, so the mean speed's physics stands in for the mean.
+        let once = rows[2].clone();
+        agent.cfg.env.action_repeat = 2;
+        let twice = probe_accelerations(&agent, &mut env, 3, 2, 10, 5, &[0.5]).unwrap()[0].clone();
+        let c = agent.controls();
+        for (row, periods) in [(&once, 5), (&twice, 10)] {
+            let expected = physics_speed(&c, 0.5, row.speed_now, periods);
+            assert!(
+                (row.physics_speed - expected).abs() < 0.05,
+                "{periods} periods: {} against {expected}",
+                row.physics_speed
+            );
+        }
+        assert!(twice.physics_speed > once.physics_speed + 0.3);
     }
 }

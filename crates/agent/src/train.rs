@@ -389,7 +389,8 @@ impl Tally {
         for t in Task::ALL {
             self.totals[task_index(t)] += step.rewards.get(t);
         }
-        let metres = step.obs.vector[0] as f64 * indrive_world::env::DT;
+        let metres =
+            step.obs.vector[indrive_world::env::slot::SPEED] as f64 * indrive_world::env::DT;
         self.distance += metres;
         if self.episode_distance.len() <= lane {
             self.episode_distance.resize(lane + 1, 0.0);

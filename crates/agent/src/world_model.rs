@@ -462,8 +462,8 @@ impl WorldModel {
         let (dyn_loss, rep_loss) = kl_losses(&post, &prior, self.cfg.unimix, self.cfg.free_nats);
         let loss = &img_loss
             + &vec_loss
-            + &rew_loss
-            + &cont_loss
+            + &rew_loss * self.cfg.reward_scale
+            + &cont_loss * self.cfg.cont_scale
             + &dyn_loss * self.cfg.dyn_scale
             + &rep_loss * self.cfg.rep_scale;
         drop(cast); // the step changes the weights
@@ -604,6 +604,34 @@ mod tests {
         let d1 = f64::try_from((post_reset.get(1) - post_init.get(1)).abs().max()).unwrap();
         assert!(d0 < 1e-5, "reset row differs by {d0}");
         assert!(d1 > 1e-4, "the other row was not reset");
+    }
+
+    #[test]
+    fn the_loss_weighs_the_reward_and_continue_heads_by_their_scales() {
+        tch::manual_seed(3);
+        let (base, s) = tiny();
+        let cfg = ModelConfig {
+            reward_scale: 2.0,
+            cont_scale: 3.0,
+            ..base
+        };
+        let mut wm = WorldModel::new(&cfg, &OptimConfig::default(), s, Device::Cpu);
+        let mut bt = batch(2, 6, &s);
+        // Some ends, so that the continue head's loss is not near 0.
+        bt.cont = Tensor::rand([2, 6], (Kind::Float, Device::Cpu)).round();
+        let (m, _) = wm.train_step(&bt);
+        let parts = m["wm/image"]
+            + m["wm/vector"]
+            + 2.0 * m["wm/reward"]
+            + 3.0 * m["wm/cont"]
+            + cfg.dyn_scale * m["wm/kl_dyn"]
+            + cfg.rep_scale * m["wm/kl_rep"];
+        assert!(m["wm/reward"] > 0.1 && m["wm/cont"] > 0.1, "{m:?}");
+        assert!(
+            (m["wm/loss"] - parts).abs() < 1e-3 * parts.abs(),
+            "total {} against the weighted parts {parts}",
+            m["wm/loss"]
+        );
     }
 
     #[test]

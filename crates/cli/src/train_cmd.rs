@@ -15,7 +15,7 @@ use indrive_agent::train::{
 use indrive_world::env::{Density, DrivingEnv, Env, Town, WorldConfig};
 use indrive_world::repeat::ActionRepeat;
 use indrive_world::sensor::bev::BevConfig;
-use indrive_world::task::Task;
+use indrive_world::task::{RewardParams, Task};
 use indrive_world::video::GifRecorder;
 
 use crate::map_cmd::{json_line, load_map};
@@ -159,6 +159,10 @@ pub fn world_config(cfg: &Config) -> Result<WorldConfig> {
         schedule_every: cfg.env.schedule_every,
         stall_seconds: cfg.env.stall_seconds,
         driving_state: cfg.env.driving_state,
+        rewards: RewardParams {
+            infraction_penalty: cfg.env.infraction_penalty,
+            ..Default::default()
+        },
         ..Default::default()
     })
 }
@@ -709,6 +713,19 @@ mod tests {
         assert!(ends_on_red(true, WorldUse::Training));
         assert!(!ends_on_red(true, WorldUse::Evaluation));
         assert!(!ends_on_red(false, WorldUse::Training));
+    }
+
+    #[test]
+    fn the_infraction_penalty_reaches_the_world() {
+        let cfg = Config::build("tiny", Algo::Dreamerv3, &[]).unwrap();
+        assert_eq!(
+            world_config(&cfg).unwrap().rewards,
+            RewardParams::default(),
+            "without the key the world keeps its own rewards"
+        );
+        let sets = ["env.infraction_penalty=25".to_string()];
+        let cfg = Config::build("tiny", Algo::Dreamerv3, &sets).unwrap();
+        assert_eq!(world_config(&cfg).unwrap().rewards.infraction_penalty, 25.0);
     }
 
     #[test]

@@ -75,6 +75,21 @@ impl Action {
 pub const VECTOR: usize = 9;
 /// Where the vector's driving state begins.
 pub const VECTOR_STATE: usize = 4;
+
+/// Where each value sits in the observation's vector (see `VECTOR`), so that readers of
+/// it (the cruise control, the probe, tests) name what they read.
+pub mod slot {
+    pub const SPEED: usize = 0;
+    pub const STEER: usize = 1;
+    pub const THROTTLE: usize = 2;
+    pub const BRAKE: usize = 3;
+    pub const LATERAL: usize = super::VECTOR_STATE;
+    pub const HEADING_ERROR: usize = super::VECTOR_STATE + 1;
+    pub const BEARING: usize = super::VECTOR_STATE + 2;
+    pub const GAP: usize = super::VECTOR_STATE + 3;
+    pub const CLOSING: usize = super::VECTOR_STATE + 4;
+    const _: () = assert!(CLOSING + 1 == super::VECTOR && BRAKE + 1 == super::VECTOR_STATE);
+}
 /// How far the vector's gap to the car ahead reaches, metres.
 pub const GAP_RANGE: f64 = 30.0;
 /// How far along the route the vector's bearing looks, metres (about a car's stopping
@@ -702,32 +717,28 @@ impl DrivingEnv {
         }
         let a = self.last_action;
         let mut vector = [0.0; VECTOR];
-        vector[..VECTOR_STATE].copy_from_slice(&[
-            self.ego.speed as f32,
-            a.steer as f32,
-            a.throttle as f32,
-            a.brake as f32,
-        ]);
+        vector[slot::SPEED] = self.ego.speed as f32;
+        vector[slot::STEER] = a.steer as f32;
+        vector[slot::THROTTLE] = a.throttle as f32;
+        vector[slot::BRAKE] = a.brake as f32;
         if self.cfg.driving_state {
-            vector[VECTOR_STATE..].copy_from_slice(&self.driving_state(around));
+            self.write_driving_state(around, &mut vector);
         }
         Observation { bev, vector }
     }
 
     /// The vector's driving state (see `VECTOR`), measured where the ego now is.
-    fn driving_state(&self, around: &Surroundings) -> [f32; VECTOR - VECTOR_STATE] {
+    fn write_driving_state(&self, around: &Surroundings, vector: &mut [f32; VECTOR]) {
         let (lateral, heading_error, _) = self.route_error();
         let (cx, cy) = self.ego.centre(&self.cfg.vehicle);
         let lanes = &self.route.lanes[self.route.idx..];
         let (tx, ty, _) = point_along(&self.town.map, lanes, self.route.d.max(0.0) + BEARING_AHEAD);
         let bearing = wrap_angle((ty - cy).atan2(tx - cx) - self.ego.yaw);
-        [
-            lateral as f32,
-            heading_error as f32,
-            bearing as f32,
-            around.gap as f32,
-            around.closing as f32,
-        ]
+        vector[slot::LATERAL] = lateral as f32;
+        vector[slot::HEADING_ERROR] = heading_error as f32;
+        vector[slot::BEARING] = bearing as f32;
+        vector[slot::GAP] = around.gap as f32;
+        vector[slot::CLOSING] = around.closing as f32;
     }
 
     /// The latest frame alone (size x size class ids).

@@ -6,7 +6,7 @@ mod common;
 use std::sync::Arc;
 
 use indrive_world::env::{
-    Action, Collider, Density, DrivingEnv, Env, Town, WorldConfig, BEARING_AHEAD, GAP_RANGE,
+    slot, Action, Collider, Density, DrivingEnv, Env, Town, WorldConfig, BEARING_AHEAD, GAP_RANGE,
     VECTOR_STATE,
 };
 use indrive_world::map::towns;
@@ -127,29 +127,33 @@ fn the_vector_reports_the_gap_to_the_car_ahead_and_the_route_errors() {
     let s = e.step(&COAST).unwrap();
     let after = e.ego.centre(&e.cfg.vehicle);
     let moved = (after.0 - before.0).hypot(after.1 - before.1);
-    let v = &s.obs.vector[VECTOR_STATE..];
+    let v = &s.obs.vector;
     // Centres 20 m apart less the distance moved, less half of each 4.6 m car.
     let gap = 20.0 - moved - 4.6;
     assert!(
-        (v[3] as f64 - gap).abs() < 1e-3,
+        (v[slot::GAP] as f64 - gap).abs() < 1e-3,
         "gap {} against {gap}",
-        v[3]
+        v[slot::GAP]
     );
     // Closing on a parked car at the ego's own speed.
-    assert!((v[4] - s.obs.vector[0]).abs() < 1e-5 && v[4] > 5.0, "{v:?}");
-    // Straight down the lane's centre: no offset, no heading error, the route dead ahead.
     assert!(
-        v[0].abs() < 1e-3 && v[1].abs() < 1e-3 && v[2].abs() < 1e-3,
+        (v[slot::CLOSING] - v[slot::SPEED]).abs() < 1e-5 && v[slot::CLOSING] > 5.0,
         "{v:?}"
     );
-    assert_eq!(v[0], s.info.lateral_offset as f32);
-    assert_eq!(v[1], s.info.heading_error as f32);
+    // Straight down the lane's centre: no offset, no heading error, the route dead ahead.
+    let (lateral, heading, bearing) = (v[slot::LATERAL], v[slot::HEADING_ERROR], v[slot::BEARING]);
+    assert!(
+        lateral.abs() < 1e-3 && heading.abs() < 1e-3 && bearing.abs() < 1e-3,
+        "{v:?}"
+    );
+    assert_eq!(lateral, s.info.lateral_offset as f32);
+    assert_eq!(heading, s.info.heading_error as f32);
 
     // Beyond the gap's range, or with the driving state off, the vector says so.
     e.clear_traffic();
     let s = e.step(&COAST).unwrap();
-    assert_eq!(s.obs.vector[VECTOR_STATE + 3] as f64, GAP_RANGE);
-    assert_eq!(s.obs.vector[VECTOR_STATE + 4], 0.0);
+    assert_eq!(s.obs.vector[slot::GAP] as f64, GAP_RANGE);
+    assert_eq!(s.obs.vector[slot::CLOSING], 0.0);
     let mut off = env(WorldConfig {
         driving_state: false,
         ..empty()
@@ -185,7 +189,7 @@ fn the_vector_bearing_turns_with_the_route() {
     );
     e.place_ego(lane, 0.0, 0.0);
     let s = e.step(&COAST).unwrap();
-    let bearing = s.obs.vector[VECTOR_STATE + 2] as f64;
+    let bearing = s.obs.vector[slot::BEARING] as f64;
     assert!(
         (bearing - turn / 2.0).abs() < 0.05,
         "bearing {bearing} rad, half the turn {}",
@@ -298,7 +302,7 @@ fn nan_actions_are_errors_and_out_of_range_is_clipped() {
             brake: -1.0,
         })
         .unwrap();
-    assert_eq!(&s.obs.vector[1..4], &[1.0, 1.0, 0.0]);
+    assert_eq!(&s.obs.vector[slot::STEER..=slot::BRAKE], &[1.0, 1.0, 0.0]);
 }
 
 fn episode_hash(seed: u64, steps: usize) -> (u64, usize) {
