@@ -336,8 +336,9 @@ pub struct EnvConfig {
     /// (`indrive_world::env::VECTOR`). False: zeros there, the view alone shows them.
     pub driving_state: bool,
     /// Subtracted from every task's reward at an infraction's end (a collision, leaving
-    /// the road, driving the wrong way; `indrive_world::task::RewardParams`, 10 there).
-    /// Success rates do not depend on it, returns do.
+    /// the road, driving the wrong way, and a red light where `red_light_ends` ends the
+    /// episode there; `indrive_world::task::RewardParams`, 10 there). Success rates do not
+    /// depend on it, returns do.
     pub infraction_penalty: f64,
 }
 
