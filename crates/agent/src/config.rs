@@ -271,6 +271,12 @@ pub struct TrainConfig {
     pub prefill_hold: u64,
     pub envs: usize,
     pub replay_capacity: usize,
+    /// The share of each batch's sequences that hold an episode's terminal step (a crash,
+    /// leaving the road, a stall), drawn among the replay's terminals (`Replay::sample`);
+    /// the rest are uniform. 0: all uniform, as in DreamerV3. At 0.25 over the `cpu`
+    /// preset's hour the car drove worse, at the top speed throughout (2026-12-18,
+    /// `results/lf-cpu-hour-terminal-share`), so no preset sets it.
+    pub terminal_share: f64,
     pub eval_every: u64,
     pub eval_episodes: u64,
     pub checkpoint_minutes: f64,
@@ -288,6 +294,7 @@ impl Default for TrainConfig {
             prefill_hold: 1,
             envs: 1,
             replay_capacity: 100_000,
+            terminal_share: 0.0,
             eval_every: 10_000,
             eval_episodes: 5,
             checkpoint_minutes: 10.0,
@@ -611,6 +618,12 @@ impl Config {
                 self.train.batch, self.train.seq
             ));
         }
+        if !(0.0..=1.0).contains(&self.train.terminal_share) {
+            return bad(format!(
+                "train.terminal_share must be from 0 to 1, got {}",
+                self.train.terminal_share
+            ));
+        }
         if self.train.train_ratio.is_nan() || self.train.train_ratio <= 0.0 {
             return bad(format!(
                 "train.train_ratio must be positive, got {}",
@@ -845,6 +858,14 @@ mod tests {
         let e =
             Config::build("tiny", Algo::Dreamerv3, &["env.action_repeat=0".into()]).unwrap_err();
         assert!(e.to_string().contains("env.action_repeat"), "{e}");
+        for share in ["-0.1", "1.5", "nan"] {
+            let set = format!("train.terminal_share={share}");
+            let e = Config::build("tiny", Algo::Dreamerv3, &[set]).unwrap_err();
+            assert!(
+                e.to_string().contains("train.terminal_share"),
+                "{share}: {e}"
+            );
+        }
         let e = Config::build("tiny", Algo::Dreamerv3, &["env.route_width=-1".into()]).unwrap_err();
         assert!(e.to_string().contains("env.route_width"), "{e}");
         for (set, key) in [

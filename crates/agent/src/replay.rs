@@ -273,12 +273,19 @@ impl Replay {
         self
     }
 
-    /// `batch` sequences of `seq` consecutive steps, uniformly over all starting points.
-    /// (The batch builder marks the first step of each as first, for a fresh model state.)
+    /// `batch` sequences of `seq` consecutive steps, uniformly over all starting points,
+    /// but for a share `terminal_share` of them (rounded to whole sequences): those hold a
+    /// terminal step (a crash, leaving the road, a stall), drawn uniformly among the
+    /// replay's terminals, at a uniform place in the sequence. An episode ends in a
+    /// terminal once in about a hundred steps, and uniform sequences show the continue
+    /// head too few of them to learn how likely one is; this over-weights them on purpose,
+    /// so its estimates lean towards the crash. (The batch builder marks the first step of
+    /// each as first, for a fresh model state.)
     pub fn sample(
         &self,
         batch: usize,
         seq: usize,
+        terminal_share: f64,
         rng: &mut impl Rng,
     ) -> Option<Vec<Vec<&Stored>>> {
         let weights: Vec<usize> = self
@@ -290,19 +297,49 @@ impl Replay {
         if total == 0 {
             return None;
         }
+        // Every terminal in a stream long enough for a whole sequence: (stream, index).
+        let terminals: Vec<(usize, usize)> = if terminal_share > 0.0 {
+            self.streams
+                .iter()
+                .enumerate()
+                .filter(|(w, _)| weights[*w] > 0)
+                .flat_map(|(w, s)| {
+                    s.steps
+                        .iter()
+                        .enumerate()
+                        .filter(|(_, st)| st.terminal)
+                        .map(move |(i, _)| (w, i))
+                })
+                .collect()
+        } else {
+            vec![]
+        };
+        let ending = if terminals.is_empty() {
+            0
+        } else {
+            ((batch as f64 * terminal_share).round() as usize).min(batch)
+        };
         let mut out = Vec::with_capacity(batch);
-        for _ in 0..batch {
-            let mut pick = rng.gen_range(0..total);
-            let w = weights.iter().position(|&c| {
-                if pick < c {
-                    true
-                } else {
-                    pick -= c;
-                    false
-                }
-            })?;
+        for k in 0..batch {
+            let (w, start) = if k < ending {
+                let (w, i) = terminals[rng.gen_range(0..terminals.len())];
+                let place = rng.gen_range(0..seq);
+                let last_start = self.streams[w].steps.len() - seq;
+                (w, i.saturating_sub(place).min(last_start))
+            } else {
+                let mut pick = rng.gen_range(0..total);
+                let w = weights.iter().position(|&c| {
+                    if pick < c {
+                        true
+                    } else {
+                        pick -= c;
+                        false
+                    }
+                })?;
+                (w, pick)
+            };
             let steps = &self.streams[w].steps;
-            out.push(steps[pick..pick + seq].iter().collect());
+            out.push(steps[start..start + seq].iter().collect());
         }
         Some(out)
     }
@@ -335,7 +372,7 @@ mod tests {
             r.add(1, step(10_000 + i, i == 0)).unwrap();
         }
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(0);
-        let seqs = r.sample(32, 16, &mut rng).unwrap();
+        let seqs = r.sample(32, 16, 0.0, &mut rng).unwrap();
         {
             for s in seqs {
                 for w in s.windows(2) {
@@ -355,7 +392,7 @@ mod tests {
         // The oldest steps went first.
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(1);
         let min = r
-            .sample(200, 4, &mut rng)
+            .sample(200, 4, 0.0, &mut rng)
             .unwrap()
             .iter()
             .map(|s| s[0].vector[0])
@@ -396,5 +433,58 @@ mod tests {
             );
         }
         fs::remove_dir_all(&dir).ok();
+    }
+
+    #[test]
+    fn a_terminal_share_puts_terminals_in_that_many_sequences() {
+        // Terminals at every 97th step (step()), 500 steps a world: 6 a world.
+        let mut r = Replay::new(2, 10_000, 6, None).unwrap();
+        for i in 0..500 {
+            r.add(0, step(i, i == 0)).unwrap();
+            r.add(1, step(10_000 + i, i == 0)).unwrap();
+        }
+        let holds = |s: &Vec<&Stored>| s.iter().any(|st| st.terminal);
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
+        let (mut uniform, mut places) = (0, std::collections::BTreeSet::new());
+        for _ in 0..50 {
+            let seqs = r.sample(16, 8, 0.25, &mut rng).unwrap();
+            // The first 4 of 16 hold a terminal, at any place, and stay in order.
+            for s in &seqs[..4] {
+                assert!(holds(s));
+                places.insert(s.iter().position(|st| st.terminal).unwrap());
+            }
+            for s in &seqs {
+                for w in s.windows(2) {
+                    assert_eq!(w[1].vector[0], w[0].vector[0] + 1.0);
+                }
+            }
+            uniform += seqs[4..].iter().filter(|s| holds(s)).count();
+        }
+        assert_eq!(places.len(), 8, "terminals only at places {places:?}");
+        // Uniform sequences of 8 hold one of a terminal every 97 steps about 8% of the time.
+        let share = uniform as f64 / (50.0 * 12.0);
+        assert!(share < 0.2, "{share}");
+        // With none, the same as uniform; at 0 no terminal is sought.
+        let mut plain = Replay::new(1, 10_000, 6, None).unwrap();
+        for i in 1..=200 {
+            let mut st = step(i, i == 1);
+            st.terminal = false;
+            plain.add(0, st).unwrap();
+        }
+        let mut a = rand_chacha::ChaCha8Rng::seed_from_u64(4);
+        let mut b = rand_chacha::ChaCha8Rng::seed_from_u64(4);
+        let x: Vec<f32> = plain
+            .sample(8, 4, 0.5, &mut a)
+            .unwrap()
+            .iter()
+            .map(|s| s[0].vector[0])
+            .collect();
+        let y: Vec<f32> = plain
+            .sample(8, 4, 0.0, &mut b)
+            .unwrap()
+            .iter()
+            .map(|s| s[0].vector[0])
+            .collect();
+        assert_eq!(x, y);
     }
 }

@@ -89,6 +89,8 @@ impl Env for CentreEnv {
             info: StepInfo {
                 lateral_offset: self.x,
                 step: self.t,
+                // It moves sideways only: no metres down the road.
+                periods: 1,
                 // No car ahead, ever.
                 time_to_collision: f64::INFINITY,
                 ..Default::default()

@@ -379,6 +379,8 @@ struct Tally {
     collisions: BTreeMap<String, u64>,
     red_lights_run: u64,
     steps: u64,
+    /// Control periods of DT the steps covered (a decision covers k under a repeat of k).
+    periods: u64,
     closing_steps: u64,
     closing_speed: f64,
 }
@@ -389,9 +391,11 @@ impl Tally {
         for t in Task::ALL {
             self.totals[task_index(t)] += step.rewards.get(t);
         }
-        let metres =
-            step.obs.vector[indrive_world::env::slot::SPEED] as f64 * indrive_world::env::DT;
+        // The world measures the distance itself: the speed at the decision times DT
+        // would count one period of the k an action repeat runs.
+        let metres = step.info.distance;
         self.distance += metres;
+        self.periods += step.info.periods as u64;
         if self.episode_distance.len() <= lane {
             self.episode_distance.resize(lane + 1, 0.0);
         }
@@ -439,8 +443,7 @@ impl Tally {
             end_causes: self.end_causes,
             collisions: self.collisions,
             red_lights_run: self.red_lights_run,
-            // The distance is the speed summed over the steps.
-            mean_speed_m_s: self.distance / (self.steps.max(1) as f64 * indrive_world::env::DT),
+            mean_speed_m_s: self.distance / (self.periods.max(1) as f64 * indrive_world::env::DT),
             closing_share: self.closing_steps as f64 / self.steps.max(1) as f64,
             mean_speed_closing_m_s: self.closing_speed / self.closing_steps.max(1) as f64,
         }
@@ -1041,7 +1044,7 @@ fn update(
     let mut rng = ChaCha8Rng::seed_from_u64(seed_of(seed, 4, k) as u64);
     tch::manual_seed(seed_of(seed, 5, k));
     let seqs = replay
-        .sample(b, t, &mut rng)
+        .sample(b, t, tc.terminal_share, &mut rng)
         .context("the replay holds no full sequence yet")?;
     let mut ids = Vec::with_capacity(b * t * seqs[0][0].image.len());
     let (mut vec, mut act, mut rew, mut cont, mut first) = (vec![], vec![], vec![], vec![], vec![]);
@@ -1227,10 +1230,13 @@ mod tests {
         }
         fn step(&mut self, _: &Action) -> Result<Step, EnvError> {
             self.t += 1;
-            // 5 m/s, but 2.5 m/s at the second step: 0.5 and 0.25 m a step, which add up
+            // 5 m/s, but 2.5 m/s at the second step. Each step is a decision of two control
+            // periods, as under an action repeat of 2, but the last, which the episode's
+            // end cuts to one: 1 m (0.5 m at the second) and 0.5 m (0.25 m), which add up
             // exactly in any order.
             let speed = if self.t == 2 { 2.5 } else { 5.0 };
             let done = self.t >= 2 + self.seed % 7;
+            let periods = if done { 1 } else { 2 };
             let r = 1.0 + (self.seed % 3) as f64;
             let end = done.then_some(if self.seed.is_multiple_of(2) {
                 EndCause::Success
@@ -1258,6 +1264,8 @@ mod tests {
                     ran_red_light: self.t == 1,
                     // and closes in on the car ahead at its second, slower.
                     speed,
+                    distance: speed / 10.0 * periods as f64,
+                    periods,
                     time_to_collision: if self.t == 2 { 1.5 } else { f64::INFINITY },
                     ..StepInfo::default()
                 },
@@ -1380,18 +1388,33 @@ mod tests {
         let mut want = std::mem::take(&mut *seeds.lock().unwrap());
         want.sort();
         assert_eq!(one.end_causes.values().sum::<u64>(), episodes);
-        // By hand: seed s drives 2 + s % 7 steps, 0.25 m at the second and 0.5 m at the
-        // others, and ends in success when even.
+        // By hand: seed s drives 2 + s % 7 steps of two periods each but the last, of one,
+        // at 2.5 m/s in the second step and 5 m/s in the others (DT is 0.1 s), and ends in
+        // success when even.
         let mut by_end: BTreeMap<String, (f64, f64)> = BTreeMap::new();
+        let (mut metres, mut periods) = (0.0, 0);
         for &s in &want {
             let end = match (s % 2, s % 3) {
                 (0, _) => "success",
                 (_, 0) => "collision",
                 _ => "off_road",
             };
+            let n = 2 + s % 7;
+            let mut d = 0.0;
+            for t in 1..=n {
+                let k = if t == n { 1 } else { 2 };
+                d += if t == 2 { 0.25 } else { 0.5 } * k as f64;
+                periods += k;
+            }
+            metres += d;
             let e = by_end.entry(end.into()).or_default();
-            (e.0, e.1) = (e.0 + (1 + s % 7) as f64 * 0.5 + 0.25, e.1 + 1.0);
+            (e.0, e.1) = (e.0 + d, e.1 + 1.0);
         }
+        assert!(
+            (one.mean_distance_m - metres / episodes as f64).abs() < 1e-9,
+            "{} m",
+            one.mean_distance_m
+        );
         assert_eq!(one.mean_distance_by_end_m.len(), by_end.len());
         let collided = by_end.get("collision").map_or(0.0, |e| e.1) as u64;
         assert!(collided > 0, "the seeds {want:?} hit nothing");
@@ -1409,7 +1432,9 @@ mod tests {
             one.closing_share
         );
         assert!((one.mean_speed_closing_m_s - 2.5).abs() < 1e-12);
-        let mean = 2.5 * closing + 5.0 * (1.0 - closing);
+        // Over time, not over decisions: the distance over the periods.
+        let mean = metres / (periods as f64 * 0.1);
+        assert!((mean - 2.5 * closing - 5.0 * (1.0 - closing)).abs() > 1e-3);
         assert!(
             (one.mean_speed_m_s - mean).abs() < 1e-12,
             "{}",

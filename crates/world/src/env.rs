@@ -139,7 +139,14 @@ pub struct StepInfo {
     pub time_to_collision: f64,
     /// Metres of the planned route covered since the episode began.
     pub route_progress: f64,
+    /// Control periods since the episode began.
     pub step: u64,
+    /// Metres the ego's centre moved in this step (summed over the periods an action
+    /// repeat runs), so that distances read off the steps do not depend on the repeat.
+    pub distance: f64,
+    /// Control periods of DT this step covered: 1 here, k under an action repeat of k
+    /// (fewer when the episode ended before the k-th).
+    pub periods: u32,
     pub skidding: bool,
     /// What the ego hit, when the step ended in a collision.
     pub collision: Option<Collider>,
@@ -855,6 +862,7 @@ impl Env for DrivingEnv {
         let a = action.clipped()?;
         let mu = self.weather.grip();
         let route_before = self.route_progress();
+        let (x_before, y_before) = (self.ego.x, self.ego.y);
         let report = vehicle::step(
             &mut self.ego,
             &self.cfg.vehicle,
@@ -969,6 +977,8 @@ impl Env for DrivingEnv {
             time_to_collision: ttc,
             route_progress: self.route_progress(),
             step: self.steps,
+            distance: (self.ego.x - x_before).hypot(self.ego.y - y_before),
+            periods: 1,
             skidding: self.skidding,
             collision: hit.map(|(_, with)| with),
             ran_red_light,

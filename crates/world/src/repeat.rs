@@ -44,15 +44,20 @@ impl<E: Env> Env for ActionRepeat<E> {
 
     fn step(&mut self, action: &Action) -> Result<Step, EnvError> {
         let mut sum = TaskRewards::default();
+        let (mut distance, mut periods) = (0.0, 0);
         let mut k = 0;
         loop {
             let mut s = self.inner.step(action)?;
             sum.lf += s.rewards.lf;
             sum.ca += s.rewards.ca;
             sum.lfca += s.rewards.lfca;
+            distance += s.info.distance;
+            periods += s.info.periods;
             k += 1;
             if k == self.k || s.terminated || s.truncated {
                 s.rewards = sum;
+                s.info.distance = distance;
+                s.info.periods = periods;
                 return Ok(s);
             }
         }
@@ -69,8 +74,8 @@ mod tests {
     use crate::env::{padded_vector, StepInfo, VECTOR};
     use crate::task::EndCause;
 
-    /// Pays 1, 2, 3, ... per step (every task, lfca twice), ends off the road at step
-    /// `end`, and counts the steps it was asked for.
+    /// Pays 1, 2, 3, ... per step (every task, lfca twice) and drives as many tenths of
+    /// a metre, ends off the road at step `end`, and counts the steps it was asked for.
     struct Counter {
         t: u64,
         end: u64,
@@ -114,6 +119,8 @@ mod tests {
                 end: done.then_some(EndCause::OffRoad),
                 info: StepInfo {
                     step: self.t,
+                    distance: 0.1 * r,
+                    periods: 1,
                     ..Default::default()
                 },
             })
@@ -135,12 +142,17 @@ mod tests {
             (6.0, -6.0, 12.0)
         );
         assert_eq!((s.obs.bev[0], s.info.step, s.obs.vector[0]), (3, 3, 0.5));
+        // The distance and the periods add up over the step like the rewards.
+        assert!((s.info.distance - 0.6).abs() < 1e-12, "{}", s.info.distance);
+        assert_eq!(s.info.periods, 3);
         assert!(!s.terminated);
         let s = e.step(&a).unwrap();
-        assert_eq!((s.rewards.lf, s.info.step), (15.0, 6));
+        assert_eq!((s.rewards.lf, s.info.step, s.info.periods), (15.0, 6, 3));
+        assert!((s.info.distance - 1.5).abs() < 1e-12, "{}", s.info.distance);
         // Only one period is left: the repeat stops there with the end and its cause.
         let s = e.step(&a).unwrap();
-        assert_eq!((s.rewards.lf, s.info.step), (7.0, 7));
+        assert_eq!((s.rewards.lf, s.info.step, s.info.periods), (7.0, 7, 1));
+        assert!((s.info.distance - 0.7).abs() < 1e-12, "{}", s.info.distance);
         assert!(s.terminated);
         assert_eq!(s.end, Some(EndCause::OffRoad));
         assert_eq!(e.step(&a), Err(EnvError::EpisodeOver));

@@ -518,3 +518,47 @@ fn a_world_told_to_end_episodes_on_red_lights_with_the_infraction_penalty() {
     assert_eq!((green.ran, green.end), (0, None));
     assert!(green.lf > 0.0, "lf reward {}", green.lf);
 }
+
+#[test]
+fn the_steps_report_the_metres_driven_under_any_action_repeat() {
+    let drive = Action {
+        steer: 0.0,
+        throttle: 0.2,
+        brake: 0.0,
+    };
+    let mut e = env(empty());
+    e.reset(8);
+    let lane = straight_lane(&e, 40.0);
+    e.place_ego(lane, 2.0, 6.0);
+    let start = e.route_progress();
+    let mut metres = 0.0;
+    for _ in 0..30 {
+        let s = e.step(&drive).unwrap();
+        assert_eq!(s.info.periods, 1);
+        assert!(s.info.distance >= 0.0);
+        metres += s.info.distance;
+    }
+    // Straight down the lane's centre the route advances as far as the car drove.
+    let along = e.route_progress() - start;
+    assert!(along > 10.0, "{along} m");
+    assert!(
+        (metres - along).abs() < 0.01 * along,
+        "{metres} m against {along} m"
+    );
+    // The same 30 periods as 10 decisions of 3: the same metres, counted in 30 periods.
+    let mut inner = env(empty());
+    inner.reset(8);
+    inner.place_ego(lane, 2.0, 6.0);
+    let mut e3 = indrive_world::repeat::ActionRepeat::new(inner, 3).unwrap();
+    let (mut metres3, mut periods3) = (0.0, 0);
+    for _ in 0..10 {
+        let s = e3.step(&drive).unwrap();
+        metres3 += s.info.distance;
+        periods3 += s.info.periods;
+    }
+    assert_eq!(periods3, 30);
+    assert!(
+        (metres3 - metres).abs() < 1e-9,
+        "{metres3} m against {metres} m"
+    );
+}
