@@ -471,20 +471,11 @@ mod tests {
             st.terminal = false;
             plain.add(0, st).unwrap();
         }
-        let mut a = rand_chacha::ChaCha8Rng::seed_from_u64(4);
-        let mut b = rand_chacha::ChaCha8Rng::seed_from_u64(4);
-        let x: Vec<f32> = plain
-            .sample(8, 4, 0.5, &mut a)
-            .unwrap()
-            .iter()
-            .map(|s| s[0].vector[0])
-            .collect();
-        let y: Vec<f32> = plain
-            .sample(8, 4, 0.0, &mut b)
-            .unwrap()
-            .iter()
-            .map(|s| s[0].vector[0])
-            .collect();
-        assert_eq!(x, y);
+        let starts = |share: f64| -> Vec<f32> {
+            let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(4);
+            let seqs = plain.sample(8, 4, share, &mut rng).unwrap();
+            seqs.iter().map(|s| s[0].vector[0]).collect()
+        };
+        assert_eq!(starts(0.5), starts(0.0));
     }
 }
