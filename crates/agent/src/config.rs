@@ -23,6 +23,21 @@ pub enum ActorGrad {
     Both,
 }
 
+/// Where the sequences that `train.terminal_share` over-weights hold their terminal.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum TerminalPlace {
+    /// At a uniform place in the sequence (session 22). With imagination from the last
+    /// few states only, most of those starts then lie after the crash, in the next
+    /// episode's first decisions.
+    #[default]
+    Anywhere,
+    /// The sequence ends at the terminal or up to `seq - 1` steps before it, so that its
+    /// last states, where imagination starts, are the decisions before the crash, and a
+    /// rollout from them can reach it.
+    Ahead,
+}
+
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct ModelConfig {
@@ -277,6 +292,8 @@ pub struct TrainConfig {
     /// preset's hour the car drove worse, at the top speed throughout (2026-12-18,
     /// `results/lf-cpu-hour-terminal-share`), so no preset sets it.
     pub terminal_share: f64,
+    /// Where those sequences hold their terminal (`TerminalPlace`).
+    pub terminal_place: TerminalPlace,
     pub eval_every: u64,
     pub eval_episodes: u64,
     pub checkpoint_minutes: f64,
@@ -295,6 +312,7 @@ impl Default for TrainConfig {
             envs: 1,
             replay_capacity: 100_000,
             terminal_share: 0.0,
+            terminal_place: TerminalPlace::Anywhere,
             eval_every: 10_000,
             eval_episodes: 5,
             checkpoint_minutes: 10.0,
@@ -858,6 +876,20 @@ mod tests {
         let e =
             Config::build("tiny", Algo::Dreamerv3, &["env.action_repeat=0".into()]).unwrap_err();
         assert!(e.to_string().contains("env.action_repeat"), "{e}");
+        let c = Config::build(
+            "tiny",
+            Algo::Dreamerv3,
+            &["train.terminal_place=ahead".into()],
+        )
+        .unwrap();
+        assert_eq!(c.train.terminal_place, TerminalPlace::Ahead);
+        let e = Config::build(
+            "tiny",
+            Algo::Dreamerv3,
+            &["train.terminal_place=behind".into()],
+        )
+        .unwrap_err();
+        assert!(e.to_string().contains("terminal_place"), "{e}");
         for share in ["-0.1", "1.5", "nan"] {
             let set = format!("train.terminal_share={share}");
             let e = Config::build("tiny", Algo::Dreamerv3, &[set]).unwrap_err();

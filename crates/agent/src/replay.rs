@@ -9,6 +9,8 @@ use std::path::{Path, PathBuf};
 use indrive_world::env::VECTOR;
 use rand::Rng;
 
+use crate::config::TerminalPlace;
+
 /// One environment step as stored: the observation, the action that led to it, the
 /// rewards of every task received on arriving, and the flags.
 #[derive(Debug, Clone, PartialEq)]
@@ -276,16 +278,18 @@ impl Replay {
     /// `batch` sequences of `seq` consecutive steps, uniformly over all starting points,
     /// but for a share `terminal_share` of them (rounded to whole sequences): those hold a
     /// terminal step (a crash, leaving the road, a stall), drawn uniformly among the
-    /// replay's terminals, at a uniform place in the sequence. An episode ends in a
-    /// terminal once in about a hundred steps, and uniform sequences show the continue
-    /// head too few of them to learn how likely one is; this over-weights them on purpose,
-    /// so its estimates lean towards the crash. (The batch builder marks the first step of
+    /// replay's terminals, at a uniform place in the sequence (`TerminalPlace::Anywhere`)
+    /// or ending 0 to `seq - 1` steps before it (`TerminalPlace::Ahead`). An episode ends
+    /// in a terminal once in about a hundred steps, and uniform sequences show the continue
+    /// head too few of them to learn how likely one is, and the actor too few states before
+    /// one; this over-weights them on purpose. (The batch builder marks the first step of
     /// each as first, for a fresh model state.)
     pub fn sample(
         &self,
         batch: usize,
         seq: usize,
         terminal_share: f64,
+        terminal_place: TerminalPlace,
         rng: &mut impl Rng,
     ) -> Option<Vec<Vec<&Stored>>> {
         let weights: Vec<usize> = self
@@ -325,7 +329,13 @@ impl Replay {
                 let (w, i) = terminals[rng.gen_range(0..terminals.len())];
                 let place = rng.gen_range(0..seq);
                 let last_start = self.streams[w].steps.len() - seq;
-                (w, i.saturating_sub(place).min(last_start))
+                let start = match terminal_place {
+                    // The terminal `place` steps into the sequence.
+                    TerminalPlace::Anywhere => i.saturating_sub(place),
+                    // The sequence's last step `place` steps before the terminal.
+                    TerminalPlace::Ahead => (i + 1).saturating_sub(seq + place),
+                };
+                (w, start.min(last_start))
             } else {
                 let mut pick = rng.gen_range(0..total);
                 let w = weights.iter().position(|&c| {
@@ -372,7 +382,9 @@ mod tests {
             r.add(1, step(10_000 + i, i == 0)).unwrap();
         }
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(0);
-        let seqs = r.sample(32, 16, 0.0, &mut rng).unwrap();
+        let seqs = r
+            .sample(32, 16, 0.0, TerminalPlace::Anywhere, &mut rng)
+            .unwrap();
         {
             for s in seqs {
                 for w in s.windows(2) {
@@ -392,7 +404,7 @@ mod tests {
         // The oldest steps went first.
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(1);
         let min = r
-            .sample(200, 4, 0.0, &mut rng)
+            .sample(200, 4, 0.0, TerminalPlace::Anywhere, &mut rng)
             .unwrap()
             .iter()
             .map(|s| s[0].vector[0])
@@ -447,7 +459,9 @@ mod tests {
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
         let (mut uniform, mut places) = (0, std::collections::BTreeSet::new());
         for _ in 0..50 {
-            let seqs = r.sample(16, 8, 0.25, &mut rng).unwrap();
+            let seqs = r
+                .sample(16, 8, 0.25, TerminalPlace::Anywhere, &mut rng)
+                .unwrap();
             // The first 4 of 16 hold a terminal, at any place, and stay in order.
             for s in &seqs[..4] {
                 assert!(holds(s));
@@ -473,9 +487,41 @@ mod tests {
         }
         let starts = |share: f64| -> Vec<f32> {
             let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(4);
-            let seqs = plain.sample(8, 4, share, &mut rng).unwrap();
+            let seqs = plain
+                .sample(8, 4, share, TerminalPlace::Anywhere, &mut rng)
+                .unwrap();
             seqs.iter().map(|s| s[0].vector[0]).collect()
         };
         assert_eq!(starts(0.5), starts(0.0));
+    }
+
+    #[test]
+    fn terminals_ahead_end_their_sequences_at_or_before_the_terminal() {
+        // Terminals at every 97th step (step()), world 0's first step among them.
+        let mut r = Replay::new(2, 10_000, 6, None).unwrap();
+        for i in 0..500 {
+            r.add(0, step(i, i == 0)).unwrap();
+            r.add(1, step(10_000 + i, i == 0)).unwrap();
+        }
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(5);
+        let mut leads = std::collections::BTreeSet::new();
+        for _ in 0..50 {
+            let seqs = r
+                .sample(16, 8, 0.25, TerminalPlace::Ahead, &mut rng)
+                .unwrap();
+            for s in &seqs[..4] {
+                let last = s[7].vector[0] as usize;
+                match (0..8).find(|u| (last + u).is_multiple_of(97)) {
+                    Some(lead) => {
+                        leads.insert(lead);
+                    }
+                    // A terminal too early for a whole sequence before it: the sequence
+                    // starts at the stream's start and holds it.
+                    None => assert!(s[0].vector[0] == 0.0 && s[0].terminal),
+                }
+            }
+        }
+        // The last step from 0 (the terminal itself) to 7 steps before it.
+        assert_eq!(leads.len(), 8, "leads {leads:?}");
     }
 }

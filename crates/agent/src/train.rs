@@ -1044,7 +1044,7 @@ fn update(
     let mut rng = ChaCha8Rng::seed_from_u64(seed_of(seed, 4, k) as u64);
     tch::manual_seed(seed_of(seed, 5, k));
     let seqs = replay
-        .sample(b, t, tc.terminal_share, &mut rng)
+        .sample(b, t, tc.terminal_share, tc.terminal_place, &mut rng)
         .context("the replay holds no full sequence yet")?;
     let mut ids = Vec::with_capacity(b * t * seqs[0][0].image.len());
     let (mut vec, mut act, mut rew, mut cont, mut first) = (vec![], vec![], vec![], vec![], vec![]);
