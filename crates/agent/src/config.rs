@@ -34,7 +34,9 @@ pub enum TerminalPlace {
     Anywhere,
     /// The sequence ends at the terminal or up to `seq - 1` steps before it, so that its
     /// last states, where imagination starts, are the decisions before the crash, and a
-    /// rollout from them can reach it.
+    /// rollout from them can reach it. Over an hour it taught the continue head the
+    /// chance of a crash at the top speed closing in on the car ahead (0.53, really 0.55),
+    /// but the policy seldom brakes, so the model has little to learn braking from.
     Ahead,
 }
 
@@ -290,7 +292,10 @@ pub struct TrainConfig {
     /// leaving the road, a stall), drawn among the replay's terminals (`Replay::sample`);
     /// the rest are uniform. 0: all uniform, as in DreamerV3. At 0.25 over the `cpu`
     /// preset's hour the car drove worse, at the top speed throughout (2026-12-18,
-    /// `results/lf-cpu-hour-terminal-share`), so no preset sets it.
+    /// `results/lf-cpu-hour-terminal-share`); with `terminal_place = "ahead"` it drove as
+    /// well as the preset's best hour and better than the preset's hour on the same
+    /// machine (2026-12-19, `results/lf-cpu-hour-terminal-ahead`), a gap within the spread
+    /// between two hours of the preset itself, so no preset sets it yet.
     pub terminal_share: f64,
     /// Where those sequences hold their terminal (`TerminalPlace`).
     pub terminal_place: TerminalPlace,
