@@ -374,13 +374,19 @@ mod tests {
         }
     }
 
-    #[test]
-    fn sequences_stay_within_one_world_in_order() {
+    /// Two worlds of 500 steps each (world 1's values from 10,000 on), in memory.
+    fn two_worlds_of_500_steps() -> Replay {
         let mut r = Replay::new(2, 10_000, 6, None).unwrap();
         for i in 0..500 {
             r.add(0, step(i, i == 0)).unwrap();
             r.add(1, step(10_000 + i, i == 0)).unwrap();
         }
+        r
+    }
+
+    #[test]
+    fn sequences_stay_within_one_world_in_order() {
+        let r = two_worlds_of_500_steps();
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(0);
         let seqs = r
             .sample(32, 16, 0.0, TerminalPlace::Anywhere, &mut rng)
@@ -450,11 +456,7 @@ mod tests {
     #[test]
     fn a_terminal_share_puts_terminals_in_that_many_sequences() {
         // Terminals at every 97th step (step()), 500 steps a world: 6 a world.
-        let mut r = Replay::new(2, 10_000, 6, None).unwrap();
-        for i in 0..500 {
-            r.add(0, step(i, i == 0)).unwrap();
-            r.add(1, step(10_000 + i, i == 0)).unwrap();
-        }
+        let r = two_worlds_of_500_steps();
         let holds = |s: &Vec<&Stored>| s.iter().any(|st| st.terminal);
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
         let (mut uniform, mut places) = (0, std::collections::BTreeSet::new());
@@ -498,11 +500,7 @@ mod tests {
     #[test]
     fn terminals_ahead_end_their_sequences_at_or_before_the_terminal() {
         // Terminals at every 97th step (step()), world 0's first step among them.
-        let mut r = Replay::new(2, 10_000, 6, None).unwrap();
-        for i in 0..500 {
-            r.add(0, step(i, i == 0)).unwrap();
-            r.add(1, step(10_000 + i, i == 0)).unwrap();
-        }
+        let r = two_worlds_of_500_steps();
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(5);
         let mut leads = std::collections::BTreeSet::new();
         for _ in 0..50 {
