@@ -12,6 +12,7 @@ use tch::{Device, Kind, Tensor};
 
 use crate::config::{ActorCriticConfig, ActorGrad, ModelConfig, OptimConfig};
 use crate::nn::dist::{Binned, BoundedNormal, TwoHot};
+use crate::nn::entropy_floor::EntropyFloor;
 use crate::nn::layers::{CastOnce, Mlp};
 use crate::nn::optim::Adam;
 use crate::nn::returns::{lambda_returns, replay_lambda_returns, PercentileNormalizer};
@@ -82,6 +83,8 @@ pub struct ActorCritic {
     pub opt_actor: Adam,
     pub opt_critic: Adam,
     pub norm: PercentileNormalizer,
+    /// The per-dimension entropy weights on top of `cfg.entropy`, when floors are set.
+    pub entropy_floor: EntropyFloor,
     twohot: TwoHot,
     pub updates: u64,
     act_dim: i64,
@@ -133,6 +136,14 @@ impl Policy {
         match self {
             Policy::Normal(d) => d.entropy(),
             Policy::Binned(d) => d.entropy(),
+        }
+    }
+
+    /// Entropy of each action dimension [N, A].
+    pub fn entropy_dims(&self) -> Tensor {
+        match self {
+            Policy::Normal(d) => d.entropy_dims(),
+            Policy::Binned(d) => d.entropy_dims(),
         }
     }
 }
@@ -234,6 +245,7 @@ impl ActorCritic {
             opt_actor,
             opt_critic,
             norm: PercentileNormalizer::default(),
+            entropy_floor: EntropyFloor::new(&cfg.entropy_floor, cfg.entropy_floor_rate),
             twohot: TwoHot::new(model.bins, -20.0, 20.0, device),
             updates: 0,
             act_dim,
@@ -379,7 +391,7 @@ impl ActorCritic {
                 None => pi.rsample(),
                 Some(w) => scale_gradient(&pi.rsample(), w),
             };
-            entropies.push(pi.entropy());
+            entropies.push(pi.entropy_dims());
             if reinforce {
                 // The density of the sample as drawn: its gradient reaches the policy's
                 // mean and spread only, not the sample (that is the dynamics' share).
@@ -455,7 +467,18 @@ impl ActorCritic {
             (true, false) => Tensor::stack(&logps, 0) * adv.detach(),
             _ => adv.shallow_clone(),
         };
-        let actor_loss = -(&weight * (actor_obj + &ent * self.cfg.entropy)).mean(Kind::Float);
+        // [H, N, A] -> the bonus [H, N]: each dimension's entropy at its weight.
+        let floor_w = self.entropy_floor.weights();
+        let bonus = if self.entropy_floor.is_active() {
+            let w: Vec<f64> = floor_w.iter().map(|x| x + self.cfg.entropy).collect();
+            let w = Tensor::from_slice(&w)
+                .to_kind(Kind::Float)
+                .to_device(ent.device());
+            (&ent * w).sum_dim_intlist(-1, false, Kind::Float)
+        } else {
+            ent.sum_dim_intlist(-1, false, Kind::Float) * self.cfg.entropy
+        };
+        let actor_loss = -(&weight * (actor_obj + bonus)).mean(Kind::Float);
         // The steps change the weights.
         drop(cast);
         // Through the dynamics the actor's loss runs through the critic's forward, which
@@ -538,7 +561,22 @@ impl ActorCritic {
             m.insert("ac/replay_return".into(), scalar(r));
         }
         m.insert("ac/imagined_reward".into(), scalar(&rew));
-        m.insert("ac/entropy".into(), scalar(&ent));
+        m.insert(
+            "ac/entropy".into(),
+            scalar(&ent.sum_dim_intlist(-1, false, Kind::Float)),
+        );
+        if self.entropy_floor.is_active() {
+            // The step uses this update's entropies; the weights reported are those the
+            // update's loss used.
+            let per_dim: Vec<f64> = (0..self.act_dim)
+                .map(|d| scalar(&ent.select(-1, d)))
+                .collect();
+            self.entropy_floor.update(&per_dim);
+            for (d, (h, w)) in per_dim.iter().zip(&floor_w).enumerate() {
+                m.insert(format!("ac/entropy_dim{d}"), *h);
+                m.insert(format!("ac/entropy_weight_dim{d}"), w + self.cfg.entropy);
+            }
+        }
         m.insert("ac/return_scale".into(), scale);
         m.insert("ac/actor_grad_norm".into(), actor_norm);
         m.insert("ac/critic_grad_norm".into(), critic_norm);
@@ -871,6 +909,60 @@ mod tests {
         assert!(m["ac/return"] > 0.0);
         // The slow critic follows the critic.
         assert!(ac.updates == updates);
+    }
+
+    #[test]
+    fn an_entropy_floor_keeps_the_paid_dimension_spread_while_its_best_value_stays_on_top() {
+        // REINFORCE pays the second dimension's value: without a floor its entropy
+        // collapses onto the top value; with a floor of 0.8 nats it stays near the floor
+        // (its weight grown from the least), and the top value is still the most likely.
+        let speed_entropy_after = |floor: Vec<f64>| {
+            tch::manual_seed(3);
+            let (model, shapes) = tiny_model();
+            let optim = OptimConfig {
+                actor_lr: 3e-3,
+                critic_lr: 3e-3,
+                ..Default::default()
+            };
+            let wm = WorldModel::new(&model, &optim, shapes, Device::Cpu);
+            let cfg = ActorCriticConfig {
+                horizon: 5,
+                actor_grad: ActorGrad::Reinforce,
+                action_bins: vec![vec![-0.35, 0.0, 0.35], vec![-1.0, 0.0, 0.5, 1.0]],
+                entropy_floor: floor,
+                entropy_floor_rate: 0.5,
+                ..Default::default()
+            };
+            let mut ac = ActorCritic::new(&model, &cfg, &optim, 2, Device::Cpu);
+            let start = wm.initial(64).detach();
+            let pays = |_: &WorldModel, _: &Tensor, a: &Tensor, _: &Tensor| a.select(-1, 1);
+            let mut m = BTreeMap::new();
+            for _ in 0..400 {
+                m = ac.train(&wm, &start, &pays);
+            }
+            let pi = ac.policy(&start.feat());
+            let h = f64::try_from(pi.entropy_dims().select(-1, 1).mean(Kind::Float)).unwrap();
+            let top = f64::try_from(pi.mode().select(-1, 1).mean(Kind::Float)).unwrap();
+            (h, top, m)
+        };
+        let (h, top, m) = speed_entropy_after(vec![]);
+        assert!(
+            h < 0.3 && top == 1.0,
+            "no floor: entropy {h:.3}, greedy {top}"
+        );
+        assert!(!m.contains_key("ac/entropy_dim1"));
+        let (h, top, m) = speed_entropy_after(vec![0.0, 0.8]);
+        assert!(
+            h > 0.65 && top == 1.0,
+            "floor 0.8: entropy {h:.3}, greedy {top}"
+        );
+        let w = m["ac/entropy_weight_dim1"];
+        assert!(w > 100.0 * crate::nn::entropy_floor::LEAST, "weight {w}");
+        // The steer has no floor: its weight is the fixed one.
+        assert_eq!(
+            m["ac/entropy_weight_dim0"],
+            ActorCriticConfig::default().entropy
+        );
     }
 
     #[test]

@@ -214,6 +214,16 @@ pub struct ActorCriticConfig {
     /// starts: with 4 of 16 it is about a quarter, while the world model still learns
     /// from the whole batch. The last states have seen the most of their sequence.
     pub imag_last: i64,
+    /// For a binned actor, an entropy floor per action dimension (steer, then
+    /// acceleration), in nats; empty, the default: none. Below its floor a dimension's entropy weight grows on top of
+    /// `entropy` (SAC's learned temperature, one per dimension: its log moves by
+    /// `entropy_floor_rate` x the shortfall every update, and back down, to nothing extra,
+    /// once the entropy is above the floor). 0 leaves that dimension as it is. Driving
+    /// wants it for the speed: a fixed 3e-4 against advantages normalised by a return
+    /// range of ~90 let the speed collapse to its top within ~30,000 decisions, after
+    /// which neither the replay nor imagination held braking near a car.
+    pub entropy_floor: Vec<f64>,
+    pub entropy_floor_rate: f64,
 }
 
 impl Default for ActorCriticConfig {
@@ -238,6 +248,8 @@ impl Default for ActorCriticConfig {
             action_bins: Vec::new(),
             replay_value: 0.0,
             imag_last: 0,
+            entropy_floor: Vec::new(),
+            entropy_floor_rate: 0.05,
         }
     }
 }
@@ -691,6 +703,31 @@ impl Config {
             "entries",
             self.actor_critic.actor_grad_dims.len(),
         )?;
+        let floor = &self.actor_critic.entropy_floor;
+        per_dimension("entropy_floor", "entries", floor.len())?;
+        if !floor.is_empty() && bins.is_empty() {
+            // The normal's spread has its floor already: min_std.
+            return bad(
+                "actor_critic.entropy_floor needs a binned actor (actor_critic.action_bins); the normal actor's floor is actor_critic.min_std".into(),
+            );
+        }
+        for (d, (&f, v)) in floor.iter().zip(bins).enumerate() {
+            // A categorical's entropy is at most ln K: a floor there could never be met
+            // and its weight would only grow.
+            let most = (v.len() as f64).ln();
+            if !(f >= 0.0 && f < most) {
+                return bad(format!(
+                    "actor_critic.entropy_floor[{d}] must be from 0 to below {most:.3} nats (a uniform choice over its {} values), got {f}",
+                    v.len()
+                ));
+            }
+        }
+        let rate = self.actor_critic.entropy_floor_rate;
+        if !(rate.is_finite() && rate > 0.0 && rate <= 1.0) {
+            return bad(format!(
+                "actor_critic.entropy_floor_rate must be above 0 and at most 1, got {rate}"
+            ));
+        }
         let mix = self.actor_critic.actor_grad_mix;
         if !(0.0..=1.0).contains(&mix) {
             return bad(format!(
@@ -824,6 +861,14 @@ impl Config {
 mod tests {
     use super::*;
 
+    /// The error the tiny preset gives with `sets`, as text (and a failure if it builds).
+    fn error_of(sets: &[&str]) -> String {
+        let sets: Vec<String> = sets.iter().map(|s| s.to_string()).collect();
+        Config::build("tiny", Algo::Dreamerv3, &sets)
+            .unwrap_err()
+            .to_string()
+    }
+
     #[test]
     fn presets_load_and_differ() {
         let tiny = Config::build("tiny", Algo::Dreamerv3, &[]).unwrap();
@@ -855,8 +900,8 @@ mod tests {
             "model.cont_scale",
             "env.infraction_penalty",
         ] {
-            let e = Config::build("tiny", Algo::Dreamerv3, &[format!("{key}=-1")]).unwrap_err();
-            assert!(e.to_string().contains(key), "{e}");
+            let e = error_of(&[&format!("{key}=-1")]);
+            assert!(e.contains(key), "{e}");
         }
     }
 
@@ -869,18 +914,14 @@ mod tests {
         )
         .unwrap();
         assert_eq!((c.model.deter, c.model.act), (96, Act::Elu));
-        let e = Config::build("tiny", Algo::Dreamerv3, &["model.detr=96".into()]).unwrap_err();
-        assert!(e.to_string().contains("unknown key 'model.detr'"), "{e}");
-        let e = Config::build("tiny", Algo::Dreamerv3, &["model.deter=big".into()]).unwrap_err();
-        assert!(e.to_string().contains("deter"), "{e}");
-        let e = Config::build("tiny", Algo::Dreamerv3, &["env.image=48".into()]).unwrap_err();
-        assert!(
-            e.to_string().contains("env.image must be a power of two"),
-            "{e}"
-        );
-        let e =
-            Config::build("tiny", Algo::Dreamerv3, &["env.action_repeat=0".into()]).unwrap_err();
-        assert!(e.to_string().contains("env.action_repeat"), "{e}");
+        let e = error_of(&["model.detr=96"]);
+        assert!(e.contains("unknown key 'model.detr'"), "{e}");
+        let e = error_of(&["model.deter=big"]);
+        assert!(e.contains("deter"), "{e}");
+        let e = error_of(&["env.image=48"]);
+        assert!(e.contains("env.image must be a power of two"), "{e}");
+        let e = error_of(&["env.action_repeat=0"]);
+        assert!(e.contains("env.action_repeat"), "{e}");
         let c = Config::build(
             "tiny",
             Algo::Dreamerv3,
@@ -888,23 +929,15 @@ mod tests {
         )
         .unwrap();
         assert_eq!(c.train.terminal_place, TerminalPlace::Ahead);
-        let e = Config::build(
-            "tiny",
-            Algo::Dreamerv3,
-            &["train.terminal_place=behind".into()],
-        )
-        .unwrap_err();
-        assert!(e.to_string().contains("terminal_place"), "{e}");
+        let e = error_of(&["train.terminal_place=behind"]);
+        assert!(e.contains("terminal_place"), "{e}");
         for share in ["-0.1", "1.5", "nan"] {
             let set = format!("train.terminal_share={share}");
-            let e = Config::build("tiny", Algo::Dreamerv3, &[set]).unwrap_err();
-            assert!(
-                e.to_string().contains("train.terminal_share"),
-                "{share}: {e}"
-            );
+            let e = error_of(&[&set]);
+            assert!(e.contains("train.terminal_share"), "{share}: {e}");
         }
-        let e = Config::build("tiny", Algo::Dreamerv3, &["env.route_width=-1".into()]).unwrap_err();
-        assert!(e.to_string().contains("env.route_width"), "{e}");
+        let e = error_of(&["env.route_width=-1"]);
+        assert!(e.contains("env.route_width"), "{e}");
         for (set, key) in [
             ("env.cruise_speed=-1", "env.cruise_speed"),
             ("env.cruise_speed=40", "env.cruise_speed"),
@@ -923,8 +956,8 @@ mod tests {
             ("actor_critic.imag_last=-1", "actor_critic.imag_last"),
             ("actor_critic.imag_last=1000", "actor_critic.imag_last"),
         ] {
-            let e = Config::build("tiny", Algo::Dreamerv3, &[set.into()]).unwrap_err();
-            assert!(e.to_string().contains(key), "{set}: {e}");
+            let e = error_of(&[set]);
+            assert!(e.contains(key), "{set}: {e}");
         }
         // The replay value loss runs along whole sequences with imag_last too.
         assert!(Config::build(
@@ -936,12 +969,10 @@ mod tests {
             ],
         )
         .is_ok());
-        let e =
-            Config::build("tiny", Algo::Dreamerv3, &["train.prefill_hold=0".into()]).unwrap_err();
-        assert!(e.to_string().contains("train.prefill_hold"), "{e}");
-        let e =
-            Config::build("tiny", Algo::Dreamerv3, &["model.precision=half".into()]).unwrap_err();
-        assert!(e.to_string().contains("precision"), "{e}");
+        let e = error_of(&["train.prefill_hold=0"]);
+        assert!(e.contains("train.prefill_hold"), "{e}");
+        let e = error_of(&["model.precision=half"]);
+        assert!(e.contains("precision"), "{e}");
         let c = Config::build(
             "tiny",
             Algo::Dreamerv3,
@@ -962,13 +993,8 @@ mod tests {
             (c.actor_critic.actor_grad, c.actor_critic.actor_grad_mix),
             (ActorGrad::Both, 0.3)
         );
-        let e = Config::build(
-            "tiny",
-            Algo::Dreamerv3,
-            &["actor_critic.actor_grad_mix=1.5".into()],
-        )
-        .unwrap_err();
-        assert!(e.to_string().contains("actor_grad_mix"), "{e}");
+        let e = error_of(&["actor_critic.actor_grad_mix=1.5"]);
+        assert!(e.contains("actor_grad_mix"), "{e}");
         let bins = |v: &str| {
             Config::build(
                 "tiny",
@@ -1001,6 +1027,31 @@ mod tests {
         let e = grads(r#"["dynamics"]"#).unwrap_err().to_string();
         assert!(e.contains("actor_critic.actor_grad_dims"), "{e}");
         assert!(grads(r#"["sideways", "dynamics"]"#).is_err());
+        let floors = |v: &str, bins: bool| {
+            let mut sets = vec![format!("actor_critic.entropy_floor={v}")];
+            if bins {
+                sets.push("actor_critic.action_bins=[[-0.5, 0.0, 0.5], [0.0, 1.0]]".into());
+            }
+            Config::build("tiny", Algo::Dreamerv3, &sets)
+        };
+        let c = floors("[0.0, 0.5]", true).unwrap();
+        assert_eq!(c.actor_critic.entropy_floor, vec![0.0, 0.5]);
+        // Two values hold at most ln 2 = 0.693 nats; a floor needs bins and one per
+        // dimension; none is negative.
+        for (bad, bins, says) in [
+            ("[0.0, 0.7]", true, "below 0.693 nats"),
+            ("[0.5]", true, "2 entries"),
+            ("[-0.1, 0.5]", true, "entropy_floor[0]"),
+            ("[0.0, 0.5]", false, "needs a binned actor"),
+        ] {
+            let e = floors(bad, bins).unwrap_err().to_string();
+            assert!(
+                e.contains("actor_critic.entropy_floor") && e.contains(says),
+                "{bad}: {e}"
+            );
+        }
+        let e = error_of(&["actor_critic.entropy_floor_rate=0"]);
+        assert!(e.contains("entropy_floor_rate"), "{e}");
         assert!(Config::build("huge", Algo::Dreamerv3, &[]).is_err());
     }
 

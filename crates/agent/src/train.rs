@@ -234,6 +234,12 @@ impl Agent {
                 format!("{p}ac_updates"),
                 Tensor::from_slice(&[ac.updates as i64]),
             ));
+            if ac.entropy_floor.is_active() {
+                out.push((
+                    format!("{p}entropy_log_alpha"),
+                    Tensor::from_slice(ac.entropy_floor.log_alphas()),
+                ));
+            }
         }
         out
     }
@@ -262,6 +268,15 @@ impl Agent {
                 .get(&key)
                 .with_context(|| format!("{origin}: {key} is missing"))?;
             ac.updates = i64::try_from(u.get(0)).map_err(|x| e(x.to_string()))? as u64;
+            if ac.entropy_floor.is_active() {
+                let key = format!("{p}entropy_log_alpha");
+                let t = named.get(&key).with_context(|| {
+                    format!("{origin}: {key} is missing (a checkpoint from a run without actor_critic.entropy_floor)")
+                })?;
+                let v =
+                    Vec::<f64>::try_from(t.to_kind(Kind::Double)).map_err(|x| e(x.to_string()))?;
+                ac.entropy_floor.set_log_alphas(&v).map_err(e)?;
+            }
             Ok(())
         };
         load_vars("wm", &self.wm.vs)?;

@@ -191,11 +191,12 @@ impl BoundedNormal {
 
     /// Entropy summed over action dimensions.
     pub fn entropy(&self) -> Tensor {
-        (self.std.log() + 0.5 + 0.5 * (2.0 * std::f64::consts::PI).ln()).sum_dim_intlist(
-            -1,
-            false,
-            Kind::Float,
-        )
+        self.entropy_dims().sum_dim_intlist(-1, false, Kind::Float)
+    }
+
+    /// Entropy of each action dimension [N, A].
+    pub fn entropy_dims(&self) -> Tensor {
+        self.std.log() + 0.5 + 0.5 * (2.0 * std::f64::consts::PI).ln()
     }
 }
 
@@ -280,6 +281,16 @@ impl Binned {
     /// Entropy summed over action dimensions [N].
     pub fn entropy(&self) -> Tensor {
         sum_over_dims(self.dims.iter().map(OneHot::entropy))
+    }
+
+    /// Entropy of each action dimension [N, A].
+    pub fn entropy_dims(&self) -> Tensor {
+        let cols: Vec<Tensor> = self
+            .dims
+            .iter()
+            .map(|d| d.entropy().unsqueeze(-1))
+            .collect();
+        Tensor::cat(&cols, -1)
     }
 
     /// Actions [N, A] moved to the nearest value of each dimension.
@@ -367,6 +378,11 @@ mod tests {
         close(
             &d.entropy(),
             &[h(&[0.25, 0.5, 0.25]) + h(&[0.25, 0.75])],
+            1e-6,
+        );
+        close(
+            &d.entropy_dims(),
+            &[h(&[0.25, 0.5, 0.25]), h(&[0.25, 0.75])],
             1e-6,
         );
         close(&d.mode(), &[0.0, 0.5], 0.0);
