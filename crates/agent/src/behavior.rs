@@ -930,31 +930,38 @@ mod tests {
                 actor_grad: ActorGrad::Reinforce,
                 action_bins: vec![vec![-0.35, 0.0, 0.35], vec![-1.0, 0.0, 0.5, 1.0]],
                 entropy_floor: floor,
-                entropy_floor_rate: 0.5,
+                entropy_floor_rate: 0.2,
                 ..Default::default()
             };
             let mut ac = ActorCritic::new(&model, &cfg, &optim, 2, Device::Cpu);
             let start = wm.initial(64).detach();
             let pays = |_: &WorldModel, _: &Tensor, a: &Tensor, _: &Tensor| a.select(-1, 1);
             let mut m = BTreeMap::new();
-            for _ in 0..400 {
+            let mut late = Vec::new();
+            for u in 0..600 {
                 m = ac.train(&wm, &start, &pays);
+                if u >= 400 {
+                    late.push(m.get("ac/entropy_dim1").copied().unwrap_or(f64::NAN));
+                }
             }
+            let late_mean = late.iter().sum::<f64>() / late.len() as f64;
             let pi = ac.policy(&start.feat());
             let h = f64::try_from(pi.entropy_dims().select(-1, 1).mean(Kind::Float)).unwrap();
             let top = f64::try_from(pi.mode().select(-1, 1).mean(Kind::Float)).unwrap();
-            (h, top, m)
+            (h, late_mean, top, m)
         };
-        let (h, top, m) = speed_entropy_after(vec![]);
+        let (h, _, top, m) = speed_entropy_after(vec![]);
         assert!(
             h < 0.3 && top == 1.0,
             "no floor: entropy {h:.3}, greedy {top}"
         );
         assert!(!m.contains_key("ac/entropy_dim1"));
-        let (h, top, m) = speed_entropy_after(vec![0.0, 0.8]);
+        // Over its last 200 updates the entropy averages the floor (0.79-0.81 over eight
+        // seeds), though a single update's may swing about it.
+        let (h, late, top, m) = speed_entropy_after(vec![0.0, 0.8]);
         assert!(
-            h > 0.65 && top == 1.0,
-            "floor 0.8: entropy {h:.3}, greedy {top}"
+            (late - 0.8).abs() < 0.1 && h > 0.6 && top == 1.0,
+            "floor 0.8: entropy {h:.3} (mean of the last 200 updates {late:.3}), greedy {top}"
         );
         let w = m["ac/entropy_weight_dim1"];
         assert!(w > 100.0 * crate::nn::entropy_floor::LEAST, "weight {w}");

@@ -311,6 +311,15 @@ pub struct TrainConfig {
     pub terminal_share: f64,
     /// Where those sequences hold their terminal (`TerminalPlace`).
     pub terminal_place: TerminalPlace,
+    /// Exploration bursts (`bursts.rs`): the chance per decision that a training world
+    /// starts holding one drawn value of action dimension `burst_dim` (0 steer, 1 the
+    /// acceleration or speed target; moved onto the actor's values when binned) for
+    /// `burst_len` decisions, in place of the policy's; the other dimension stays the
+    /// policy's. 0, the default: none (DreamerV3 explores by its entropy alone). Not in
+    /// the prefill, nor in evaluations.
+    pub burst_chance: f64,
+    pub burst_len: u64,
+    pub burst_dim: usize,
     pub eval_every: u64,
     pub eval_episodes: u64,
     pub checkpoint_minutes: f64,
@@ -330,6 +339,9 @@ impl Default for TrainConfig {
             replay_capacity: 100_000,
             terminal_share: 0.0,
             terminal_place: TerminalPlace::Anywhere,
+            burst_chance: 0.0,
+            burst_len: 15,
+            burst_dim: 1,
             eval_every: 10_000,
             eval_episodes: 5,
             checkpoint_minutes: 10.0,
@@ -798,6 +810,19 @@ impl Config {
                 self.train.seq
             ));
         }
+        let t = &self.train;
+        if !(0.0..=1.0).contains(&t.burst_chance) || t.burst_len == 0 {
+            return bad(format!(
+                "train.burst_chance must be from 0 to 1 and train.burst_len at least 1, got {} and {}",
+                t.burst_chance, t.burst_len
+            ));
+        }
+        if t.burst_dim >= crate::train::ACTION_DIM as usize {
+            return bad(format!(
+                "train.burst_dim must be 0 (steer) or 1 (acceleration), got {}",
+                t.burst_dim
+            ));
+        }
         if self.train.prefill_hold == 0 {
             return bad("train.prefill_hold must be at least 1".into());
         }
@@ -969,6 +994,15 @@ mod tests {
             ],
         )
         .is_ok());
+        for (set, key) in [
+            ("train.burst_chance=1.5", "train.burst_chance"),
+            ("train.burst_chance=nan", "train.burst_chance"),
+            ("train.burst_len=0", "train.burst_len"),
+            ("train.burst_dim=2", "train.burst_dim"),
+        ] {
+            let e = error_of(&[set]);
+            assert!(e.contains(key), "{set}: {e}");
+        }
         let e = error_of(&["train.prefill_hold=0"]);
         assert!(e.contains("train.prefill_hold"), "{e}");
         let e = error_of(&["model.precision=half"]);

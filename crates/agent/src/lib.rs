@@ -1,6 +1,7 @@
 //! The learner: DreamerV3 (and DreamerV2 as a configuration of it) on libtorch.
 
 pub mod behavior;
+pub mod bursts;
 pub mod config;
 pub mod control;
 pub mod curiosity;

@@ -26,6 +26,7 @@ use tch::{Device, Kind, Tensor};
 use crate::behavior::{
     head_reward, steer_change_penalty, steering_penalty, ActorCritic, EarlierSteps, ReplayTargets,
 };
+use crate::bursts::{nearest, Bursts};
 use crate::config::{Config, WorldModelMode};
 use crate::curiosity::Curiosity;
 use crate::nn::optim::Adam;
@@ -688,6 +689,26 @@ fn prefill_actions(seed: u64, decision: u64, hold: u64, n: usize, device: Device
         .to_device(device)
 }
 
+/// Exploration bursts on one action dimension, with that dimension's bins.
+struct HeldBursts {
+    bursts: Bursts,
+    dim: usize,
+    bins: Vec<f64>,
+}
+
+/// Puts the held value of every world in a burst at `decision` into its action in `av`
+/// ([world][dimension], flat); whether any was.
+fn hold_bursts(av: &mut [f32], held: &HeldBursts, decision: u64) -> bool {
+    let mut any = false;
+    for (world, action) in av.chunks_mut(ACTION_DIM as usize).enumerate() {
+        if let Some(v) = held.bursts.value(world, decision) {
+            action[held.dim] = nearest(&held.bins, v);
+            any = true;
+        }
+    }
+    any
+}
+
 /// Trains an agent with `cfg` on worlds from `make_env`, under `opts.logdir`.
 pub fn train(
     cfg: &Config,
@@ -809,6 +830,20 @@ pub fn train(
     // The training steps since the last log row, counted as evaluations count theirs: how
     // the episodes ended and the red lights run, what the policy does wrong as it learns.
     let mut log_tally = Tally::default();
+    let held_bursts = HeldBursts {
+        bursts: Bursts {
+            seed: tc.seed,
+            chance: tc.burst_chance,
+            len: tc.burst_len,
+        },
+        dim: tc.burst_dim,
+        bins: cfg
+            .actor_critic
+            .action_bins
+            .get(tc.burst_dim)
+            .cloned()
+            .unwrap_or_default(),
+    };
     while env_steps < opts.steps && !stop.load(Ordering::SeqCst) {
         tch::manual_seed(seed_of(tc.seed, 2, env_steps));
         let (s, mut a) = agent.act(&state, &prev, &obs, &first, false);
@@ -824,7 +859,14 @@ pub fn train(
                 device,
             ));
         }
-        let av = Vec::<f32>::try_from(a.flatten(0, -1).to_device(Device::Cpu))?;
+        let mut av = Vec::<f32>::try_from(a.flatten(0, -1).to_device(Device::Cpu))?;
+        if env_steps >= random_steps && hold_bursts(&mut av, &held_bursts, env_steps / n as u64) {
+            // The held values replace the policy's in what the worlds do, in the replay
+            // and in the action the next posterior step is conditioned on.
+            a = Tensor::from_slice(&av)
+                .reshape([n as i64, ACTION_DIM])
+                .to_device(device);
+        }
         let actions: Vec<Action> = av
             .chunks(ACTION_DIM as usize)
             .zip(&obs)
@@ -1350,6 +1392,33 @@ mod tests {
         let (after, peak) = resident_memory_mb().unwrap();
         assert!(after - before > 60.0, "{before} -> {after} MiB");
         assert!(peak >= after && block.iter().all(|&b| b == 1));
+    }
+
+    #[test]
+    fn bursts_replace_one_dimension_of_the_worlds_they_cover() {
+        let held = |chance: f64| HeldBursts {
+            bursts: Bursts {
+                seed: 1,
+                chance,
+                len: 4,
+            },
+            dim: 1,
+            bins: vec![-1.0, 0.0, 0.5, 1.0],
+        };
+        let policy = [0.35f32, 1.0, -0.1, 1.0, 0.0, 1.0];
+        let mut av = policy;
+        assert!(!hold_bursts(&mut av, &held(0.0), 9));
+        assert_eq!(av, policy);
+        // Always starting one: every world's second value is its burst's, on a bin; the
+        // steer stays the policy's.
+        let all = held(1.0);
+        assert!(hold_bursts(&mut av, &all, 9));
+        for (w, (got, was)) in av.chunks(2).zip(policy.chunks(2)).enumerate() {
+            assert_eq!(got[0], was[0]);
+            let v = nearest(&all.bins, all.bursts.value(w, 9).unwrap());
+            assert_eq!(got[1], v);
+            assert!(all.bins.contains(&(v as f64)));
+        }
     }
 
     #[test]

@@ -1,0 +1,120 @@
+//! Exploration bursts: now and then a world holds one drawn value of an action dimension
+//! for several decisions in a row, in place of the policy's.
+//!
+//! An entropy bonus spreads the policy a decision at a time, and on driving one decision
+//! of braking (the policy's top speed after it) avoids no crash with a car stopped ahead
+//! (session 25, `results/lf-cpu-hour-entropy-floor`): the replay then never shows what
+//! braking for a while leads to. A burst is such a stretch, like DreamerV1's action
+//! noise but held, as the prefill's held draws are.
+//!
+//! Nothing is kept between decisions: each decision of each world starts a burst with
+//! `chance`, decided by its own seeded draw, and a decision is in a burst when one of the
+//! `len` decisions up to it started one (the latest wins). A resumed run therefore draws
+//! the same bursts, with no state in the checkpoint.
+
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+
+/// Bursts of `len` decisions, each decision of each world starting one with `chance`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Bursts {
+    pub seed: u64,
+    pub chance: f64,
+    pub len: u64,
+}
+
+impl Bursts {
+    /// The held value in [-1, 1] for `world` at `decision`, or None outside a burst.
+    pub fn value(&self, world: usize, decision: u64) -> Option<f32> {
+        if self.chance <= 0.0 || self.len == 0 {
+            return None;
+        }
+        let first = decision.saturating_sub(self.len - 1);
+        (first..=decision).rev().find_map(|start| {
+            let mut rng = ChaCha8Rng::seed_from_u64(self.mix(world, start));
+            rng.gen_bool(self.chance.min(1.0))
+                .then(|| rng.gen_range(-1.0f32..=1.0))
+        })
+    }
+
+    /// One seed per (run, world, decision).
+    fn mix(&self, world: usize, decision: u64) -> u64 {
+        self.seed.wrapping_mul(0x9E37_79B9_7F4A_7C15)
+            ^ (world as u64 + 1).wrapping_mul(0xD1B5_4A32_D192_ED03)
+            ^ decision.wrapping_mul(0xA24B_AED4_963E_E407)
+    }
+}
+
+/// The value of `bins` nearest to `x` (x itself when there are no bins: the normal actor).
+pub fn nearest(bins: &[f64], x: f32) -> f32 {
+    bins.iter()
+        .copied()
+        .min_by(|a, b| (a - x as f64).abs().total_cmp(&(b - x as f64).abs()))
+        .map_or(x, |v| v as f32)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn bursts_hold_one_value_for_their_length_and_cover_the_expected_share() {
+        let b = Bursts {
+            seed: 3,
+            chance: 0.05,
+            len: 10,
+        };
+        let world: Vec<Option<f32>> = (0..20_000).map(|d| b.value(1, d)).collect();
+        // A decision is in a burst unless none of the 10 up to it started one.
+        let share = world.iter().filter(|v| v.is_some()).count() as f64 / world.len() as f64;
+        let want = 1.0 - 0.95f64.powi(10);
+        assert!(
+            (share - want).abs() < 0.02,
+            "share {share:.3}, want {want:.3}"
+        );
+        // Runs of one value last at most 10 decisions (a later start cuts one short) and
+        // lie in [-1, 1]; some last the whole 10.
+        let mut runs = Vec::new();
+        let mut i = 0;
+        while i < world.len() {
+            match world[i] {
+                None => i += 1,
+                Some(v) => {
+                    let n = world[i..].iter().take_while(|w| **w == Some(v)).count();
+                    assert!((-1.0..=1.0).contains(&v));
+                    runs.push(n);
+                    i += n;
+                }
+            }
+        }
+        assert!(runs.iter().all(|&n| n <= 10), "{:?}", runs.iter().max());
+        assert!(runs.iter().filter(|&&n| n == 10).count() > runs.len() / 2);
+        // The same decision draws the same, and another world or seed draws otherwise.
+        assert_eq!(world[777], b.value(1, 777));
+        let other: Vec<Option<f32>> = (0..20_000).map(|d| b.value(2, d)).collect();
+        assert_ne!(world, other);
+        let reseeded = Bursts { seed: 4, ..b };
+        assert_ne!(
+            world,
+            (0..20_000)
+                .map(|d| reseeded.value(1, d))
+                .collect::<Vec<_>>()
+        );
+    }
+
+    #[test]
+    fn no_chance_no_bursts_and_values_snap_to_the_nearest_bin() {
+        let off = Bursts {
+            seed: 3,
+            chance: 0.0,
+            len: 10,
+        };
+        assert!((0..1000).all(|d| off.value(0, d).is_none()));
+        let bins = [-1.0, 0.0, 0.5, 1.0];
+        assert_eq!(nearest(&bins, -0.6), -1.0);
+        assert_eq!(nearest(&bins, 0.2), 0.0);
+        assert_eq!(nearest(&bins, 0.3), 0.5);
+        assert_eq!(nearest(&bins, 0.9), 1.0);
+        assert_eq!(nearest(&[], 0.3), 0.3);
+    }
+}
