@@ -687,6 +687,20 @@ mod tests {
         (wm, ac)
     }
 
+    /// The tiny world model from seed 3, with actor and critic rates fast enough for a few
+    /// hundred updates to settle: the actor's preference tests.
+    fn fast_actor_setup() -> (ModelConfig, OptimConfig, WorldModel) {
+        tch::manual_seed(3);
+        let (model, shapes) = tiny_model();
+        let optim = OptimConfig {
+            actor_lr: 3e-3,
+            critic_lr: 3e-3,
+            ..Default::default()
+        };
+        let wm = WorldModel::new(&model, &optim, shapes, Device::Cpu);
+        (model, optim, wm)
+    }
+
     /// A world model small enough for tests: a 16 x 16 one-channel view, two actions.
     fn tiny_model() -> (ModelConfig, Shapes) {
         let model = ModelConfig {
@@ -852,14 +866,7 @@ mod tests {
         bins: Vec<Vec<f64>>,
         paid: Paid,
     ) {
-        tch::manual_seed(3);
-        let (model, shapes) = tiny_model();
-        let optim = OptimConfig {
-            actor_lr: 3e-3,
-            critic_lr: 3e-3,
-            ..Default::default()
-        };
-        let wm = WorldModel::new(&model, &optim, shapes, Device::Cpu);
+        let (model, optim, wm) = fast_actor_setup();
         let binned = !bins.is_empty();
         let cfg = ActorCriticConfig {
             horizon: 5,
@@ -917,14 +924,7 @@ mod tests {
         // collapses onto the top value; with a floor of 0.8 nats it stays near the floor
         // (its weight grown from the least), and the top value is still the most likely.
         let speed_entropy_after = |floor: Vec<f64>| {
-            tch::manual_seed(3);
-            let (model, shapes) = tiny_model();
-            let optim = OptimConfig {
-                actor_lr: 3e-3,
-                critic_lr: 3e-3,
-                ..Default::default()
-            };
-            let wm = WorldModel::new(&model, &optim, shapes, Device::Cpu);
+            let (model, optim, wm) = fast_actor_setup();
             let cfg = ActorCriticConfig {
                 horizon: 5,
                 actor_grad: ActorGrad::Reinforce,
