@@ -45,14 +45,6 @@ impl Bursts {
     }
 }
 
-/// The value of `bins` nearest to `x` (x itself when there are no bins: the normal actor).
-pub fn nearest(bins: &[f64], x: f32) -> f32 {
-    bins.iter()
-        .copied()
-        .min_by(|a, b| (a - x as f64).abs().total_cmp(&(b - x as f64).abs()))
-        .map_or(x, |v| v as f32)
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -103,18 +95,12 @@ mod tests {
     }
 
     #[test]
-    fn no_chance_no_bursts_and_values_snap_to_the_nearest_bin() {
+    fn no_chance_no_bursts() {
         let off = Bursts {
             seed: 3,
             chance: 0.0,
             len: 10,
         };
         assert!((0..1000).all(|d| off.value(0, d).is_none()));
-        let bins = [-1.0, 0.0, 0.5, 1.0];
-        assert_eq!(nearest(&bins, -0.6), -1.0);
-        assert_eq!(nearest(&bins, 0.2), 0.0);
-        assert_eq!(nearest(&bins, 0.3), 0.5);
-        assert_eq!(nearest(&bins, 0.9), 1.0);
-        assert_eq!(nearest(&[], 0.3), 0.3);
     }
 }

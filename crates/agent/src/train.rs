@@ -26,7 +26,7 @@ use tch::{Device, Kind, Tensor};
 use crate::behavior::{
     head_reward, steer_change_penalty, steering_penalty, ActorCritic, EarlierSteps, ReplayTargets,
 };
-use crate::bursts::{nearest, Bursts};
+use crate::bursts::Bursts;
 use crate::config::{Config, WorldModelMode};
 use crate::curiosity::Curiosity;
 use crate::nn::optim::Adam;
@@ -689,20 +689,19 @@ fn prefill_actions(seed: u64, decision: u64, hold: u64, n: usize, device: Device
         .to_device(device)
 }
 
-/// Exploration bursts on one action dimension, with that dimension's bins.
+/// Exploration bursts on one action dimension.
 struct HeldBursts {
     bursts: Bursts,
     dim: usize,
-    bins: Vec<f64>,
 }
 
 /// Puts the held value of every world in a burst at `decision` into its action in `av`
-/// ([world][dimension], flat); whether any was.
+/// ([world][dimension], flat), as drawn (the caller snaps it); whether any was.
 fn hold_bursts(av: &mut [f32], held: &HeldBursts, decision: u64) -> bool {
     let mut any = false;
     for (world, action) in av.chunks_mut(ACTION_DIM as usize).enumerate() {
         if let Some(v) = held.bursts.value(world, decision) {
-            action[held.dim] = nearest(&held.bins, v);
+            action[held.dim] = v;
             any = true;
         }
     }
@@ -837,12 +836,6 @@ pub fn train(
             len: tc.burst_len,
         },
         dim: tc.burst_dim,
-        bins: cfg
-            .actor_critic
-            .action_bins
-            .get(tc.burst_dim)
-            .cloned()
-            .unwrap_or_default(),
     };
     while env_steps < opts.steps && !stop.load(Ordering::SeqCst) {
         tch::manual_seed(seed_of(tc.seed, 2, env_steps));
@@ -861,11 +854,15 @@ pub fn train(
         }
         let mut av = Vec::<f32>::try_from(a.flatten(0, -1).to_device(Device::Cpu))?;
         if env_steps >= random_steps && hold_bursts(&mut av, &held_bursts, env_steps / n as u64) {
-            // The held values replace the policy's in what the worlds do, in the replay
-            // and in the action the next posterior step is conditioned on.
-            a = Tensor::from_slice(&av)
-                .reshape([n as i64, ACTION_DIM])
-                .to_device(device);
+            // The held values, moved onto the actor's values as the prefill's are, replace
+            // the policy's in what the worlds do, in the replay and in the action the
+            // next posterior step is conditioned on.
+            a = agent.acting().snap(
+                &Tensor::from_slice(&av)
+                    .reshape([n as i64, ACTION_DIM])
+                    .to_device(device),
+            );
+            av = Vec::<f32>::try_from(a.flatten(0, -1).to_device(Device::Cpu))?;
         }
         let actions: Vec<Action> = av
             .chunks(ACTION_DIM as usize)
@@ -1403,21 +1400,18 @@ mod tests {
                 len: 4,
             },
             dim: 1,
-            bins: vec![-1.0, 0.0, 0.5, 1.0],
         };
         let policy = [0.35f32, 1.0, -0.1, 1.0, 0.0, 1.0];
         let mut av = policy;
         assert!(!hold_bursts(&mut av, &held(0.0), 9));
         assert_eq!(av, policy);
-        // Always starting one: every world's second value is its burst's, on a bin; the
-        // steer stays the policy's.
+        // Always starting one: every world's second value is its burst's draw; the steer
+        // stays the policy's.
         let all = held(1.0);
         assert!(hold_bursts(&mut av, &all, 9));
         for (w, (got, was)) in av.chunks(2).zip(policy.chunks(2)).enumerate() {
             assert_eq!(got[0], was[0]);
-            let v = nearest(&all.bins, all.bursts.value(w, 9).unwrap());
-            assert_eq!(got[1], v);
-            assert!(all.bins.contains(&(v as f64)));
+            assert_eq!(got[1], all.bursts.value(w, 9).unwrap());
         }
     }
 
