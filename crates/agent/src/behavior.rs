@@ -11,6 +11,7 @@ use tch::nn;
 use tch::{Device, Kind, Tensor};
 
 use crate::config::{ActorCriticConfig, ActorGrad, ModelConfig, OptimConfig};
+use crate::hold::ActionHold;
 use crate::nn::dist::{Binned, BoundedNormal, TwoHot};
 use crate::nn::entropy_floor::EntropyFloor;
 use crate::nn::layers::{CastOnce, Mlp};
@@ -85,6 +86,8 @@ pub struct ActorCritic {
     pub norm: PercentileNormalizer,
     /// The per-dimension entropy weights on top of `cfg.entropy`, when floors are set.
     pub entropy_floor: EntropyFloor,
+    /// Which decisions choose each action dimension (`actor_critic.action_hold`).
+    pub hold: ActionHold,
     twohot: TwoHot,
     pub updates: u64,
     act_dim: i64,
@@ -246,6 +249,7 @@ impl ActorCritic {
             opt_critic,
             norm: PercentileNormalizer::default(),
             entropy_floor: EntropyFloor::new(&cfg.entropy_floor, cfg.entropy_floor_rate),
+            hold: ActionHold::new(&cfg.action_hold),
             twohot: TwoHot::new(model.bins, -20.0, 20.0, device),
             updates: 0,
             act_dim,
@@ -384,20 +388,30 @@ impl ActorCritic {
         let mut actions = Vec::new();
         let mut entropies = Vec::new();
         let mut logps = Vec::new();
-        for _ in 0..h {
+        // Per step, 1 for each dimension the policy chooses there and 0 for each it holds
+        // (`action_hold`; all 1 without it): held dimensions take neither REINFORCE's
+        // score nor the entropy bonus, their choice was made before.
+        let mut chosen = Vec::new();
+        for t in 0..h {
             let pi = self.policy(&feats.last().unwrap().detach());
-            let a = match &dyn_scale {
+            let mut a = match &dyn_scale {
                 _ if !through_dynamics => pi.rsample().detach(),
                 None => pi.rsample(),
                 Some(w) => scale_gradient(&pi.rsample(), w),
             };
+            if let Some(prev) = actions.last().filter(|_| self.hold.is_active()) {
+                a = self.hold.apply(&a, prev, None, t as u64);
+            }
+            let mask = Tensor::from_slice(&self.hold.chosen_mask(self.act_dim as usize, t as u64))
+                .to_device(a.device());
             entropies.push(pi.entropy_dims());
             if reinforce {
                 // The density of the sample as drawn: its gradient reaches the policy's
                 // mean and spread only, not the sample (that is the dynamics' share).
-                let lp = pi.log_prob_dims(&a.detach()) * &score_w_t;
+                let lp = pi.log_prob_dims(&a.detach()) * &score_w_t * &mask;
                 logps.push(lp.sum_dim_intlist(-1, false, Kind::Float));
             }
+            chosen.push(mask);
             // The world clips actions to [-1, 1] and the replay holds them clipped, so the
             // model has never seen an action beyond its range: imagination clips too, or
             // the policy could exploit what the model makes up for a steer of 1.5. The
@@ -459,6 +473,8 @@ impl ActorCritic {
         let base = values.narrow(0, 0, h).detach();
         let adv = (&ret - &base) / scale;
         let ent = Tensor::stack(&entropies, 0);
+        // [H, 1, A]: the entropies that count toward the bonus.
+        let ent_chosen = &ent * Tensor::stack(&chosen, 0).unsqueeze(1);
         // REINFORCE's score, weighted per dimension in the log-probabilities, and the
         // advantage itself, whose gradient reaches the policy through the samples only,
         // scaled per dimension there.
@@ -474,9 +490,9 @@ impl ActorCritic {
             let w = Tensor::from_slice(&w)
                 .to_kind(Kind::Float)
                 .to_device(ent.device());
-            (&ent * w).sum_dim_intlist(-1, false, Kind::Float)
+            (&ent_chosen * w).sum_dim_intlist(-1, false, Kind::Float)
         } else {
-            ent.sum_dim_intlist(-1, false, Kind::Float) * self.cfg.entropy
+            ent_chosen.sum_dim_intlist(-1, false, Kind::Float) * self.cfg.entropy
         };
         let actor_loss = -(&weight * (actor_obj + bonus)).mean(Kind::Float);
         // The steps change the weights.
@@ -992,6 +1008,53 @@ mod tests {
         let a = Tensor::from_slice(&[0.0f32, 1.0, 0.5, -1.0, -0.6, 0.0, 0.9, 0.9]).reshape([4, 2]);
         let p = Vec::<f32>::try_from(steering_penalty(&a, 0.5, 0.25)).unwrap();
         assert_eq!(p, vec![0.0, 0.0, -0.25, -0.25]);
+    }
+
+    #[test]
+    fn imagination_holds_a_held_dimension_between_its_choices() {
+        use std::cell::RefCell;
+
+        tch::manual_seed(6);
+        let (model, shapes) = tiny_model();
+        let optim = OptimConfig::default();
+        let wm = WorldModel::new(&model, &optim, shapes, Device::Cpu);
+        for actor_grad in [ActorGrad::Reinforce, ActorGrad::Dynamics] {
+            let cfg = ActorCriticConfig {
+                horizon: 7,
+                actor_grad,
+                action_hold: vec![1, 3],
+                // A narrow spread keeps the samples off the bounds, where two would repeat.
+                max_std: 0.2,
+                ..Default::default()
+            };
+            let mut ac = ActorCritic::new(&model, &cfg, &optim, 2, Device::Cpu);
+            let seen = RefCell::new(None);
+            let reward = |_: &WorldModel, _: &Tensor, a: &Tensor, _: &Tensor| {
+                *seen.borrow_mut() = Some(a.detach().copy());
+                a.select(-1, 1)
+            };
+            let m = ac.train(&wm, &wm.initial(32).detach(), &reward);
+            assert!(m.values().all(|v| v.is_finite()), "{m:?}");
+            let act = seen.borrow_mut().take().unwrap(); // [H, N, A]
+            for t in 1..7 {
+                let changed = |d: i64| {
+                    let moved = act
+                        .get(t)
+                        .select(-1, d)
+                        .ne_tensor(&act.get(t - 1).select(-1, d));
+                    f64::try_from(moved.to_kind(Kind::Float).mean(Kind::Float)).unwrap()
+                };
+                // Steps 3 and 6 choose the speed afresh in every rollout, the rest hold it;
+                // the steer is drawn at every step.
+                let speed = changed(1);
+                if t % 3 == 0 {
+                    assert!(speed > 0.9, "{actor_grad:?} step {t}: {speed}");
+                } else {
+                    assert_eq!(speed, 0.0, "{actor_grad:?} step {t}");
+                }
+                assert!(changed(0) > 0.9, "{actor_grad:?} step {t}");
+            }
+        }
     }
 
     #[test]

@@ -224,6 +224,11 @@ pub struct ActorCriticConfig {
     /// which neither the replay nor imagination held braking near a car.
     pub entropy_floor: Vec<f64>,
     pub entropy_floor_rate: f64,
+    /// How many decisions each action dimension's choice lasts (steer, then
+    /// acceleration; `hold.rs`): the policy chooses dimension d every `action_hold[d]`-th
+    /// decision and at each episode's first, holding it in between, in the worlds, the
+    /// evaluations and imagination. Empty, the default: every decision.
+    pub action_hold: Vec<u64>,
 }
 
 impl Default for ActorCriticConfig {
@@ -250,6 +255,7 @@ impl Default for ActorCriticConfig {
             imag_last: 0,
             entropy_floor: Vec::new(),
             entropy_floor_rate: 0.05,
+            action_hold: Vec::new(),
         }
     }
 }
@@ -734,6 +740,13 @@ impl Config {
                 ));
             }
         }
+        let hold = &self.actor_critic.action_hold;
+        per_dimension("action_hold", "entries", hold.len())?;
+        if hold.contains(&0) {
+            return bad(format!(
+                "actor_critic.action_hold must be at least 1 decision per choice, got {hold:?}"
+            ));
+        }
         let rate = self.actor_critic.entropy_floor_rate;
         if !(rate.is_finite() && rate > 0.0 && rate <= 1.0) {
             return bad(format!(
@@ -999,6 +1012,11 @@ mod tests {
             ("train.burst_chance=nan", "train.burst_chance"),
             ("train.burst_len=0", "train.burst_len"),
             ("train.burst_dim=2", "train.burst_dim"),
+            (
+                "actor_critic.action_hold=[1, 0]",
+                "actor_critic.action_hold",
+            ),
+            ("actor_critic.action_hold=[5]", "actor_critic.action_hold"),
         ] {
             let e = error_of(&[set]);
             assert!(e.contains(key), "{set}: {e}");

@@ -36,7 +36,14 @@ pub fn greedy_episode(
     let mut state = agent.wm.initial(1);
     let mut prev = Tensor::zeros([1, ACTION_DIM], (Kind::Float, agent.device));
     for k in 0..max {
-        let (s, a) = agent.act(&state, &prev, std::slice::from_ref(&obs), &[k == 0], true);
+        let (s, a) = agent.act(
+            &state,
+            &prev,
+            std::slice::from_ref(&obs),
+            &[k == 0],
+            true,
+            k as u64,
+        );
         let go_on = each(&Decision {
             k,
             state: &s,

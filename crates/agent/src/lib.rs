@@ -8,6 +8,7 @@ pub mod curiosity;
 pub mod dream;
 pub mod episode;
 pub mod explore;
+pub mod hold;
 pub mod nn;
 pub mod probe;
 pub mod replay;

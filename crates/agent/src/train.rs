@@ -165,7 +165,9 @@ impl Agent {
     }
 
     /// One policy step for every world: posterior update from the observation, then an
-    /// action (a sample, or the mode when `greedy`). Returns the new state and actions.
+    /// action (a sample, or the mode when `greedy`), with the dimensions held at
+    /// `decision` (`actor_critic.action_hold`) taken from `prev` except where `first`.
+    /// Returns the new state and actions.
     pub fn act(
         &self,
         state: &State,
@@ -173,6 +175,7 @@ impl Agent {
         obs: &[Observation],
         first: &[bool],
         greedy: bool,
+        decision: u64,
     ) -> (State, Tensor) {
         let _g = tch::no_grad_guard();
         let n = obs.len() as i64;
@@ -191,6 +194,12 @@ impl Agent {
             pi.mode()
         } else {
             pi.rsample().clamp(-1.0, 1.0)
+        };
+        let hold = &self.acting().hold;
+        let a = if hold.is_active() {
+            hold.apply(&a, prev, Some(&first), decision)
+        } else {
+            a
         };
         (s, a)
     }
@@ -490,8 +499,15 @@ pub fn evaluate<E: Env + ?Sized>(
         let mut state = agent.wm.initial(1);
         let mut prev = Tensor::zeros([1, ACTION_DIM], (Kind::Float, agent.device));
         let mut first = true;
-        loop {
-            let (s, a) = agent.act(&state, &prev, std::slice::from_ref(&obs), &[first], true);
+        for decision in 0.. {
+            let (s, a) = agent.act(
+                &state,
+                &prev,
+                std::slice::from_ref(&obs),
+                &[first],
+                true,
+                decision,
+            );
             let av = Vec::<f32>::try_from(a.flatten(0, -1).to_device(Device::Cpu))?;
             let step = env.step(&controls.action(&av, &obs.vector))?;
             record(&*env);
@@ -548,8 +564,12 @@ pub fn evaluate_side_by_side<E: Env + Send + ?Sized>(
     let mut first = vec![true; lanes];
     let mut state = agent.wm.initial(lanes as i64);
     let mut prev = Tensor::zeros([lanes as i64, ACTION_DIM], (Kind::Float, device));
+    // Choices held over decisions are counted in the batch's steps (every lane's episode
+    // chooses at its first decision whatever the count).
+    let mut decision = 0u64;
     while running.iter().any(|&r| r) {
-        let (s, a) = agent.act(&state, &prev, &obs, &first, greedy);
+        let (s, a) = agent.act(&state, &prev, &obs, &first, greedy, decision);
+        decision += 1;
         let av = Vec::<f32>::try_from(a.flatten(0, -1).to_device(Device::Cpu))?;
         let steps: Vec<_> = envs
             .par_iter_mut()
@@ -839,7 +859,7 @@ pub fn train(
     };
     while env_steps < opts.steps && !stop.load(Ordering::SeqCst) {
         tch::manual_seed(seed_of(tc.seed, 2, env_steps));
-        let (s, mut a) = agent.act(&state, &prev, &obs, &first, false);
+        let (s, mut a) = agent.act(&state, &prev, &obs, &first, false, env_steps / n as u64);
         if env_steps < random_steps {
             let decision = env_steps / n as u64;
             // Drawn uniformly, then moved onto the policy's values when it is binned, so
@@ -1412,6 +1432,49 @@ mod tests {
         for (w, (got, was)) in av.chunks(2).zip(policy.chunks(2)).enumerate() {
             assert_eq!(got[0], was[0]);
             assert_eq!(got[1], all.bursts.value(w, 9).unwrap());
+        }
+    }
+
+    #[test]
+    fn the_policy_holds_a_held_dimension_between_its_choices() {
+        let cfg = Config::build(
+            "tiny",
+            crate::config::Algo::Dreamerv3,
+            // A narrow spread keeps the samples off the bounds, where two would repeat.
+            &[
+                "actor_critic.action_hold=[1, 3]".into(),
+                "actor_critic.max_std=0.2".into(),
+            ],
+        )
+        .unwrap();
+        let agent = Agent::new(&cfg, 1, 16, Device::Cpu);
+        tch::manual_seed(3);
+        let n = 8;
+        let obs: Vec<Observation> = (0..n)
+            .map(|_| Observation {
+                bev: vec![1; 256],
+                vector: padded_vector(&[1.0]),
+            })
+            .collect();
+        let mut state = agent.wm.initial(n as i64);
+        let mut prev = Tensor::zeros([n as i64, ACTION_DIM], (Kind::Float, Device::Cpu));
+        let mut first = vec![true; n];
+        let dim = |t: &Tensor, d: i64| Vec::<f32>::try_from(t.select(1, d)).unwrap();
+        for decision in 0..8u64 {
+            // World 2 begins an episode at decision 4, between two choices.
+            if decision == 4 {
+                first[2] = true;
+            }
+            let (s, a) = agent.act(&state, &prev, &obs, &first, false, decision);
+            let (speed, was) = (dim(&a, 1), dim(&prev, 1));
+            for w in 0..n {
+                // The normal actor's samples never repeat a value by chance.
+                let chooses = decision % 3 == 0 || first[w];
+                assert_eq!(speed[w] != was[w], chooses, "decision {decision} world {w}");
+            }
+            let steer_changed = dim(&a, 0).iter().zip(dim(&prev, 0)).all(|(x, y)| *x != y);
+            assert!(steer_changed, "the steer is chosen at every decision");
+            (state, prev, first) = (s, a, vec![false; n]);
         }
     }
 
