@@ -12,6 +12,7 @@ use tch::{Device, Kind, Tensor};
 
 use crate::config::{ActorCriticConfig, ActorGrad, ModelConfig, OptimConfig};
 use crate::hold::ActionHold;
+use crate::lookahead::{cross_entropy, held_return, improved_policy};
 use crate::nn::dist::{Binned, BoundedNormal, TwoHot};
 use crate::nn::entropy_floor::EntropyFloor;
 use crate::nn::layers::{CastOnce, Mlp};
@@ -333,14 +334,99 @@ impl ActorCritic {
             self.cfg.actor_grad_dims.clone()
         };
         let mix = self.cfg.actor_grad_mix;
-        per_dim
+        let (mut score, dynamics): (Vec<f64>, Vec<f64>) = per_dim
             .iter()
             .map(|g| match g {
                 ActorGrad::Reinforce => (1.0, 0.0),
                 ActorGrad::Dynamics => (0.0, 1.0),
                 ActorGrad::Both => (mix, 1.0 - mix),
             })
-            .unzip()
+            .unzip();
+        if self.looks_ahead() {
+            // The lookahead's cross-entropy takes the place of the score there.
+            score[self.cfg.lookahead_dim] = 0.0;
+        }
+        (score, dynamics)
+    }
+
+    /// Whether a dimension's choice is learnt by looking ahead (`lookahead.rs`).
+    fn looks_ahead(&self) -> bool {
+        self.cfg.lookahead_eta > 0.0 && !self.bins.is_empty()
+    }
+
+    /// The lookahead's loss for the starts `start` under the return scale `scale`, with
+    /// each value's share of the starts where its held return is the best (`lookahead.rs`).
+    fn lookahead_loss(
+        &self,
+        wm: &WorldModel,
+        start: &State,
+        reward: &RewardFn,
+        scale: f64,
+    ) -> Option<(Tensor, Vec<f64>)> {
+        let d = self.cfg.lookahead_dim;
+        let values = &self.bins[d];
+        let k = values.size()[0];
+        let n = start.h.size()[0];
+        let steps = self.hold_of(d);
+        let q = tch::no_grad(|| {
+            // Every start K times over, block by block: block b holds value b.
+            let mut s = State {
+                h: start.h.detach().repeat([k, 1]),
+                z: start.z.detach().repeat([k, 1]),
+            };
+            let held = values.repeat_interleave_self_int(n, 0, None).unsqueeze(-1);
+            let mut only_d = vec![0.0f32; self.act_dim as usize];
+            only_d[d] = 1.0;
+            let only_d = Tensor::from_slice(&only_d).to_device(held.device());
+            let (mut rewards, mut conts) = (Vec::new(), Vec::new());
+            let mut prev: Option<Tensor> = None;
+            for t in 0..steps {
+                let feat = s.feat();
+                let mut a = self.policy(&feat).rsample();
+                if let Some(p) = prev.as_ref().filter(|_| self.hold.is_active()) {
+                    a = self.hold.apply(&a, p, None, t as u64);
+                }
+                let a = &a * (only_d.ones_like() - &only_d) + &held * &only_d;
+                let ns = wm.img_step(&s, &a).0;
+                let next = ns.feat();
+                let r = reward(wm, &feat.unsqueeze(0), &a.unsqueeze(0), &next.unsqueeze(0));
+                rewards.push(r.squeeze_dim(0));
+                conts.push(wm.cont_of(&next));
+                prev = Some(a);
+                s = ns;
+            }
+            let after = s.feat();
+            let v = if self.cfg.target_every == 0 {
+                self.value(&after)
+            } else {
+                self.value_with(&self.slow, &after)
+            };
+            let q = held_return(
+                &Tensor::stack(&rewards, 0),
+                &Tensor::stack(&conts, 0),
+                &v,
+                self.cfg.gamma,
+            );
+            q.reshape([k, n])
+        });
+        let Policy::Binned(pi) = self.policy(&start.feat().detach()) else {
+            return None;
+        };
+        let logp = pi.log_probs_of(d).transpose(0, 1); // [K, N]
+        let prior = pi.probs_of(d).transpose(0, 1).detach();
+        let target = improved_policy(&prior, &q, scale, self.cfg.lookahead_eta);
+        let best =
+            q.argmax(0, false)
+                .onehot(k)
+                .to_kind(Kind::Float)
+                .mean_dim(0, false, Kind::Float);
+        let best = Vec::<f64>::try_from(best.to_kind(Kind::Double)).unwrap_or_default();
+        Some((cross_entropy(&target, &logp), best))
+    }
+
+    /// Decisions per choice of dimension `d` (`action_hold`; 1 without one).
+    fn hold_of(&self, d: usize) -> usize {
+        self.cfg.action_hold.get(d).copied().unwrap_or(1).max(1) as usize
     }
 
     /// One update of actor and critic from imagined rollouts starting at `start`.
@@ -494,7 +580,15 @@ impl ActorCritic {
         } else {
             ent_chosen.sum_dim_intlist(-1, false, Kind::Float) * self.cfg.entropy
         };
-        let actor_loss = -(&weight * (actor_obj + bonus)).mean(Kind::Float);
+        let mut actor_loss = -(&weight * (actor_obj + bonus)).mean(Kind::Float);
+        let lookahead = if self.looks_ahead() {
+            self.lookahead_loss(wm, start, reward, scale)
+        } else {
+            None
+        };
+        if let Some((loss, _)) = &lookahead {
+            actor_loss += loss;
+        }
         // The steps change the weights.
         drop(cast);
         // Through the dynamics the actor's loss runs through the critic's forward, which
@@ -593,6 +687,12 @@ impl ActorCritic {
                 m.insert(format!("ac/entropy_weight_dim{d}"), w + self.cfg.entropy);
             }
         }
+        if let Some((loss, best)) = &lookahead {
+            m.insert("ac/lookahead_loss".into(), scalar(loss));
+            for (b, share) in best.iter().enumerate() {
+                m.insert(format!("ac/lookahead_best{b}"), *share);
+            }
+        }
         m.insert("ac/return_scale".into(), scale);
         m.insert("ac/actor_grad_norm".into(), actor_norm);
         m.insert("ac/critic_grad_norm".into(), critic_norm);
@@ -643,6 +743,20 @@ mod tests {
         // The greedy action must become the top value of the first dimension.
         let bins = vec![vec![-1.0, -0.5, 0.0, 0.5, 1.0], vec![-1.0, 0.0, 1.0]];
         prefers_the_rewarded_action(ActorGrad::Reinforce, 300, bins, Paid::default());
+    }
+
+    #[test]
+    fn the_lookahead_learns_to_prefer_the_rewarded_action_without_the_score() {
+        // The paid dimension's REINFORCE score is off under the lookahead: only the
+        // held returns of its values teach it, held for 3 decisions.
+        let bins = vec![vec![-1.0, 0.0, 1.0], vec![-1.0, 0.0, 0.5, 1.0]];
+        let paid = Paid {
+            dim: 1,
+            lookahead_eta: 0.1,
+            hold: vec![1, 3],
+            ..Default::default()
+        };
+        prefers_the_rewarded_action(ActorGrad::Reinforce, 150, bins, paid);
     }
 
     #[test]
@@ -745,7 +859,7 @@ mod tests {
         let paid = Paid {
             dims: dims.clone(),
             dim: 1,
-            detach: false,
+            ..Default::default()
         };
         prefers_the_rewarded_action(ActorGrad::Reinforce, 150, bins.clone(), paid);
         // Steering by REINFORCE, which needs no gradient from the reward.
@@ -753,6 +867,7 @@ mod tests {
             dims,
             dim: 0,
             detach: true,
+            ..Default::default()
         };
         prefers_the_rewarded_action(ActorGrad::Reinforce, 300, bins, paid);
     }
@@ -774,6 +889,14 @@ mod tests {
         };
         let ac = ActorCritic::new(&model, &cfg, &optim, 2, Device::Cpu);
         assert_eq!(ac.gradient_weights(), (vec![1.0, 0.25], vec![0.0, 0.75]));
+        // The lookahead takes the place of its dimension's score, not of its dynamics.
+        let cfg = ActorCriticConfig {
+            action_bins: vec![vec![-1.0, 1.0], vec![-1.0, 1.0]],
+            lookahead_eta: 0.1,
+            ..cfg
+        };
+        let ac = ActorCritic::new(&model, &cfg, &optim, 2, Device::Cpu);
+        assert_eq!(ac.gradient_weights(), (vec![1.0, 0.0], vec![0.0, 0.75]));
     }
 
     #[test]
@@ -873,6 +996,9 @@ mod tests {
         dims: Vec<ActorGrad>,
         dim: i64,
         detach: bool,
+        /// `actor_critic.lookahead_eta` on the paid dimension, and `action_hold`.
+        lookahead_eta: f64,
+        hold: Vec<u64>,
     }
 
     /// A reward that pays for one action dimension: the actor's mean there must move up.
@@ -884,11 +1010,15 @@ mod tests {
     ) {
         let (model, optim, wm) = fast_actor_setup();
         let binned = !bins.is_empty();
+        let bins_len = bins.get(paid.dim as usize).map_or(0, Vec::len);
         let cfg = ActorCriticConfig {
             horizon: 5,
             actor_grad,
             actor_grad_dims: paid.dims.clone(),
             action_bins: bins,
+            lookahead_eta: paid.lookahead_eta,
+            lookahead_dim: paid.dim as usize,
+            action_hold: paid.hold.clone(),
             ..Default::default()
         };
         let mut ac = ActorCritic::new(&model, &cfg, &optim, 2, Device::Cpu);
@@ -930,6 +1060,11 @@ mod tests {
             "actor mean {mean0:.3} -> {mean1:.3}"
         );
         assert!(m["ac/return"] > 0.0);
+        if paid.lookahead_eta > 0.0 {
+            // By then the top value's held return is the best from nearly every start.
+            let top = m[&format!("ac/lookahead_best{}", bins_len - 1)];
+            assert!(top > 0.9, "{m:?}");
+        }
         // The slow critic follows the critic.
         assert!(ac.updates == updates);
     }

@@ -229,6 +229,13 @@ pub struct ActorCriticConfig {
     /// decision and at each episode's first, holding it in between, in the worlds, the
     /// evaluations and imagination. Empty, the default: every decision.
     pub action_hold: Vec<u64>,
+    /// For a binned actor, dimension `lookahead_dim`'s choice learnt by looking ahead
+    /// (`lookahead.rs`): from each start every value is held for its `action_hold` (1
+    /// without one) and the policy there moves by cross-entropy toward prior x
+    /// exp(advantage / (lookahead_eta x the return scale)), in place of REINFORCE's score.
+    /// 0, the default: off.
+    pub lookahead_eta: f64,
+    pub lookahead_dim: usize,
 }
 
 impl Default for ActorCriticConfig {
@@ -256,6 +263,8 @@ impl Default for ActorCriticConfig {
             entropy_floor: Vec::new(),
             entropy_floor_rate: 0.05,
             action_hold: Vec::new(),
+            lookahead_eta: 0.0,
+            lookahead_dim: 1,
         }
     }
 }
@@ -747,6 +756,20 @@ impl Config {
                 "actor_critic.action_hold must be at least 1 decision per choice, got {hold:?}"
             ));
         }
+        let (eta, dim) = (
+            self.actor_critic.lookahead_eta,
+            self.actor_critic.lookahead_dim,
+        );
+        if !(eta.is_finite() && eta >= 0.0) || dim >= crate::train::ACTION_DIM as usize {
+            return bad(format!(
+                "actor_critic.lookahead_eta must be 0 (off) or above and actor_critic.lookahead_dim 0 (steer) or 1 (acceleration), got {eta} and {dim}"
+            ));
+        }
+        if eta > 0.0 && bins.is_empty() {
+            return bad(
+                "actor_critic.lookahead_eta needs a binned actor (actor_critic.action_bins): it holds each of the dimension's values".into(),
+            );
+        }
         let rate = self.actor_critic.entropy_floor_rate;
         if !(rate.is_finite() && rate > 0.0 && rate <= 1.0) {
             return bad(format!(
@@ -1017,6 +1040,12 @@ mod tests {
                 "actor_critic.action_hold",
             ),
             ("actor_critic.action_hold=[5]", "actor_critic.action_hold"),
+            (
+                "actor_critic.lookahead_eta=-0.1",
+                "actor_critic.lookahead_eta",
+            ),
+            ("actor_critic.lookahead_dim=2", "actor_critic.lookahead_dim"),
+            ("actor_critic.lookahead_eta=0.02", "binned actor"),
         ] {
             let e = error_of(&[set]);
             assert!(e.contains(key), "{set}: {e}");

@@ -9,6 +9,7 @@ pub mod dream;
 pub mod episode;
 pub mod explore;
 pub mod hold;
+pub mod lookahead;
 pub mod nn;
 pub mod probe;
 pub mod replay;

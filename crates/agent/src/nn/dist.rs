@@ -283,6 +283,16 @@ impl Binned {
         sum_over_dims(self.dims.iter().map(OneHot::entropy))
     }
 
+    /// Probabilities of dimension `d`'s values [N, K_d].
+    pub fn probs_of(&self, d: usize) -> Tensor {
+        self.dims[d].probs.squeeze_dim(-2)
+    }
+
+    /// Log-probabilities of dimension `d`'s values [N, K_d].
+    pub fn log_probs_of(&self, d: usize) -> Tensor {
+        self.dims[d].log_probs.squeeze_dim(-2)
+    }
+
     /// Entropy of each action dimension [N, A].
     pub fn entropy_dims(&self) -> Tensor {
         let cols: Vec<Tensor> = self
