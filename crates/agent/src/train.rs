@@ -1467,10 +1467,10 @@ mod tests {
             }
             let (s, a) = agent.act(&state, &prev, &obs, &first, false, decision);
             let (speed, was) = (dim(&a, 1), dim(&prev, 1));
-            for w in 0..n {
+            for (w, ((now, before), starts)) in speed.iter().zip(&was).zip(&first).enumerate() {
                 // The normal actor's samples never repeat a value by chance.
-                let chooses = decision % 3 == 0 || first[w];
-                assert_eq!(speed[w] != was[w], chooses, "decision {decision} world {w}");
+                let chooses = decision % 3 == 0 || *starts;
+                assert_eq!(now != before, chooses, "decision {decision} world {w}");
             }
             let steer_changed = dim(&a, 0).iter().zip(dim(&prev, 0)).all(|(x, y)| *x != y);
             assert!(steer_changed, "the steer is chosen at every decision");
