@@ -31,6 +31,11 @@ impl ActionHold {
         }
     }
 
+    /// Decisions per choice of dimension `d` (1 where none was given).
+    pub fn every(&self, d: usize) -> u64 {
+        self.every.get(d).copied().unwrap_or(1)
+    }
+
     /// Whether some dimension is held past its decision.
     pub fn is_active(&self) -> bool {
         self.every.iter().any(|&n| n > 1)
@@ -106,6 +111,10 @@ mod tests {
         assert!(!ActionHold::new(&[]).is_active());
         assert!(!ActionHold::new(&[1, 0]).is_active(), "0 counts as 1");
         assert!(ActionHold::new(&[]).chooses(1, 3));
+        assert_eq!(
+            (h.every(0), h.every(1), ActionHold::new(&[]).every(1)),
+            (1, 5, 1)
+        );
     }
 
     #[test]

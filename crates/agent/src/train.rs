@@ -1440,15 +1440,10 @@ mod tests {
         let cfg = Config::build(
             "tiny",
             crate::config::Algo::Dreamerv3,
-            // A narrow spread keeps the samples off the bounds, where two would repeat.
-            &[
-                "actor_critic.action_hold=[1, 3]".into(),
-                "actor_critic.max_std=0.2".into(),
-            ],
+            &["actor_critic.action_hold=[1, 3]".into()],
         )
         .unwrap();
         let agent = Agent::new(&cfg, 1, 16, Device::Cpu);
-        tch::manual_seed(3);
         let n = 8;
         let obs: Vec<Observation> = (0..n)
             .map(|_| Observation {
@@ -1456,8 +1451,10 @@ mod tests {
                 vector: padded_vector(&[1.0]),
             })
             .collect();
+        // The previous action handed in is out of the policy's range (-5 steer, 5 speed),
+        // so a held entry is told from a chosen one by its value alone.
+        let prev = Tensor::from_slice(&[-5.0f32, 5.0]).repeat([n as i64, 1]);
         let mut state = agent.wm.initial(n as i64);
-        let mut prev = Tensor::zeros([n as i64, ACTION_DIM], (Kind::Float, Device::Cpu));
         let mut first = vec![true; n];
         let dim = |t: &Tensor, d: i64| Vec::<f32>::try_from(t.select(1, d)).unwrap();
         for decision in 0..8u64 {
@@ -1466,15 +1463,15 @@ mod tests {
                 first[2] = true;
             }
             let (s, a) = agent.act(&state, &prev, &obs, &first, false, decision);
-            let (speed, was) = (dim(&a, 1), dim(&prev, 1));
-            for (w, ((now, before), starts)) in speed.iter().zip(&was).zip(&first).enumerate() {
-                // The normal actor's samples never repeat a value by chance.
+            for (w, (speed, starts)) in dim(&a, 1).iter().zip(&first).enumerate() {
                 let chooses = decision % 3 == 0 || *starts;
-                assert_eq!(now != before, chooses, "decision {decision} world {w}");
+                assert_eq!(*speed != 5.0, chooses, "decision {decision} world {w}");
             }
-            let steer_changed = dim(&a, 0).iter().zip(dim(&prev, 0)).all(|(x, y)| *x != y);
-            assert!(steer_changed, "the steer is chosen at every decision");
-            (state, prev, first) = (s, a, vec![false; n]);
+            assert!(
+                dim(&a, 0).iter().all(|&x| x != -5.0),
+                "the steer is chosen at every decision"
+            );
+            (state, first) = (s, vec![false; n]);
         }
     }
 
