@@ -12,7 +12,7 @@ use tch::{Device, Kind, Tensor};
 
 use crate::config::{ActorCriticConfig, ActorGrad, ModelConfig, OptimConfig};
 use crate::hold::ActionHold;
-use crate::lookahead::{cross_entropy, held_return, improved_policy};
+use crate::lookahead::{cross_entropy, improved_policy};
 use crate::nn::dist::{Binned, BoundedNormal, TwoHot};
 use crate::nn::entropy_floor::EntropyFloor;
 use crate::nn::layers::{CastOnce, Mlp};
@@ -401,13 +401,17 @@ impl ActorCritic {
             } else {
                 self.value_with(&self.slow, &after)
             };
-            let q = held_return(
+            // The held return is the lambda-return at lambda 1: the rewards, then only the
+            // value after the last step (the values before it are weighted 1 - lambda = 0).
+            let values = v.unsqueeze(0).repeat([steps as i64 + 1, 1]);
+            let q = lambda_returns(
                 &Tensor::stack(&rewards, 0),
+                &values,
                 &Tensor::stack(&conts, 0),
-                &v,
                 self.cfg.gamma,
+                1.0,
             );
-            q.reshape([k, n])
+            q.get(0).reshape([k, n])
         });
         let Policy::Binned(pi) = self.policy(&start.feat().detach()) else {
             return None;
@@ -826,6 +830,15 @@ mod tests {
         (model, optim, wm)
     }
 
+    /// The tiny world model from torch's generator at `seed`, with the default rates.
+    fn tiny_setup(seed: i64) -> (ModelConfig, OptimConfig, WorldModel) {
+        tch::manual_seed(seed);
+        let (model, shapes) = tiny_model();
+        let optim = OptimConfig::default();
+        let wm = WorldModel::new(&model, &optim, shapes, Device::Cpu);
+        (model, optim, wm)
+    }
+
     /// A world model small enough for tests: a 16 x 16 one-channel view, two actions.
     fn tiny_model() -> (ModelConfig, Shapes) {
         let model = ModelConfig {
@@ -1144,10 +1157,7 @@ mod tests {
     fn imagination_holds_a_held_dimension_between_its_choices() {
         use std::cell::RefCell;
 
-        tch::manual_seed(6);
-        let (model, shapes) = tiny_model();
-        let optim = OptimConfig::default();
-        let wm = WorldModel::new(&model, &optim, shapes, Device::Cpu);
+        let (model, optim, wm) = tiny_setup(6);
         for actor_grad in [ActorGrad::Reinforce, ActorGrad::Dynamics] {
             let cfg = ActorCriticConfig {
                 horizon: 7,
@@ -1190,10 +1200,7 @@ mod tests {
     fn imagination_feeds_the_model_and_the_reward_actions_in_range() {
         use std::cell::Cell;
 
-        tch::manual_seed(5);
-        let (model, shapes) = tiny_model();
-        let optim = OptimConfig::default();
-        let wm = WorldModel::new(&model, &optim, shapes, Device::Cpu);
+        let (model, optim, wm) = tiny_setup(5);
         for actor_grad in [ActorGrad::Reinforce, ActorGrad::Dynamics, ActorGrad::Both] {
             // A spread of 3 to 5 puts most samples beyond the bounds.
             let cfg = ActorCriticConfig {

@@ -1016,21 +1016,6 @@ mod tests {
             ),
             ("actor_critic.imag_last=-1", "actor_critic.imag_last"),
             ("actor_critic.imag_last=1000", "actor_critic.imag_last"),
-        ] {
-            let e = error_of(&[set]);
-            assert!(e.contains(key), "{set}: {e}");
-        }
-        // The replay value loss runs along whole sequences with imag_last too.
-        assert!(Config::build(
-            "tiny",
-            Algo::Dreamerv3,
-            &[
-                "actor_critic.imag_last=2".into(),
-                "actor_critic.replay_value=0.3".into(),
-            ],
-        )
-        .is_ok());
-        for (set, key) in [
             ("train.burst_chance=1.5", "train.burst_chance"),
             ("train.burst_chance=nan", "train.burst_chance"),
             ("train.burst_len=0", "train.burst_len"),
@@ -1050,6 +1035,16 @@ mod tests {
             let e = error_of(&[set]);
             assert!(e.contains(key), "{set}: {e}");
         }
+        // The replay value loss runs along whole sequences with imag_last too.
+        assert!(Config::build(
+            "tiny",
+            Algo::Dreamerv3,
+            &[
+                "actor_critic.imag_last=2".into(),
+                "actor_critic.replay_value=0.3".into(),
+            ],
+        )
+        .is_ok());
         let e = error_of(&["train.prefill_hold=0"]);
         assert!(e.contains("train.prefill_hold"), "{e}");
         let e = error_of(&["model.precision=half"]);

@@ -26,19 +26,6 @@ pub fn improved_policy(prior: &Tensor, q: &Tensor, scale: f64, eta: f64) -> Tens
     w.softmax(0, Kind::Float)
 }
 
-/// The returns [N] of a held stretch: `rewards` [L, N] and `cont` [L, N] (the chance the
-/// episode goes on after each step), then `value` [N] of the state after the last,
-/// r_0 + gamma c_0 (r_1 + gamma c_1 (... + gamma c_{L-1} value)), as the lambda-returns
-/// count them.
-pub fn held_return(rewards: &Tensor, cont: &Tensor, value: &Tensor, gamma: f64) -> Tensor {
-    let l = rewards.size()[0];
-    let mut ret = value.shallow_clone();
-    for t in (0..l).rev() {
-        ret = rewards.get(t) + cont.get(t) * gamma * ret;
-    }
-    ret
-}
-
 /// The cross-entropy of the policy's log-probabilities `logp` [K, N] against `target`
 /// [K, N] (held constant), averaged over the N states.
 pub fn cross_entropy(target: &Tensor, logp: &Tensor) -> Tensor {
@@ -90,17 +77,6 @@ mod tests {
             0.1,
         ));
         assert_eq!(p, vec![1.0, 0.0, 0.0, 1.0]);
-    }
-
-    #[test]
-    fn held_return_by_hand() {
-        // Two steps: rewards 1 and 2, continuing with 1 and 0.5, value 10 after, gamma 0.9:
-        // 1 + 0.9 (2 + 0.9 x 0.5 x 10) = 1 + 0.9 x 6.5 = 6.85.
-        let r = Tensor::from_slice(&[1.0f32, 2.0]).reshape([2, 1]);
-        let c = Tensor::from_slice(&[1.0f32, 0.5]).reshape([2, 1]);
-        let v = Tensor::from_slice(&[10.0f32]);
-        let got = values(&held_return(&r, &c, &v, 0.9));
-        assert!((got[0] - 6.85).abs() < 1e-5, "{got:?}");
     }
 
     #[test]

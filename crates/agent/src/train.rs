@@ -859,9 +859,10 @@ pub fn train(
     };
     while env_steps < opts.steps && !stop.load(Ordering::SeqCst) {
         tch::manual_seed(seed_of(tc.seed, 2, env_steps));
-        let (s, mut a) = agent.act(&state, &prev, &obs, &first, false, env_steps / n as u64);
+        // Every world's decisions so far: the counter of holds, bursts and the prefill.
+        let decision = env_steps / n as u64;
+        let (s, mut a) = agent.act(&state, &prev, &obs, &first, false, decision);
         if env_steps < random_steps {
-            let decision = env_steps / n as u64;
             // Drawn uniformly, then moved onto the policy's values when it is binned, so
             // the model learns from the actions the policy can take.
             a = agent.acting().snap(&prefill_actions(
@@ -873,7 +874,7 @@ pub fn train(
             ));
         }
         let mut av = Vec::<f32>::try_from(a.flatten(0, -1).to_device(Device::Cpu))?;
-        if env_steps >= random_steps && hold_bursts(&mut av, &held_bursts, env_steps / n as u64) {
+        if env_steps >= random_steps && hold_bursts(&mut av, &held_bursts, decision) {
             // The held values, moved onto the actor's values as the prefill's are, replace
             // the policy's in what the worlds do, in the replay and in the action the
             // next posterior step is conditioned on.

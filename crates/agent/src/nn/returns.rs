@@ -103,6 +103,17 @@ mod tests {
     use super::*;
 
     #[test]
+    fn at_lambda_1_the_return_is_the_rewards_then_the_last_value() {
+        // Two steps: rewards 1 and 2, continuing with 1 and 0.5, value 10 after, gamma 0.9
+        // (the value between, 99, is not counted): 1 + 0.9 (2 + 0.9 x 0.5 x 10) = 6.85.
+        let r = Tensor::from_slice(&[1.0f32, 2.0]).reshape([2, 1]);
+        let c = Tensor::from_slice(&[1.0f32, 0.5]).reshape([2, 1]);
+        let v = Tensor::from_slice(&[99.0f32, 99.0, 10.0]).reshape([3, 1]);
+        let got = f64::try_from(lambda_returns(&r, &v, &c, 0.9, 1.0).get(0).get(0)).unwrap();
+        assert!((got - 6.85).abs() < 1e-5, "{got}");
+    }
+
+    #[test]
     fn lambda_returns_by_hand() {
         // H = 2, gamma 0.5, lambda 0.5, no terminals.
         // R_2 = V_2 = 4. R_1 = r_2 + 0.5 (0.5 V_2 + 0.5 R_2) = 1 + 0.5 * 4 = 3.
