@@ -29,6 +29,19 @@ pub fn head_reward(wm: &WorldModel, _before: &Tensor, _action: &Tensor, after: &
     wm.reward_of(after)
 }
 
+/// The reward head, with the infraction penalty charged by the continue head where
+/// `end_penalty` > 0 (`model.penalty_by_continue`, under which the head learnt the reward
+/// without it): r(s') - penalty x (1 - cont(s')), the penalty at the chance that the
+/// episode ends at s', so that the reward and the end of an imagined crash agree.
+pub fn task_head_reward(wm: &WorldModel, after: &Tensor, end_penalty: f64) -> Tensor {
+    let r = wm.reward_of(after);
+    if end_penalty > 0.0 {
+        r + (wm.cont_of(after) - 1.0) * end_penalty
+    } else {
+        r
+    }
+}
+
 /// The paper's steering penalty (eq. 5) on actions [..., A] (steer first): `-penalty` where
 /// |steer| > `delta`, else 0. A function of the action, so imagination applies it exactly.
 pub fn steering_penalty(action: &Tensor, delta: f64, penalty: f64) -> Tensor {
@@ -881,6 +894,27 @@ mod tests {
     }
 
     #[test]
+    fn the_continue_head_charges_the_end_penalty_at_its_chance_of_an_end() {
+        let (_, _, wm) = tiny_setup(0);
+        let feat = wm.initial(5).feat().randn_like();
+        let v = |t: &Tensor| Vec::<f64>::try_from(t.to_kind(Kind::Double)).unwrap();
+        let (head, cont) = (v(&wm.reward_of(&feat)), v(&wm.cont_of(&feat)));
+        let charged = v(&task_head_reward(&wm, &feat, 50.0));
+        for i in 0..5 {
+            // r - 50 (1 - c): a state sure to end costs the whole penalty, one sure to
+            // go on nothing.
+            let want = head[i] - 50.0 * (1.0 - cont[i]);
+            assert!(
+                (charged[i] - want).abs() < 1e-4,
+                "{i}: {} vs {want}",
+                charged[i]
+            );
+            assert!(charged[i] < head[i]);
+        }
+        assert_eq!(v(&task_head_reward(&wm, &feat, 0.0)), head);
+    }
+
+    #[test]
     fn gradient_weights_per_dimension() {
         let (model, _) = tiny_model();
         let optim = OptimConfig::default();
@@ -1259,6 +1293,7 @@ mod dreamerv2_tests {
             reward: Tensor::randn([2, 6], o),
             cont: Tensor::ones([2, 6], o),
             first: Tensor::zeros([2, 6], o),
+            cont_weight: None,
         };
         // Reward and value heads regress a scalar: no two-hot bins.
         let feat = wm.initial(3).feat();

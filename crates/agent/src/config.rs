@@ -65,6 +65,18 @@ pub struct ModelConfig {
     /// not see a constant weight, so what changes is the shared state.
     pub reward_scale: f64,
     pub cont_scale: f64,
+    /// The infraction penalty (`env.infraction_penalty`) learnt by the continue head
+    /// instead of the reward head: the reward head's targets leave it out (the replay
+    /// flags the steps it was charged at), and imagination charges it back as
+    /// penalty x (1 - continue probability) at every step. DreamerV3 (false) leaves the
+    /// -50 to the reward head, whose two-hot mean then spreads a crash's chance over the
+    /// states near the car ahead that its continue head keeps running: in session 26's
+    /// probe, braking behind it was imagined 13 below the top speed while the continue
+    /// head gave braking 94% of running 15 decisions and the top speed 49%. Both
+    /// heads then say the same about an end. A stall's end, which the world charges
+    /// nothing, is charged the penalty too (the head cannot tell it from an infraction;
+    /// it is the task's other failure).
+    pub penalty_by_continue: bool,
     /// Symlog the vector inputs and targets; two-hot reward and value heads (DreamerV3).
     pub symlog: bool,
     pub twohot: bool,
@@ -151,6 +163,7 @@ impl Default for ModelConfig {
             rep_scale: 0.1,
             reward_scale: 1.0,
             cont_scale: 1.0,
+            penalty_by_continue: false,
             symlog: true,
             twohot: true,
             bins: 255,
@@ -326,6 +339,14 @@ pub struct TrainConfig {
     pub terminal_share: f64,
     /// Where those sequences hold their terminal (`TerminalPlace`).
     pub terminal_place: TerminalPlace,
+    /// The continue head's loss weighs each sequence by its importance weight
+    /// (`Replay::sample_weighted`): with `terminal_share` a share of the sequences is
+    /// drawn because an end is in or just after them (at 0.25 "ahead" in session 27's
+    /// hour, each about 8 times as often as uniform sampling would), and the head would
+    /// learn its chance of an end from that biased sample, which imagination then
+    /// charges (in full under `model.penalty_by_continue`). The rest of the model still
+    /// learns from the batch as drawn.
+    pub cont_importance: bool,
     /// Exploration bursts (`bursts.rs`): the chance per decision that a training world
     /// starts holding one drawn value of action dimension `burst_dim` (0 steer, 1 the
     /// acceleration or speed target; moved onto the actor's values when binned) for
@@ -354,6 +375,7 @@ impl Default for TrainConfig {
             replay_capacity: 100_000,
             terminal_share: 0.0,
             terminal_place: TerminalPlace::Anywhere,
+            cont_importance: false,
             burst_chance: 0.0,
             burst_len: 15,
             burst_dim: 1,
@@ -659,6 +681,16 @@ impl Config {
             })?;
         cfg.check()?;
         Ok(cfg)
+    }
+
+    /// What the continue head charges an imagined end (`model.penalty_by_continue`): the
+    /// world's infraction penalty, or 0 where the reward head learns it.
+    pub fn end_penalty(&self) -> f64 {
+        if self.model.penalty_by_continue {
+            self.env.infraction_penalty
+        } else {
+            0.0
+        }
     }
 
     pub fn check(&self) -> Result<(), ConfigError> {

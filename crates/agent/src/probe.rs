@@ -13,6 +13,7 @@ use indrive_world::sim::vehicle::commanded_accel;
 use indrive_world::task::EndCause;
 use tch::{Device, Kind, Tensor};
 
+use crate::behavior::task_head_reward;
 use crate::control::Controls;
 use crate::episode::greedy_episode;
 use crate::train::Agent;
@@ -131,6 +132,7 @@ pub fn probe_accelerations(
     let n = speeds.len();
     let controls = agent.controls();
     let gamma = agent.cfg.actor_critic.gamma;
+    let end_penalty = agent.cfg.end_penalty();
     let to_vec = |t: &Tensor| Vec::<f64>::try_from(t.to_kind(Kind::Double).to_device(Device::Cpu));
     let mut rows = Vec::new();
     for &accel in accels {
@@ -144,7 +146,7 @@ pub fn probe_accelerations(
             let a = Tensor::cat(&[&steer, &held], 1);
             let (next, _) = agent.wm.img_step(&s, &a);
             let feat = next.feat();
-            ret += &disc * agent.wm.reward_of(&feat);
+            ret += &disc * task_head_reward(&agent.wm, &feat, end_penalty);
             let cont = agent.wm.cont_of(&feat);
             disc = disc * &cont * gamma;
             alive *= cont;

@@ -22,6 +22,11 @@ pub struct Stored {
     pub first: bool,
     pub last: bool,
     pub terminal: bool,
+    /// The episode ended here by an infraction, so `rewards` carry the world's infraction
+    /// penalty (a stall ends it without one). `model.penalty_by_continue` takes the
+    /// penalty out of the reward head's targets by this flag. Replays written before it
+    /// read false.
+    pub infraction: bool,
 }
 
 impl Stored {
@@ -35,6 +40,7 @@ impl Stored {
             first: true,
             last: false,
             terminal: false,
+            infraction: false,
         }
     }
 }
@@ -81,7 +87,12 @@ fn write_steps(path: &Path, steps: &[Stored], image_len: usize) -> std::io::Resu
         for v in s.vector.iter().chain(&s.action).chain(&s.rewards) {
             buf.extend_from_slice(&v.to_le_bytes());
         }
-        buf.push(s.first as u8 | (s.last as u8) << 1 | (s.terminal as u8) << 2);
+        buf.push(
+            s.first as u8
+                | (s.last as u8) << 1
+                | (s.terminal as u8) << 2
+                | (s.infraction as u8) << 3,
+        );
     }
     indrive_world::atomic_write(path, &buf)
 }
@@ -130,6 +141,7 @@ fn read_steps(path: &Path, image_len: usize) -> Result<Vec<Stored>, ReplayError>
             first: flags & 1 != 0,
             last: flags & 2 != 0,
             terminal: flags & 4 != 0,
+            infraction: flags & 8 != 0,
         });
     }
     Ok(out)
@@ -292,6 +304,24 @@ impl Replay {
         terminal_place: TerminalPlace,
         rng: &mut impl Rng,
     ) -> Option<Vec<Vec<&Stored>>> {
+        self.sample_weighted(batch, seq, terminal_share, terminal_place, rng)
+            .map(|(seqs, _)| seqs)
+    }
+
+    /// `sample`, with each sequence's importance weight: how likely uniform sampling was
+    /// to draw it over how likely this mixture of uniform and terminal-holding draws was,
+    /// u / q (1 for all at `terminal_share` 0; its mean under the mixture is 1). Weighing
+    /// a loss by it undoes the over-weighting: a head that predicts the chance of an end
+    /// learns the replay's chance, not the batch's, where a quarter of the sequences were
+    /// chosen because one follows.
+    pub fn sample_weighted(
+        &self,
+        batch: usize,
+        seq: usize,
+        terminal_share: f64,
+        terminal_place: TerminalPlace,
+        rng: &mut impl Rng,
+    ) -> Option<(Vec<Vec<&Stored>>, Vec<f64>)> {
         let weights: Vec<usize> = self
             .streams
             .iter()
@@ -323,19 +353,12 @@ impl Replay {
         } else {
             ((batch as f64 * terminal_share).round() as usize).min(batch)
         };
-        let mut out = Vec::with_capacity(batch);
+        let mut picks = Vec::with_capacity(batch);
         for k in 0..batch {
             let (w, start) = if k < ending {
                 let (w, i) = terminals[rng.gen_range(0..terminals.len())];
                 let place = rng.gen_range(0..seq);
-                let last_start = self.streams[w].steps.len() - seq;
-                let start = match terminal_place {
-                    // The terminal `place` steps into the sequence.
-                    TerminalPlace::Anywhere => i.saturating_sub(place),
-                    // The sequence's last step `place` steps before the terminal.
-                    TerminalPlace::Ahead => (i + 1).saturating_sub(seq + place),
-                };
-                (w, start.min(last_start))
+                (w, self.start_around(w, i, place, seq, terminal_place))
             } else {
                 let mut pick = rng.gen_range(0..total);
                 let w = weights.iter().position(|&c| {
@@ -348,10 +371,55 @@ impl Replay {
                 })?;
                 (w, pick)
             };
-            let steps = &self.streams[w].steps;
-            out.push(steps[start..start + seq].iter().collect());
+            picks.push((w, start));
         }
-        Some(out)
+        // u / q = 1 / ((1 - f) + f t / u), t the chance that a terminal-holding draw gives
+        // this sequence: the (terminal, place) pairs that start it, of all of them.
+        let f = ending as f64 / batch as f64;
+        let weights = picks
+            .iter()
+            .map(|&(w, start)| {
+                if ending == 0 {
+                    return 1.0;
+                }
+                let hits = terminals
+                    .iter()
+                    .filter(|&&(tw, _)| tw == w)
+                    .map(|&(_, i)| {
+                        (0..seq)
+                            .filter(|&p| self.start_around(w, i, p, seq, terminal_place) == start)
+                            .count()
+                    })
+                    .sum::<usize>();
+                let t = hits as f64 / (terminals.len() * seq) as f64;
+                1.0 / ((1.0 - f) + f * t * total as f64)
+            })
+            .collect();
+        let seqs = picks
+            .iter()
+            .map(|&(w, start)| self.streams[w].steps[start..start + seq].iter().collect())
+            .collect();
+        Some((seqs, weights))
+    }
+
+    /// Where a sequence of `seq` drawn for the terminal at step `i` of stream `w` starts,
+    /// `place` (< seq) steps from it (`TerminalPlace`), kept inside the stream.
+    fn start_around(
+        &self,
+        w: usize,
+        i: usize,
+        place: usize,
+        seq: usize,
+        at: TerminalPlace,
+    ) -> usize {
+        let last_start = self.streams[w].steps.len() - seq;
+        let start = match at {
+            // The terminal `place` steps into the sequence.
+            TerminalPlace::Anywhere => i.saturating_sub(place),
+            // The sequence's last step `place` steps before the terminal.
+            TerminalPlace::Ahead => (i + 1).saturating_sub(seq + place),
+        };
+        start.min(last_start)
     }
 }
 
@@ -371,6 +439,9 @@ mod tests {
             first,
             last: false,
             terminal: i.is_multiple_of(97),
+            // Every other terminal an infraction, so that the flag's bit shows in the
+            // round trip apart from the terminal's.
+            infraction: i.is_multiple_of(194),
         }
     }
 
@@ -432,6 +503,14 @@ mod tests {
         for (a, b) in r.streams.iter().zip(&back.streams) {
             assert_eq!(a.steps, b.steps);
         }
+        // Both kinds of end came back: infractions (world 0's) and others (world 1's).
+        let ends = |w: usize, infraction: bool| {
+            back.streams[w]
+                .steps
+                .iter()
+                .any(|st| st.terminal && st.infraction == infraction)
+        };
+        assert!(ends(0, true) && ends(1, false));
         // A damaged chunk is named in the error.
         let chunk = dir.join("world00-00000000.bin");
         if chunk.exists() {
@@ -495,6 +574,42 @@ mod tests {
             seqs.iter().map(|s| s[0].vector[0]).collect()
         };
         assert_eq!(starts(0.5), starts(0.0));
+    }
+
+    #[test]
+    fn importance_weights_give_back_the_uniform_share_of_terminals() {
+        let r = two_worlds_of_500_steps();
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(7);
+        // The share of sequences that end in a terminal (both places over-draw those), as
+        // drawn and weighed by each sequence's importance weight.
+        let mut shares = |share: f64, place: TerminalPlace| {
+            let (mut drawn, mut weighed, mut n) = (0.0, 0.0, 0.0);
+            for _ in 0..4000 {
+                let (seqs, w) = r.sample_weighted(16, 8, share, place, &mut rng).unwrap();
+                for (s, w) in seqs.iter().zip(w) {
+                    let ends = f64::from(u8::from(s[7].terminal));
+                    drawn += ends;
+                    weighed += ends * w;
+                    n += 1.0;
+                }
+            }
+            (drawn / n, weighed / n)
+        };
+        let (uniform, same) = shares(0.0, TerminalPlace::Anywhere);
+        assert_eq!(uniform, same, "no terminal share, every weight 1");
+        // 10 of the 11 terminals can end a sequence (not world 0's first step), each one
+        // of 986 starts.
+        assert!((uniform - 10.0 / 986.0).abs() < 0.15 * uniform, "{uniform}");
+        for place in [TerminalPlace::Anywhere, TerminalPlace::Ahead] {
+            let (drawn, weighed) = shares(0.25, place);
+            // A quarter of the sequences drawn for a terminal, an eighth of those ending
+            // in it: several times the uniform share.
+            assert!(drawn > 2.5 * uniform, "{place:?}: {drawn} vs {uniform}");
+            assert!(
+                (weighed - uniform).abs() < 0.15 * uniform,
+                "{place:?}: weighed {weighed} vs uniform {uniform}"
+            );
+        }
     }
 
     #[test]

@@ -24,7 +24,8 @@ use rayon::prelude::*;
 use tch::{Device, Kind, Tensor};
 
 use crate::behavior::{
-    head_reward, steer_change_penalty, steering_penalty, ActorCritic, EarlierSteps, ReplayTargets,
+    steer_change_penalty, steering_penalty, task_head_reward, ActorCritic, EarlierSteps,
+    ReplayTargets,
 };
 use crate::bursts::Bursts;
 use crate::config::{Config, WorldModelMode};
@@ -912,6 +913,7 @@ pub fn train(
                     first: false,
                     last: done,
                     terminal: st.terminated,
+                    infraction: st.end.is_some_and(|e| e.is_infraction()),
                 },
             )?;
             obs[i] = st.obs;
@@ -1105,31 +1107,36 @@ fn adapt_offline(
     Ok(())
 }
 
-/// One update: a batch from the replay, the world model, then the actor-critic from the
-/// batch's posterior states.
-fn update(
-    agent: &mut Agent,
-    replay: &Replay,
-    seed: u64,
-    k: u64,
+/// The world model's batch of sequences `seqs` [B][T] for task `task` (`cont_weight`:
+/// each sequence's weight in the continue head's loss, none for 1), with the real
+/// rewards [B, T] (the batch's own differ under `model.penalty_by_continue`) and where
+/// each step is an episode's last, [B, T].
+fn batch_of(
+    agent: &Agent,
+    seqs: &[Vec<&Stored>],
+    cont_weight: Option<&[f64]>,
     task: usize,
-) -> Result<BTreeMap<String, f64>> {
-    let tc = &agent.cfg.train;
-    let (b, t) = (tc.batch as usize, tc.seq as usize);
-    let mut rng = ChaCha8Rng::seed_from_u64(seed_of(seed, 4, k) as u64);
-    tch::manual_seed(seed_of(seed, 5, k));
-    let seqs = replay
-        .sample(b, t, tc.terminal_share, tc.terminal_place, &mut rng)
-        .context("the replay holds no full sequence yet")?;
+) -> (Batch, Tensor, Tensor) {
+    let (b, t) = (seqs.len(), seqs[0].len());
     let mut ids = Vec::with_capacity(b * t * seqs[0][0].image.len());
     let (mut vec, mut act, mut rew, mut cont, mut first) = (vec![], vec![], vec![], vec![], vec![]);
     let mut last = Vec::with_capacity(b * t);
-    for s in &seqs {
+    // Under `model.penalty_by_continue` the reward head learns each step's reward with
+    // the infraction penalty given back where it was charged; the replay value loss keeps
+    // the real rewards.
+    let end_penalty = agent.cfg.end_penalty();
+    let mut given_back = Vec::with_capacity(b * t);
+    for s in seqs {
         for (j, st) in s.iter().enumerate() {
             ids.extend_from_slice(&st.image);
             vec.extend_from_slice(&st.vector);
             act.extend_from_slice(&st.action);
             rew.push(st.rewards[task]);
+            given_back.push(if st.infraction {
+                end_penalty as f32
+            } else {
+                0.0
+            });
             cont.push(if st.terminal { 0.0 } else { 1.0 });
             first.push(if j == 0 || st.first { 1.0f32 } else { 0.0 });
             // An episode's last step: so marked, or followed by another episode's first.
@@ -1145,6 +1152,7 @@ fn update(
     let (bi, ti) = (b as i64, t as i64);
     let image = agent.images(&ids, bi * ti);
     let sz = image.size();
+    let real_reward = Tensor::from_slice(&rew).to_device(d).reshape([bi, ti]);
     let batch = Batch {
         image: image
             .reshape([bi, ti, sz[1], sz[2], sz[3]])
@@ -1155,10 +1163,42 @@ fn update(
         action: Tensor::from_slice(&act)
             .to_device(d)
             .reshape([bi, ti, ACTION_DIM]),
-        reward: Tensor::from_slice(&rew).to_device(d).reshape([bi, ti]),
+        reward: if end_penalty > 0.0 {
+            &real_reward
+                + Tensor::from_slice(&given_back)
+                    .to_device(d)
+                    .reshape([bi, ti])
+        } else {
+            real_reward.shallow_clone()
+        },
         cont: Tensor::from_slice(&cont).to_device(d).reshape([bi, ti]),
         first: Tensor::from_slice(&first).to_device(d).reshape([bi, ti]),
+        cont_weight: cont_weight.map(|w| Tensor::from_slice(w).to_kind(Kind::Float).to_device(d)),
     };
+    let last = Tensor::from_slice(&last).to_device(d).reshape([bi, ti]);
+    (batch, real_reward, last)
+}
+
+/// One update: a batch from the replay, the world model, then the actor-critic from the
+/// batch's posterior states.
+fn update(
+    agent: &mut Agent,
+    replay: &Replay,
+    seed: u64,
+    k: u64,
+    task: usize,
+) -> Result<BTreeMap<String, f64>> {
+    let tc = &agent.cfg.train;
+    let (b, t) = (tc.batch as usize, tc.seq as usize);
+    let mut rng = ChaCha8Rng::seed_from_u64(seed_of(seed, 4, k) as u64);
+    tch::manual_seed(seed_of(seed, 5, k));
+    let (seqs, weights) = replay
+        .sample_weighted(b, t, tc.terminal_share, tc.terminal_place, &mut rng)
+        .context("the replay holds no full sequence yet")?;
+    let cont_weight = tc.cont_importance.then_some(weights.as_slice());
+    let (batch, real_reward, last) = batch_of(agent, &seqs, cont_weight, task);
+    let end_penalty = agent.cfg.end_penalty();
+    let (bi, ti) = (b as i64, t as i64);
     // Wall-clock of each part, so a run's metrics say where its updates spend their time.
     let clock = std::time::Instant::now();
     let (mut m, starts) = match agent.head_opt.as_mut() {
@@ -1177,7 +1217,7 @@ fn update(
             let steer = steering_penalty(a, ex.steer_delta, ex.steer_penalty);
             let mut r = r_int * (1.0 - ex.alpha) + steer;
             if ex.alpha > 0.0 {
-                r += wm.reward_of(after) * ex.alpha;
+                r += task_head_reward(wm, after, end_penalty) * ex.alpha;
             }
             r
         };
@@ -1193,8 +1233,8 @@ fn update(
         agent.cfg.actor_critic.steer_delta,
         agent.cfg.actor_critic.steer_penalty,
     );
-    let task_reward = |wm: &WorldModel, before: &Tensor, a: &Tensor, after: &Tensor| {
-        let r = head_reward(wm, before, a, after);
+    let task_reward = |wm: &WorldModel, _before: &Tensor, a: &Tensor, after: &Tensor| {
+        let r = task_head_reward(wm, after, end_penalty);
         if penalty > 0.0 {
             r + steering_penalty(a, delta, penalty)
         } else {
@@ -1204,9 +1244,9 @@ fn update(
     // The replay value loss's rewards are shaped as imagination's: the penalty of the
     // steer that led to each step.
     let mut replay_reward = if penalty > 0.0 {
-        &batch.reward + steering_penalty(&batch.action, delta, penalty)
+        &real_reward + steering_penalty(&batch.action, delta, penalty)
     } else {
-        batch.reward.shallow_clone()
+        real_reward.shallow_clone()
     };
     let change = agent.cfg.actor_critic.steer_change_penalty;
     if change > 0.0 {
@@ -1221,7 +1261,7 @@ fn update(
     let mut targets = ReplayTargets {
         reward: replay_reward,
         terminal: 1.0 - &batch.cont,
-        last: Tensor::from_slice(&last).to_device(d).reshape([bi, ti]),
+        last,
         action: batch.action.shallow_clone(),
         earlier: None,
     };
@@ -1381,11 +1421,55 @@ mod tests {
                         first: k == 0,
                         last: false,
                         terminal: false,
+                        infraction: false,
                     },
                 )
                 .unwrap();
         }
         update(&mut agent, &replay, 3, 1, 0).unwrap()
+    }
+
+    #[test]
+    fn under_penalty_by_continue_the_reward_head_learns_the_reward_without_the_penalty() {
+        // One sequence: a drive, a crash (an infraction: reward -50 + 0.3 with the
+        // preset's penalty 50), a new episode, a stall's end (no penalty: 0.2).
+        let step = |r: f32, first: bool, terminal: bool, infraction: bool| Stored {
+            image: vec![0; 16 * 16],
+            vector: [0.0; VECTOR],
+            action: [0.0, 0.5],
+            rewards: [r, 0.0, r],
+            first,
+            last: terminal,
+            terminal,
+            infraction,
+        };
+        let steps = [
+            step(0.5, false, false, false),
+            step(-49.7, false, true, true),
+            step(0.0, true, false, false),
+            step(0.2, false, true, false),
+        ];
+        let seqs = vec![steps.iter().collect::<Vec<_>>()];
+        let rewards = |sets: &[&str]| {
+            let sets: Vec<String> = sets.iter().map(|s| s.to_string()).collect();
+            let cfg = Config::build("tiny", crate::config::Algo::Dreamerv3, &sets).unwrap();
+            let agent = Agent::new(&cfg, 1, 16, Device::Cpu);
+            let (batch, real, last) = batch_of(&agent, &seqs, None, 0);
+            let v = |t: &Tensor| Vec::<f32>::try_from(t.reshape([-1])).unwrap();
+            (v(&batch.reward), v(&real), v(&last))
+        };
+        let pen = "env.infraction_penalty=50";
+        let (head, real, last) = rewards(&[pen, "model.penalty_by_continue=true"]);
+        assert_eq!(real, vec![0.5, -49.7, 0.0, 0.2]);
+        // The penalty given back where it was charged, and nowhere else.
+        let want = [0.5, 0.3, 0.0, 0.2];
+        for (h, w) in head.iter().zip(want) {
+            assert!((h - w).abs() < 1e-5, "{head:?}");
+        }
+        assert_eq!(last, vec![0.0, 1.0, 0.0, 1.0]);
+        // DreamerV3's way: the head learns the real rewards.
+        let (head, real, _) = rewards(&[pen]);
+        assert_eq!(head, real);
     }
 
     #[test]
