@@ -69,6 +69,16 @@ pub struct Replay {
     dir: Option<PathBuf>,
 }
 
+/// One draw of `Replay::sample`: where its sequences start, (stream, step), the first
+/// `ending` of them drawn for a terminal among `terminals`, the rest uniformly among
+/// `total` starts.
+struct Draw {
+    picks: Vec<(usize, usize)>,
+    terminals: Vec<(usize, usize)>,
+    ending: usize,
+    total: usize,
+}
+
 #[derive(Debug, thiserror::Error)]
 pub enum ReplayError {
     #[error("{path}: {message}")]
@@ -304,8 +314,8 @@ impl Replay {
         terminal_place: TerminalPlace,
         rng: &mut impl Rng,
     ) -> Option<Vec<Vec<&Stored>>> {
-        self.sample_weighted(batch, seq, terminal_share, terminal_place, rng)
-            .map(|(seqs, _)| seqs)
+        let draw = self.draw(batch, seq, terminal_share, terminal_place, rng)?;
+        Some(self.sequences(&draw.picks, seq))
     }
 
     /// `sample`, with each sequence's importance weight: how likely uniform sampling was
@@ -322,6 +332,20 @@ impl Replay {
         terminal_place: TerminalPlace,
         rng: &mut impl Rng,
     ) -> Option<(Vec<Vec<&Stored>>, Vec<f64>)> {
+        let draw = self.draw(batch, seq, terminal_share, terminal_place, rng)?;
+        let weights = self.importance(&draw, seq, terminal_place);
+        Some((self.sequences(&draw.picks, seq), weights))
+    }
+
+    /// Where `sample`'s sequences start, (stream, step), and what the draw was over.
+    fn draw(
+        &self,
+        batch: usize,
+        seq: usize,
+        terminal_share: f64,
+        terminal_place: TerminalPlace,
+        rng: &mut impl Rng,
+    ) -> Option<Draw> {
         let weights: Vec<usize> = self
             .streams
             .iter()
@@ -373,33 +397,48 @@ impl Replay {
             };
             picks.push((w, start));
         }
-        // u / q = 1 / ((1 - f) + f t / u), t the chance that a terminal-holding draw gives
-        // this sequence: the (terminal, place) pairs that start it, of all of them.
-        let f = ending as f64 / batch as f64;
-        let weights = picks
+        Some(Draw {
+            picks,
+            terminals,
+            ending,
+            total,
+        })
+    }
+
+    /// The sequences of `seq` steps starting at `picks`.
+    fn sequences(&self, picks: &[(usize, usize)], seq: usize) -> Vec<Vec<&Stored>> {
+        picks
+            .iter()
+            .map(|&(w, start)| self.streams[w].steps[start..start + seq].iter().collect())
+            .collect()
+    }
+
+    /// Each of a draw's sequences' importance weight, u / q = 1 / ((1 - f) + f t / u):
+    /// u = 1 / total uniform sampling's chance, f the share drawn for a terminal, t the
+    /// chance that such a draw gives this sequence (the (terminal, place) pairs that
+    /// start it, of all of them).
+    fn importance(&self, draw: &Draw, seq: usize, at: TerminalPlace) -> Vec<f64> {
+        if draw.ending == 0 {
+            return vec![1.0; draw.picks.len()];
+        }
+        let f = draw.ending as f64 / draw.picks.len() as f64;
+        draw.picks
             .iter()
             .map(|&(w, start)| {
-                if ending == 0 {
-                    return 1.0;
-                }
-                let hits = terminals
+                let hits = draw
+                    .terminals
                     .iter()
                     .filter(|&&(tw, _)| tw == w)
                     .map(|&(_, i)| {
                         (0..seq)
-                            .filter(|&p| self.start_around(w, i, p, seq, terminal_place) == start)
+                            .filter(|&p| self.start_around(w, i, p, seq, at) == start)
                             .count()
                     })
                     .sum::<usize>();
-                let t = hits as f64 / (terminals.len() * seq) as f64;
-                1.0 / ((1.0 - f) + f * t * total as f64)
+                let t = hits as f64 / (draw.terminals.len() * seq) as f64;
+                1.0 / ((1.0 - f) + f * t * draw.total as f64)
             })
-            .collect();
-        let seqs = picks
-            .iter()
-            .map(|&(w, start)| self.streams[w].steps[start..start + seq].iter().collect())
-            .collect();
-        Some((seqs, weights))
+            .collect()
     }
 
     /// Where a sequence of `seq` drawn for the terminal at step `i` of stream `w` starts,

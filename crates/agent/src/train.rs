@@ -1192,11 +1192,19 @@ fn update(
     let (b, t) = (tc.batch as usize, tc.seq as usize);
     let mut rng = ChaCha8Rng::seed_from_u64(seed_of(seed, 4, k) as u64);
     tch::manual_seed(seed_of(seed, 5, k));
-    let (seqs, weights) = replay
-        .sample_weighted(b, t, tc.terminal_share, tc.terminal_place, &mut rng)
-        .context("the replay holds no full sequence yet")?;
-    let cont_weight = tc.cont_importance.then_some(weights.as_slice());
-    let (batch, real_reward, last) = batch_of(agent, &seqs, cont_weight, task);
+    // The importance weights only where the continue head uses them: they cost a pass
+    // over the replay's terminals per sequence.
+    let (seqs, weights) = if tc.cont_importance {
+        replay
+            .sample_weighted(b, t, tc.terminal_share, tc.terminal_place, &mut rng)
+            .map(|(seqs, w)| (seqs, Some(w)))
+    } else {
+        replay
+            .sample(b, t, tc.terminal_share, tc.terminal_place, &mut rng)
+            .map(|seqs| (seqs, None))
+    }
+    .context("the replay holds no full sequence yet")?;
+    let (batch, real_reward, last) = batch_of(agent, &seqs, weights.as_deref(), task);
     let end_penalty = agent.cfg.end_penalty();
     let (bi, ti) = (b as i64, t as i64);
     // Wall-clock of each part, so a run's metrics say where its updates spend their time.
