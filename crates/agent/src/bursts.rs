@@ -45,9 +45,81 @@ impl Bursts {
     }
 }
 
+/// Driving off from a standstill now and then: at a decision where a training world's car
+/// stands (under `below` m/s) and the speed is chosen, with `chance` its speed dimension
+/// takes a value drawn in [0, 1] (a forward target, or throttle) in place of the policy's.
+///
+/// Session 27's replays held a standing car driving off in 0.5% of their decisions, and
+/// the model, from so few, imagined that driving off ends the episode within 15 decisions
+/// in 49-88% of the rollouts where the replay's ended in 6-7%; charged the infraction
+/// penalty there, standing rated best and the car stalled. These draws put driving off
+/// into the data wherever the policy stands. Under `actor_critic.action_hold` the drawn
+/// value lasts the hold (it is applied only where the speed is chosen), and like
+/// `Bursts` it is a function of (seed, world, decision) and the car's speed alone, so a
+/// resumed run draws the same.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct DriveOffs {
+    pub seed: u64,
+    pub chance: f64,
+    pub below: f32,
+}
+
+impl DriveOffs {
+    /// The drawn value for `world` at `decision` with the car at `speed` m/s, or None.
+    pub fn value(&self, world: usize, decision: u64, speed: f32) -> Option<f32> {
+        if self.chance <= 0.0 || speed >= self.below {
+            return None;
+        }
+        // Another stream than the bursts' for the same (seed, world, decision).
+        let bursts = Bursts {
+            seed: self.seed ^ 0x5DEE_CE66_D1CE_5EED,
+            chance: self.chance,
+            len: 1,
+        };
+        let mut rng = ChaCha8Rng::seed_from_u64(bursts.mix(world, decision));
+        rng.gen_bool(self.chance.min(1.0))
+            .then(|| rng.gen_range(0.0f32..=1.0))
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn drive_offs_come_only_at_a_standstill_forward_and_at_their_chance() {
+        let d = DriveOffs {
+            seed: 5,
+            chance: 0.2,
+            below: 0.3,
+        };
+        let drawn: Vec<Option<f32>> = (0..20_000).map(|k| d.value(0, k, 0.1)).collect();
+        let share = drawn.iter().filter(|v| v.is_some()).count() as f64 / 20_000.0;
+        assert!((share - 0.2).abs() < 0.015, "share {share:.3}");
+        assert!(drawn.iter().flatten().all(|v| (0.0..=1.0).contains(v)));
+        // Spread over the forward values, not one of them.
+        let high = drawn.iter().flatten().filter(|&&v| v > 0.5).count() as f64;
+        let all = drawn.iter().flatten().count() as f64;
+        assert!((high / all - 0.5).abs() < 0.05, "{}", high / all);
+        // Moving, never; the same (world, decision) draws the same, another world not.
+        assert!((0..20_000).all(|k| d.value(0, k, 0.3).is_none()));
+        assert_eq!(drawn[123], d.value(0, 123, 0.0));
+        let other: Vec<Option<f32>> = (0..20_000).map(|k| d.value(1, k, 0.1)).collect();
+        assert_ne!(drawn, other);
+        // Nor the bursts' stream: starts of bursts of the same seed fall elsewhere.
+        let b = Bursts {
+            seed: 5,
+            chance: 0.2,
+            len: 1,
+        };
+        let starts: Vec<bool> = (0..20_000).map(|k| b.value(0, k).is_some()).collect();
+        assert_ne!(
+            starts,
+            drawn.iter().map(|v| v.is_some()).collect::<Vec<_>>()
+        );
+        let off = DriveOffs { chance: 0.0, ..d };
+        assert!((0..1000).all(|k| off.value(0, k, 0.0).is_none()));
+    }
 
     #[test]
     fn bursts_hold_one_value_for_their_length_and_cover_the_expected_share() {

@@ -356,6 +356,13 @@ pub struct TrainConfig {
     pub burst_chance: f64,
     pub burst_len: u64,
     pub burst_dim: usize,
+    /// Driving off from a standstill (`bursts::DriveOffs`): the chance, at a decision
+    /// where a training world's car is under `driveoff_below` m/s and the speed is
+    /// chosen, that its speed takes a forward value drawn in [0, 1] in place of the
+    /// policy's (held as the policy's would be under `actor_critic.action_hold`). 0, the
+    /// default: none. Not in the prefill, nor in evaluations.
+    pub driveoff_chance: f64,
+    pub driveoff_below: f64,
     pub eval_every: u64,
     pub eval_episodes: u64,
     pub checkpoint_minutes: f64,
@@ -379,6 +386,8 @@ impl Default for TrainConfig {
             burst_chance: 0.0,
             burst_len: 15,
             burst_dim: 1,
+            driveoff_chance: 0.0,
+            driveoff_below: 0.3,
             eval_every: 10_000,
             eval_episodes: 5,
             checkpoint_minutes: 10.0,
@@ -401,6 +410,15 @@ pub struct EnvConfig {
     /// An episode ends as a stall after this long under 1 km/h (the paper: 60 s). Short
     /// episodes need a shorter one, or a car that never moves would count as a success.
     pub stall_seconds: f64,
+    /// Training episodes end as a stall after this long instead (0: `stall_seconds`);
+    /// evaluations keep `stall_seconds`, so success rates stay comparable. Standing on a
+    /// clear road is a stall in the making, but 60 s of it lie far beyond what the
+    /// discount of 0.98 per decision sees (0.98^300 = 0.002), so the return of standing
+    /// was that of no reward at all (session 28: 167 standing stretches of 10 s or more
+    /// in the first 110,000 decisions, 123 of them with no car and no red light in view).
+    /// Ended sooner in training, standing shows its cost within the horizon; a red light
+    /// holds a car about 20 s at most (12 s green, 3 yellow, 2 all red per phase).
+    pub train_stall_seconds: f64,
     /// Control periods (0.1 s each) one decision of the agent is held for, rewards summed.
     /// Episodes, stalls and the step budget stay counted in the world's own periods; the
     /// training loop's steps are decisions.
@@ -442,6 +460,7 @@ impl Default for EnvConfig {
             episode_steps: 1000,
             schedule_every: 0,
             stall_seconds: 60.0,
+            train_stall_seconds: 0.0,
             action_repeat: 1,
             route_width: 0.75,
             cruise_speed: 0.0,
@@ -891,6 +910,20 @@ impl Config {
                 t.burst_dim
             ));
         }
+        if !(0.0..=1.0).contains(&t.driveoff_chance)
+            || !(t.driveoff_below.is_finite() && t.driveoff_below > 0.0)
+        {
+            return bad(format!(
+                "train.driveoff_chance must be from 0 to 1 and train.driveoff_below a speed over 0 m/s, got {} and {}",
+                t.driveoff_chance, t.driveoff_below
+            ));
+        }
+        let stall = self.env.train_stall_seconds;
+        if !(stall.is_finite() && stall >= 0.0) {
+            return bad(format!(
+                "env.train_stall_seconds must be 0 (env.stall_seconds) or a time in seconds, got {stall}"
+            ));
+        }
         if self.train.prefill_hold == 0 {
             return bad("train.prefill_hold must be at least 1".into());
         }
@@ -1052,6 +1085,9 @@ mod tests {
             ("train.burst_chance=nan", "train.burst_chance"),
             ("train.burst_len=0", "train.burst_len"),
             ("train.burst_dim=2", "train.burst_dim"),
+            ("train.driveoff_chance=-0.1", "train.driveoff_chance"),
+            ("train.driveoff_below=0", "train.driveoff_below"),
+            ("env.train_stall_seconds=-1", "env.train_stall_seconds"),
             (
                 "actor_critic.action_hold=[1, 0]",
                 "actor_critic.action_hold",

@@ -27,7 +27,7 @@ use crate::behavior::{
     steer_change_penalty, steering_penalty, task_head_reward, ActorCritic, EarlierSteps,
     ReplayTargets,
 };
-use crate::bursts::Bursts;
+use crate::bursts::{Bursts, DriveOffs};
 use crate::config::{Config, WorldModelMode};
 use crate::curiosity::Curiosity;
 use crate::nn::optim::Adam;
@@ -729,6 +729,32 @@ fn hold_bursts(av: &mut [f32], held: &HeldBursts, decision: u64) -> bool {
     any
 }
 
+/// Puts a drawn forward value into the speed dimension of every world in `av` whose car
+/// stands (`DriveOffs`) where the speed is chosen at `decision` (by `hold`, or a new
+/// episode's first decision); whether any was.
+fn drive_off(
+    av: &mut [f32],
+    offs: &DriveOffs,
+    hold: &crate::hold::ActionHold,
+    obs: &[Observation],
+    first: &[bool],
+    decision: u64,
+) -> bool {
+    use indrive_world::env::slot;
+    let mut any = false;
+    let chosen = hold.chooses(1, decision);
+    for (world, action) in av.chunks_mut(ACTION_DIM as usize).enumerate() {
+        if !(chosen || first[world]) {
+            continue;
+        }
+        if let Some(v) = offs.value(world, decision, obs[world].vector[slot::SPEED]) {
+            action[1] = v;
+            any = true;
+        }
+    }
+    any
+}
+
 /// Trains an agent with `cfg` on worlds from `make_env`, under `opts.logdir`.
 pub fn train(
     cfg: &Config,
@@ -858,6 +884,11 @@ pub fn train(
         },
         dim: tc.burst_dim,
     };
+    let drive_offs = DriveOffs {
+        seed: tc.seed,
+        chance: tc.driveoff_chance,
+        below: tc.driveoff_below as f32,
+    };
     while env_steps < opts.steps && !stop.load(Ordering::SeqCst) {
         tch::manual_seed(seed_of(tc.seed, 2, env_steps));
         // Every world's decisions so far: the counter of holds, bursts and the prefill.
@@ -875,7 +906,17 @@ pub fn train(
             ));
         }
         let mut av = Vec::<f32>::try_from(a.flatten(0, -1).to_device(Device::Cpu))?;
-        if env_steps >= random_steps && hold_bursts(&mut av, &held_bursts, decision) {
+        let exploring = env_steps >= random_steps
+            && (hold_bursts(&mut av, &held_bursts, decision)
+                | drive_off(
+                    &mut av,
+                    &drive_offs,
+                    &agent.acting().hold,
+                    &obs,
+                    &first,
+                    decision,
+                ));
+        if exploring {
             // The held values, moved onto the actor's values as the prefill's are, replace
             // the policy's in what the worlds do, in the replay and in the action the
             // next posterior step is conditioned on.
@@ -1324,6 +1365,46 @@ mod tests {
     use indrive_world::task::TaskRewards;
 
     use super::*;
+
+    #[test]
+    fn drive_offs_replace_the_speed_only_where_the_car_stands_and_the_speed_is_chosen() {
+        let at = |speed: f32| Observation {
+            bev: vec![],
+            vector: [speed, 0.0, 0.5, 0.0, 0.0, 0.0, 0.0, 30.0, 0.0],
+        };
+        // World 0 stands, world 1 drives; a drive-off at every chance; speed held 5.
+        let obs = [at(0.1), at(4.0)];
+        let offs = DriveOffs {
+            seed: 1,
+            chance: 1.0,
+            below: 0.3,
+        };
+        let hold = crate::hold::ActionHold::new(&[1, 5]);
+        let policy = [0.2f32, -1.0, -0.3, -1.0];
+        let mut av = policy;
+        assert!(drive_off(&mut av, &offs, &hold, &obs, &[false, false], 10));
+        assert_eq!(
+            [av[0], av[2], av[3]],
+            [0.2, -0.3, -1.0],
+            "steer and world 1 kept"
+        );
+        assert!((0.0..=1.0).contains(&av[1]), "{}", av[1]);
+        // Between choices the hold keeps the speed: nothing is drawn, unless an episode
+        // begins there.
+        let mut av = policy;
+        assert!(!drive_off(&mut av, &offs, &hold, &obs, &[false, false], 11));
+        assert_eq!(av, policy);
+        assert!(drive_off(&mut av, &offs, &hold, &obs, &[true, false], 11));
+        assert!(av[1] >= 0.0);
+        // No chance: the policy's actions.
+        let mut av = policy;
+        let none = DriveOffs {
+            chance: 0.0,
+            ..offs
+        };
+        assert!(!drive_off(&mut av, &none, &hold, &obs, &[true, true], 10));
+        assert_eq!(av, policy);
+    }
 
     /// A world whose episodes do not depend on the actions: seed s lasts 2 + s % 7 steps,
     /// pays 1 + s % 3 per step, drives 1 m/s and ends in success for even seeds, off the

@@ -169,7 +169,8 @@ pub fn world_config(cfg: &Config) -> Result<WorldConfig> {
 
 /// One world of `town` as the agent of `cfg` sees it: `wcfg`'s world, each decision held
 /// for the run's action repeat; a training world ends episodes on red lights where the run
-/// asks for it (`env.red_light_ends`), an evaluation world never does.
+/// asks for it (`env.red_light_ends`), an evaluation world never does, and a training
+/// world's stalls come after `env.train_stall_seconds` where that is set.
 pub fn agent_world(
     town: &Arc<Town>,
     wcfg: &WorldConfig,
@@ -178,6 +179,11 @@ pub fn agent_world(
 ) -> Result<ActionRepeat<DrivingEnv>> {
     let wcfg = WorldConfig {
         red_light_ends: cfg.env.red_light_ends && purpose == WorldUse::Training,
+        stall_seconds: if purpose == WorldUse::Training && cfg.env.train_stall_seconds > 0.0 {
+            cfg.env.train_stall_seconds
+        } else {
+            wcfg.stall_seconds
+        },
         ..wcfg.clone()
     };
     let world = DrivingEnv::new(Arc::clone(town), wcfg)?;
@@ -713,6 +719,22 @@ mod tests {
         assert!(ends_on_red(true, WorldUse::Training));
         assert!(!ends_on_red(true, WorldUse::Evaluation));
         assert!(!ends_on_red(false, WorldUse::Training));
+    }
+
+    #[test]
+    fn only_training_worlds_stall_after_the_training_stall_time() {
+        let stall = |sets: &[&str], purpose| {
+            let sets: Vec<String> = sets.iter().map(|s| s.to_string()).collect();
+            let cfg = Config::build("tiny", Algo::Dreamerv3, &sets).unwrap();
+            let wcfg = world_config(&cfg).unwrap();
+            let town = Town::new(load_map("town-unseen").unwrap(), wcfg.bev.res);
+            let world = agent_world(&town, &wcfg, &cfg, purpose).unwrap();
+            world.inner().cfg.stall_seconds
+        };
+        let both = ["env.stall_seconds=60", "env.train_stall_seconds=25"];
+        assert_eq!(stall(&both, WorldUse::Training), 25.0);
+        assert_eq!(stall(&both, WorldUse::Evaluation), 60.0);
+        assert_eq!(stall(&both[..1], WorldUse::Training), 60.0);
     }
 
     #[test]
