@@ -5,7 +5,11 @@
 //! Where the two speeds part, the model has not learnt what the pedals do; where the
 //! imagined returns of the values hardly differ, the actor has nothing to choose by.
 //! The states where the car closes in on the car ahead are probed apart as well (all of
-//! them, not one in `every`): there, and only there, slowing down should pay.
+//! them, not one in `every`): there, and only there, slowing down should pay. For them the
+//! least gap to the car ahead over the horizon, as the model decodes it and as the
+//! physics gives it with the car ahead holding its speed, tells whether the model's
+//! dynamics see the car ahead coming; the continue head's chance of an end then says
+//! whether it reads a crash from a gap it does see.
 
 use anyhow::Result;
 use indrive_world::env::{slot, Env, Observation, DT};
@@ -54,6 +58,12 @@ pub struct ProbeRow {
     /// what holding the value is worth.
     pub model_return_value: f64,
     pub model_alive: f64,
+    /// The gap to the car ahead now (m; `GAP_RANGE` when none), and its least value over
+    /// the horizon by the physics (the car ahead holding its speed; 0 where they would
+    /// meet) and as the model decodes it from its imagined states.
+    pub gap_now: f64,
+    pub physics_gap_min: f64,
+    pub model_gap_min: f64,
     /// The share of these states whose episode really went on for `horizon` more decisions
     /// (or reached its step budget): ended by a collision, leaving the road, driving the
     /// wrong way or a stall within them, it did not. Held against `model_alive`, it shows
@@ -72,6 +82,21 @@ fn physics_speed(c: &Controls, accel: f64, v: f64, steps: usize) -> f64 {
         v = (v + commanded_accel(p, a.throttle, a.brake, v) * DT).clamp(0.0, p.max_speed);
     }
     v
+}
+
+/// The least gap (m, not under 0) over `steps` periods of a held action value from speed
+/// `v` and `gap` to a car ahead that holds its speed, `v` - `closing` (not under 0).
+fn physics_gap_min(c: &Controls, accel: f64, v: f64, gap: f64, closing: f64, steps: usize) -> f64 {
+    let p = &c.vehicle;
+    let ahead = (v - closing).max(0.0);
+    let (mut v, mut gap, mut least) = (v, gap, gap);
+    for _ in 0..steps {
+        let a = c.action_at(&[0.0, accel as f32], v, 0.0);
+        v = (v + commanded_accel(p, a.throttle, a.brake, v) * DT).clamp(0.0, p.max_speed);
+        gap += (ahead - v) * DT;
+        least = least.min(gap);
+    }
+    least.max(0.0)
 }
 
 /// Whether an episode of `decisions` decisions that ended by `end` went on for `horizon`
@@ -96,6 +121,7 @@ pub fn probe_accelerations(
     let _g = tch::no_grad_guard();
     tch::manual_seed(seed as i64);
     let (mut hs, mut zs, mut speeds, mut groups) = (vec![], vec![], vec![], vec![]);
+    let (mut gaps, mut closings) = (vec![], vec![]);
     // Whether each state's episode went on `horizon` more decisions, known at its end.
     let mut real_alive: Vec<f64> = vec![];
     for ep in 0..episodes {
@@ -110,6 +136,8 @@ pub fn probe_accelerations(
                         hs.push(d.state.h.shallow_clone());
                         zs.push(d.state.z.shallow_clone());
                         speeds.push(d.obs.vector[slot::SPEED] as f64);
+                        gaps.push(d.obs.vector[slot::GAP] as f64);
+                        closings.push(d.obs.vector[slot::CLOSING] as f64);
                         groups.push(closing);
                         taken_at.push(d.k);
                     }
@@ -140,12 +168,17 @@ pub fn probe_accelerations(
         let mut ret = Tensor::zeros([n as i64], (Kind::Float, agent.device));
         let mut alive = ret.ones_like();
         let mut disc = ret.ones_like();
+        let mut gap_min = Tensor::from_slice(&gaps)
+            .to_kind(Kind::Float)
+            .to_device(agent.device);
         for _ in 0..horizon {
             let steer = agent.ac.policy(&s.feat()).mode().narrow(1, 0, 1);
             let held = Tensor::full_like(&steer, accel);
             let a = Tensor::cat(&[&steer, &held], 1);
             let (next, _) = agent.wm.img_step(&s, &a);
             let feat = next.feat();
+            let gap = agent.wm.decode_vector(&feat).select(1, slot::GAP as i64);
+            gap_min = gap_min.minimum(&gap);
             ret += &disc * task_head_reward(&agent.wm, &feat, end_penalty);
             let cont = agent.wm.cont_of(&feat);
             disc = disc * &cont * gamma;
@@ -156,11 +189,15 @@ pub fn probe_accelerations(
         let with_value = &ret + &disc * agent.ac.value(&feat);
         let model_speed = to_vec(&agent.wm.decode_vector(&feat).select(1, slot::SPEED as i64))?;
         let (ret, with_value, alive) = (to_vec(&ret)?, to_vec(&with_value)?, to_vec(&alive)?);
+        let model_gap_min = to_vec(&gap_min.clamp_min(0.0))?;
         // The world runs `action_repeat` periods per decision.
         let periods = horizon * agent.cfg.env.action_repeat as usize;
         let physics: Vec<f64> = speeds
             .iter()
             .map(|&v| physics_speed(&controls, accel, v, periods))
+            .collect();
+        let physics_gap: Vec<f64> = (0..n)
+            .map(|i| physics_gap_min(&controls, accel, speeds[i], gaps[i], closings[i], periods))
             .collect();
         for closing in [false, true] {
             for (lo, hi) in SPEED_BANDS {
@@ -182,6 +219,9 @@ pub fn probe_accelerations(
                     model_return: mean(&ret),
                     model_return_value: mean(&with_value),
                     model_alive: mean(&alive),
+                    gap_now: mean(&gaps),
+                    physics_gap_min: mean(&physics_gap),
+                    model_gap_min: mean(&model_gap_min),
                     real_alive: mean(&real_alive),
                 });
             }
@@ -199,7 +239,7 @@ pub fn probe_accelerations(
 /// The rows as a Markdown table.
 pub fn probe_table(rows: &[ProbeRow], horizon: usize) -> String {
     let mut out = format!(
-        "| speed band (m/s) | acceleration held | states | speed now (m/s) | physics after {horizon} (m/s) | model after {horizon} (m/s) | imagined return | with the value after | imagined still running | really still running |\n|---|---|---|---|---|---|---|---|---|---|\n"
+        "| speed band (m/s) | acceleration held | states | speed now (m/s) | physics after {horizon} (m/s) | model after {horizon} (m/s) | imagined return | with the value after | imagined still running | really still running | gap now (m) | least gap, physics (m) | least gap, model (m) |\n|---|---|---|---|---|---|---|---|---|---|---|---|---|\n"
     );
     for r in rows {
         let (lo, hi) = r.speed_band;
@@ -212,7 +252,7 @@ pub fn probe_table(rows: &[ProbeRow], horizon: usize) -> String {
             band += ", closing in";
         }
         out += &format!(
-            "| {band} | {:+.2} | {} | {:.2} | {:.2} | {:.2} | {:.2} | {:.2} | {:.2} | {:.2} |\n",
+            "| {band} | {:+.2} | {} | {:.2} | {:.2} | {:.2} | {:.2} | {:.2} | {:.2} | {:.2} | {:.1} | {:.1} | {:.1} |\n",
             r.accel,
             r.states,
             r.speed_now,
@@ -221,7 +261,10 @@ pub fn probe_table(rows: &[ProbeRow], horizon: usize) -> String {
             r.model_return,
             r.model_return_value,
             r.model_alive,
-            r.real_alive
+            r.real_alive,
+            r.gap_now,
+            r.physics_gap_min,
+            r.model_gap_min
         );
     }
     out
@@ -256,6 +299,32 @@ mod tests {
         c.cruise = 8.0;
         let v = physics_speed(&c, 0.0, 3.0, 10);
         assert!((v - (4.0 - 0.8f64.powi(10))).abs() < 1e-9, "{v}");
+    }
+
+    #[test]
+    fn physics_gap_by_hand() {
+        let mut c = Controls {
+            vehicle: VehicleParams {
+                rolling: 0.0,
+                aero: 0.0,
+                ..Default::default()
+            },
+            ..Controls::pedals()
+        };
+        // Coasting at 3 m/s without drag onto a car stopped 5 m ahead: 0.3 m a period,
+        // 2 m left after 10 periods; after 20 they would have met.
+        assert!((physics_gap_min(&c, 0.0, 3.0, 5.0, 3.0, 10) - 2.0).abs() < 1e-9);
+        assert_eq!(physics_gap_min(&c, 0.0, 3.0, 5.0, 3.0, 20), 0.0);
+        // Braking at 4 m/s^2 from 2 m/s stops within 0.5 s, the periods' end speeds 1.6,
+        // 1.2, 0.8, 0.4 and 0: 0.4 m gone.
+        assert!((physics_gap_min(&c, -0.5, 2.0, 5.0, 2.0, 10) - 4.6).abs() < 1e-9);
+        // A car ahead as fast as the car: the gap holds; faster: the least gap is now's.
+        assert_eq!(physics_gap_min(&c, 0.0, 3.0, 5.0, 0.0, 10), 5.0);
+        assert_eq!(physics_gap_min(&c, 0.0, 3.0, 5.0, -2.0, 10), 5.0);
+        c.cruise = 8.0;
+        // Held at 4 m/s by the cruise control, 1 m/s faster than the car ahead.
+        let least = physics_gap_min(&c, 0.0, 4.0, 5.0, 1.0, 10);
+        assert!((least - 4.0).abs() < 1e-9, "{least}");
     }
 
     #[test]
