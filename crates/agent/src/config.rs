@@ -910,9 +910,8 @@ impl Config {
                 t.burst_dim
             ));
         }
-        if !(0.0..=1.0).contains(&t.driveoff_chance)
-            || !(t.driveoff_below.is_finite() && t.driveoff_below > 0.0)
-        {
+        let chance_ok = (0.0..=1.0).contains(&t.driveoff_chance);
+        if !(chance_ok && t.driveoff_below.is_finite() && t.driveoff_below > 0.0) {
             return bad(format!(
                 "train.driveoff_chance must be from 0 to 1 and train.driveoff_below a speed over 0 m/s, got {} and {}",
                 t.driveoff_chance, t.driveoff_below
