@@ -906,6 +906,8 @@ pub fn train(
             ));
         }
         let mut av = Vec::<f32>::try_from(a.flatten(0, -1).to_device(Device::Cpu))?;
+        // `|`, not `||`: a burst and a drive-off may both change this decision (the
+        // drive-off's speed wins).
         let exploring = env_steps >= random_steps
             && (hold_bursts(&mut av, &held_bursts, decision)
                 | drive_off(
