@@ -65,6 +65,13 @@ pub struct ModelConfig {
     /// not see a constant weight, so what changes is the shared state.
     pub reward_scale: f64,
     pub cont_scale: f64,
+    /// Weight of the vector decoder's loss (DreamerV3: 1, one loss per observation key).
+    /// The vector holds the driving state (the gap to the car ahead, the closing speed)
+    /// in 9 numbers whose loss is about 0.2 beside an image loss of about 120 (session
+    /// 28): the shared state then follows the image, and the probe's model imagined the
+    /// least gap to the car ahead within 2 m alike at every speed target where the
+    /// physics put 4 m between braking and the top speed.
+    pub vector_scale: f64,
     /// The infraction penalty (`env.infraction_penalty`) learnt by the continue head
     /// instead of the reward head: the reward head's targets leave it out (the replay
     /// flags the steps it was charged at), and imagination charges it back as
@@ -163,6 +170,7 @@ impl Default for ModelConfig {
             rep_scale: 0.1,
             reward_scale: 1.0,
             cont_scale: 1.0,
+            vector_scale: 1.0,
             penalty_by_continue: false,
             symlog: true,
             twohot: true,
@@ -877,6 +885,11 @@ impl Config {
                 "a weight (0 or more)",
             ),
             (
+                "model.vector_scale",
+                self.model.vector_scale,
+                "a weight (0 or more)",
+            ),
+            (
                 "env.infraction_penalty",
                 self.env.infraction_penalty,
                 "a penalty (0 or more)",
@@ -1023,6 +1036,7 @@ mod tests {
         for key in [
             "model.reward_scale",
             "model.cont_scale",
+            "model.vector_scale",
             "env.infraction_penalty",
         ] {
             let e = error_of(&[&format!("{key}=-1")]);

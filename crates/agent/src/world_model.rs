@@ -467,7 +467,7 @@ impl WorldModel {
         };
         let (dyn_loss, rep_loss) = kl_losses(&post, &prior, self.cfg.unimix, self.cfg.free_nats);
         let loss = &img_loss
-            + &vec_loss
+            + &vec_loss * self.cfg.vector_scale
             + &rew_loss * self.cfg.reward_scale
             + &cont_loss * self.cfg.cont_scale
             + &dyn_loss * self.cfg.dyn_scale
@@ -614,12 +614,13 @@ mod tests {
     }
 
     #[test]
-    fn the_loss_weighs_the_reward_and_continue_heads_by_their_scales() {
+    fn the_loss_weighs_the_vector_reward_and_continue_heads_by_their_scales() {
         tch::manual_seed(3);
         let (base, s) = tiny();
         let cfg = ModelConfig {
             reward_scale: 2.0,
             cont_scale: 3.0,
+            vector_scale: 5.0,
             ..base
         };
         let mut wm = WorldModel::new(&cfg, &OptimConfig::default(), s, Device::Cpu);
@@ -628,12 +629,15 @@ mod tests {
         bt.cont = Tensor::rand([2, 6], (Kind::Float, Device::Cpu)).round();
         let (m, _) = wm.train_step(&bt);
         let parts = m["wm/image"]
-            + m["wm/vector"]
+            + 5.0 * m["wm/vector"]
             + 2.0 * m["wm/reward"]
             + 3.0 * m["wm/cont"]
             + cfg.dyn_scale * m["wm/kl_dyn"]
             + cfg.rep_scale * m["wm/kl_rep"];
-        assert!(m["wm/reward"] > 0.1 && m["wm/cont"] > 0.1, "{m:?}");
+        assert!(
+            m["wm/reward"] > 0.1 && m["wm/cont"] > 0.1 && m["wm/vector"] > 0.1,
+            "{m:?}"
+        );
         assert!(
             (m["wm/loss"] - parts).abs() < 1e-3 * parts.abs(),
             "total {} against the weighted parts {parts}",
