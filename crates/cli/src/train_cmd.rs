@@ -703,14 +703,18 @@ pub fn read_last_coverage(path: &std::path::Path) -> serde_json::Value {
 mod tests {
     use super::*;
 
+    /// A world of town-unseen made for `purpose` by a run of the tiny preset with `sets`.
+    fn world_made(sets: &[String], purpose: WorldUse) -> ActionRepeat<DrivingEnv> {
+        let cfg = Config::build("tiny", Algo::Dreamerv3, sets).unwrap();
+        let wcfg = world_config(&cfg).unwrap();
+        let town = Town::new(load_map("town-unseen").unwrap(), wcfg.bev.res);
+        agent_world(&town, &wcfg, &cfg, purpose).unwrap()
+    }
+
     /// Whether a world made for `purpose` by a run that sets `env.red_light_ends` to `ends`
     /// ends its episodes on red lights.
     fn ends_on_red(ends: bool, purpose: WorldUse) -> bool {
-        let sets = [format!("env.red_light_ends={ends}")];
-        let cfg = Config::build("tiny", Algo::Dreamerv3, &sets).unwrap();
-        let wcfg = world_config(&cfg).unwrap();
-        let town = Town::new(load_map("town-unseen").unwrap(), wcfg.bev.res);
-        let world = agent_world(&town, &wcfg, &cfg, purpose).unwrap();
+        let world = world_made(&[format!("env.red_light_ends={ends}")], purpose);
         world.inner().cfg.red_light_ends
     }
 
@@ -725,11 +729,7 @@ mod tests {
     fn only_training_worlds_stall_after_the_training_stall_time() {
         let stall = |sets: &[&str], purpose| {
             let sets: Vec<String> = sets.iter().map(|s| s.to_string()).collect();
-            let cfg = Config::build("tiny", Algo::Dreamerv3, &sets).unwrap();
-            let wcfg = world_config(&cfg).unwrap();
-            let town = Town::new(load_map("town-unseen").unwrap(), wcfg.bev.res);
-            let world = agent_world(&town, &wcfg, &cfg, purpose).unwrap();
-            world.inner().cfg.stall_seconds
+            world_made(&sets, purpose).inner().cfg.stall_seconds
         };
         let both = ["env.stall_seconds=60", "env.train_stall_seconds=25"];
         assert_eq!(stall(&both, WorldUse::Training), 25.0);
@@ -753,11 +753,7 @@ mod tests {
     #[test]
     fn the_driving_state_in_the_vector_follows_the_run_config() {
         for on in [true, false] {
-            let sets = [format!("env.driving_state={on}")];
-            let cfg = Config::build("tiny", Algo::Dreamerv3, &sets).unwrap();
-            let wcfg = world_config(&cfg).unwrap();
-            let town = Town::new(load_map("town-unseen").unwrap(), wcfg.bev.res);
-            let mut world = agent_world(&town, &wcfg, &cfg, WorldUse::Training).unwrap();
+            let mut world = world_made(&[format!("env.driving_state={on}")], WorldUse::Training);
             // The gap to the car ahead is never 0 m with the state on (at most 30 m, at
             // least a car's length of free road at a reset); zeros all with it off.
             let obs = world.reset(3);
