@@ -31,18 +31,18 @@ impl Bursts {
         }
         let first = decision.saturating_sub(self.len - 1);
         (first..=decision).rev().find_map(|start| {
-            let mut rng = ChaCha8Rng::seed_from_u64(self.mix(world, start));
+            let mut rng = ChaCha8Rng::seed_from_u64(decision_seed(self.seed, world, start));
             rng.gen_bool(self.chance.min(1.0))
                 .then(|| rng.gen_range(-1.0f32..=1.0))
         })
     }
+}
 
-    /// One seed per (run, world, decision).
-    fn mix(&self, world: usize, decision: u64) -> u64 {
-        self.seed.wrapping_mul(0x9E37_79B9_7F4A_7C15)
-            ^ (world as u64 + 1).wrapping_mul(0xD1B5_4A32_D192_ED03)
-            ^ decision.wrapping_mul(0xA24B_AED4_963E_E407)
-    }
+/// One seed per (run's `seed`, world, decision).
+fn decision_seed(seed: u64, world: usize, decision: u64) -> u64 {
+    seed.wrapping_mul(0x9E37_79B9_7F4A_7C15)
+        ^ (world as u64 + 1).wrapping_mul(0xD1B5_4A32_D192_ED03)
+        ^ decision.wrapping_mul(0xA24B_AED4_963E_E407)
 }
 
 /// Driving off from a standstill now and then: at a decision where a training world's car
@@ -71,12 +71,8 @@ impl DriveOffs {
             return None;
         }
         // Another stream than the bursts' for the same (seed, world, decision).
-        let bursts = Bursts {
-            seed: self.seed ^ 0x5DEE_CE66_D1CE_5EED,
-            chance: self.chance,
-            len: 1,
-        };
-        let mut rng = ChaCha8Rng::seed_from_u64(bursts.mix(world, decision));
+        let seed = decision_seed(self.seed ^ 0x5DEE_CE66_D1CE_5EED, world, decision);
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
         rng.gen_bool(self.chance.min(1.0))
             .then(|| rng.gen_range(0.0f32..=1.0))
     }
