@@ -726,6 +726,7 @@ mod tests {
 
     #[test]
     fn scaled_gradient_keeps_the_value_and_scales_the_gradient() {
+        let _torch = crate::torch_serial();
         let x = Tensor::from_slice(&[0.35f32, -0.7, 0.1, 0.5])
             .reshape([2, 2])
             .set_requires_grad(true);
@@ -741,17 +742,20 @@ mod tests {
 
     #[test]
     fn imagination_learns_to_prefer_the_rewarded_action() {
+        let _torch = crate::torch_serial();
         prefers_the_rewarded_action(ActorGrad::Dynamics, 150, vec![], Paid::default());
     }
 
     #[test]
     fn reinforce_learns_to_prefer_the_rewarded_action() {
+        let _torch = crate::torch_serial();
         // Its rollout records no graph: the actor's gradient comes from the log-densities.
         prefers_the_rewarded_action(ActorGrad::Reinforce, 300, vec![], Paid::default());
     }
 
     #[test]
     fn binned_reinforce_learns_to_prefer_the_rewarded_action() {
+        let _torch = crate::torch_serial();
         // The greedy action must become the top value of the first dimension.
         let bins = vec![vec![-1.0, -0.5, 0.0, 0.5, 1.0], vec![-1.0, 0.0, 1.0]];
         prefers_the_rewarded_action(ActorGrad::Reinforce, 300, bins, Paid::default());
@@ -759,6 +763,7 @@ mod tests {
 
     #[test]
     fn the_lookahead_learns_to_prefer_the_rewarded_action_without_the_score() {
+        let _torch = crate::torch_serial();
         // The paid dimension's REINFORCE score is off under the lookahead: only the
         // held returns of its values teach it, held for 3 decisions.
         let bins = vec![vec![-1.0, 0.0, 1.0], vec![-1.0, 0.0, 0.5, 1.0]];
@@ -773,17 +778,20 @@ mod tests {
 
     #[test]
     fn binned_straight_through_learns_to_prefer_the_rewarded_action() {
+        let _torch = crate::torch_serial();
         let bins = vec![vec![-1.0, 0.0, 1.0], vec![-1.0, 1.0]];
         prefers_the_rewarded_action(ActorGrad::Dynamics, 150, bins, Paid::default());
     }
 
     #[test]
     fn the_mix_of_both_learns_to_prefer_the_rewarded_action() {
+        let _torch = crate::torch_serial();
         prefers_the_rewarded_action(ActorGrad::Both, 150, vec![], Paid::default());
     }
 
     #[test]
     fn the_critic_learns_the_imagined_return_with_either_actor_gradient() {
+        let _torch = crate::torch_serial();
         // A reward of 1 at every imagined step: the critic's value at the starts must
         // climb from about 0 to the imagined return it bootstraps, whichever gradient the
         // actor takes (through the dynamics its loss runs through the critic's forward,
@@ -874,6 +882,7 @@ mod tests {
 
     #[test]
     fn split_gradients_learn_each_dimension_their_own_way() {
+        let _torch = crate::torch_serial();
         let bins = vec![vec![-1.0, 0.0, 1.0], vec![-1.0, 0.0, 1.0]];
         let dims = vec![ActorGrad::Reinforce, ActorGrad::Dynamics];
         // Acceleration through the dynamics: as fast as the dynamics alone.
@@ -895,6 +904,7 @@ mod tests {
 
     #[test]
     fn the_continue_head_charges_the_end_penalty_at_its_chance_of_an_end() {
+        let _torch = crate::torch_serial();
         let (_, _, wm) = tiny_setup(0);
         let feat = wm.initial(5).feat().randn_like();
         let v = |t: &Tensor| Vec::<f64>::try_from(t.to_kind(Kind::Double)).unwrap();
@@ -916,6 +926,7 @@ mod tests {
 
     #[test]
     fn gradient_weights_per_dimension() {
+        let _torch = crate::torch_serial();
         let (model, _) = tiny_model();
         let optim = OptimConfig::default();
         let cfg = ActorCriticConfig {
@@ -943,6 +954,7 @@ mod tests {
 
     #[test]
     fn the_replay_value_loss_teaches_the_critic_what_the_replay_paid() {
+        let _torch = crate::torch_serial();
         // Imagination pays nothing; the replayed sequences pay 1 per step. Only with the
         // replay value loss does the critic learn that the starts are worth something:
         // with gamma 0.9 the replay's returns tend to 1 / (1 - 0.9) = 10 far from the
@@ -983,6 +995,7 @@ mod tests {
 
     #[test]
     fn with_imag_last_the_replay_value_loss_still_learns_the_steps_before_the_starts() {
+        let _torch = crate::torch_serial();
         // Sequences of 8, imagination from the last 2. The replay pays 1 per step before
         // the starts and nothing from them on, imagination nothing: only the steps before
         // the starts tell the critic that anything is paid, and it learns that there only
@@ -1113,6 +1126,7 @@ mod tests {
 
     #[test]
     fn an_entropy_floor_keeps_the_paid_dimension_spread_while_its_best_value_stays_on_top() {
+        let _torch = crate::torch_serial();
         // REINFORCE pays the second dimension's value: without a floor its entropy
         // collapses onto the top value; with a floor of 0.8 nats it stays near the floor
         // (its weight grown from the least), and the top value is still the most likely.
@@ -1167,6 +1181,7 @@ mod tests {
 
     #[test]
     fn steer_change_penalty_by_hand() {
+        let _torch = crate::torch_serial();
         // H = 3, N = 1: steers 0.35, -0.35, -0.35 after 0.1; changes 0.25, 0.7, 0.
         let a = Tensor::from_slice(&[0.35f32, 0.5, -0.35, 0.5, -0.35, 0.0]).reshape([3, 1, 2]);
         let prev = Tensor::from_slice(&[0.1f32, 0.5]).reshape([1, 2]);
@@ -1180,6 +1195,7 @@ mod tests {
 
     #[test]
     fn steering_penalty_by_hand() {
+        let _torch = crate::torch_serial();
         // Steer first, acceleration second: only |steer| beyond delta pays, whatever the
         // acceleration.
         let a = Tensor::from_slice(&[0.0f32, 1.0, 0.5, -1.0, -0.6, 0.0, 0.9, 0.9]).reshape([4, 2]);
@@ -1189,6 +1205,7 @@ mod tests {
 
     #[test]
     fn imagination_holds_a_held_dimension_between_its_choices() {
+        let _torch = crate::torch_serial();
         use std::cell::RefCell;
 
         let (model, optim, wm) = tiny_setup(6);
@@ -1232,6 +1249,7 @@ mod tests {
 
     #[test]
     fn imagination_feeds_the_model_and_the_reward_actions_in_range() {
+        let _torch = crate::torch_serial();
         use std::cell::Cell;
 
         let (model, optim, wm) = tiny_setup(5);
@@ -1269,6 +1287,7 @@ mod dreamerv2_tests {
 
     #[test]
     fn dreamerv2_is_a_configuration_that_trains() {
+        let _torch = crate::torch_serial();
         tch::manual_seed(4);
         let mut cfg = Config::build(
             "tiny",

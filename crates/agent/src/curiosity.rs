@@ -331,21 +331,25 @@ mod tests {
 
     #[test]
     fn rnd_falls_where_trained_and_stays_high_elsewhere() {
+        let _torch = crate::torch_serial();
         falls_where_trained(Signal::Rnd);
     }
 
     #[test]
     fn icm_falls_where_trained_and_stays_high_elsewhere() {
+        let _torch = crate::torch_serial();
         falls_where_trained(Signal::Icm);
     }
 
     #[test]
     fn disagreement_through_the_interface() {
+        let _torch = crate::torch_serial();
         falls_where_trained(Signal::Disagreement);
     }
 
     #[test]
     fn rnd_target_does_not_learn() {
+        let _torch = crate::torch_serial();
         let (model, cfg) = cfgs(Signal::Rnd);
         let mut c = Rnd::new(&model, &cfg, 12, 0, Device::Cpu);
         let snap = |vs: &nn::VarStore, p: &str| -> Vec<Tensor> {
@@ -369,6 +373,7 @@ mod tests {
 
     #[test]
     fn icm_reward_is_half_the_forward_error_by_hand() {
+        let _torch = crate::torch_serial();
         // Every layer zero except the forward model's output bias (1): phi = 0, so the
         // forward model predicts 1 in every one of the K dimensions against a target of 0:
         // squared error 1 per dimension, mean 1, reward 0.5 times the scale (2) = 1.

@@ -57,6 +57,7 @@ mod tests {
 
     #[test]
     fn dreams_come_in_pairs_of_frames() {
+        let _torch = crate::torch_serial();
         tch::manual_seed(0);
         let cfg = Config::build("tiny", Algo::Dreamerv3, &[]).unwrap();
         let agent = Agent::new(&cfg, 1, SIZE, Device::Cpu);

@@ -151,6 +151,7 @@ mod tests {
 
     #[test]
     fn disagreement_falls_where_trained_and_stays_high_elsewhere() {
+        let _torch = crate::torch_serial();
         tch::manual_seed(0);
         let model = ModelConfig {
             units: 64,
@@ -192,6 +193,7 @@ mod tests {
 
     #[test]
     fn variance_by_hand() {
+        let _torch = crate::torch_serial();
         // Two members predicting 0 and 2 everywhere: variance (population) 1, std 1;
         // scaled by 3.
         let model = ModelConfig {

@@ -119,6 +119,7 @@ mod tests {
 
     #[test]
     fn held_entries_come_from_the_previous_action_but_a_new_episode_chooses() {
+        let _torch = crate::torch_serial();
         let h = ActionHold::new(&[1, 5]);
         let a = Tensor::from_slice(&[0.1f32, 1.0, -0.35, 0.5]).reshape([2, 2]);
         let prev = Tensor::from_slice(&[0.7f32, -1.0, 0.0, 0.0]).reshape([2, 2]);
@@ -134,6 +135,7 @@ mod tests {
 
     #[test]
     fn a_held_entry_passes_its_gradient_to_the_choice_it_holds() {
+        let _torch = crate::torch_serial();
         // Through the dynamics, a held speed's effect is credited to the decision that
         // chose it.
         let h = ActionHold::new(&[1, 3]);

@@ -44,6 +44,7 @@ mod tests {
 
     #[test]
     fn the_improved_policy_by_hand() {
+        let _torch = crate::torch_serial();
         // One state, two values: prior 0.9 / 0.1, returns 10 and 12 under a scale of 50
         // and eta 0.02, so advantages (10 - 12) / 1 = -2 and 0: the weights 0.9 e^-2 and
         // 0.1, normalised: 0.1218 / 0.2218 = 0.549 and 0.451.
@@ -81,6 +82,7 @@ mod tests {
 
     #[test]
     fn the_cross_entropy_pulls_a_dropped_value_as_hard_as_a_kept_one() {
+        let _torch = crate::torch_serial();
         // Its gradient on the logits is softmax - target, whatever the softmax.
         for p0 in [0.5f64, 0.003] {
             let logits = Tensor::from_slice(&[(1.0 - p0).ln() as f32, p0.ln() as f32])

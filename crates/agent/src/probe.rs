@@ -345,6 +345,7 @@ mod tests {
 
     #[test]
     fn an_end_within_the_horizon_is_seen_from_the_states_before_it() {
+        let _torch = crate::torch_serial();
         // 100 decisions (0..=99), the step after the last one a collision. From decision
         // 85 the 15 imagined steps are those of decisions 85..=99, the crash among them;
         // from 84 they are 84..=98 and the crash comes one step later.
@@ -361,6 +362,7 @@ mod tests {
 
     #[test]
     fn one_row_per_value_from_every_probed_state() {
+        let _torch = crate::torch_serial();
         tch::manual_seed(0);
         let cfg = Config::build("tiny", Algo::Dreamerv3, &[]).unwrap();
         let mut agent = Agent::new(&cfg, 1, SIZE, Device::Cpu);

@@ -1522,6 +1522,7 @@ mod tests {
 
     #[test]
     fn under_penalty_by_continue_the_reward_head_learns_the_reward_without_the_penalty() {
+        let _torch = crate::torch_serial();
         // One sequence: a drive, a crash (an infraction: reward -50 + 0.3 with the
         // preset's penalty 50), a new episode, a stall's end (no penalty: 0.2).
         let step = |r: f32, first: bool, terminal: bool, infraction: bool| Stored {
@@ -1565,6 +1566,7 @@ mod tests {
 
     #[test]
     fn imagining_from_the_last_states_leaves_the_world_model_as_it_was() {
+        let _torch = crate::torch_serial();
         let all = one_update(&[]);
         let last = one_update(&["actor_critic.imag_last=2"]);
         // The world model learnt from the same whole batch either way.
@@ -1613,6 +1615,7 @@ mod tests {
 
     #[test]
     fn the_policy_holds_a_held_dimension_between_its_choices() {
+        let _torch = crate::torch_serial();
         let cfg = Config::build(
             "tiny",
             crate::config::Algo::Dreamerv3,
@@ -1653,6 +1656,7 @@ mod tests {
 
     #[test]
     fn held_prefill_actions_change_once_a_block() {
+        let _torch = crate::torch_serial();
         let at = |d: u64, hold: u64| {
             Vec::<f32>::try_from(prefill_actions(7, d, hold, 3, Device::Cpu).flatten(0, -1))
                 .unwrap()
@@ -1681,6 +1685,7 @@ mod tests {
 
     #[test]
     fn episodes_side_by_side_are_the_same_episodes_as_one_after_another() {
+        let _torch = crate::torch_serial();
         let cfg = Config::build("tiny", crate::config::Algo::Dreamerv3, &[]).unwrap();
         let agent = Agent::new(&cfg, 1, 16, Device::Cpu);
         let seeds = Arc::new(Mutex::new(Vec::new()));

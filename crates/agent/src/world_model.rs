@@ -512,6 +512,7 @@ mod tests {
 
     #[test]
     fn last_steps_keeps_the_end_of_every_sequence() {
+        let _torch = crate::torch_serial();
         // 2 sequences of 3 steps, row r holding r: the last 2 steps are rows 1, 2, 4, 5.
         let h = Tensor::arange(6, (Kind::Float, Device::Cpu)).reshape([6, 1]);
         let z = (Tensor::arange(12, (Kind::Float, Device::Cpu)) / 2.0).reshape([6, 2]);
@@ -570,6 +571,7 @@ mod tests {
 
     #[test]
     fn shapes_through_the_model() {
+        let _torch = crate::torch_serial();
         tch::manual_seed(0);
         let (cfg, s) = tiny();
         let wm = WorldModel::new(&cfg, &OptimConfig::default(), s, Device::Cpu);
@@ -591,6 +593,7 @@ mod tests {
 
     #[test]
     fn first_flags_reset_to_the_initial_state() {
+        let _torch = crate::torch_serial();
         tch::manual_seed(1);
         let (cfg, s) = tiny();
         let wm = WorldModel::new(&cfg, &OptimConfig::default(), s, Device::Cpu);
@@ -615,6 +618,7 @@ mod tests {
 
     #[test]
     fn the_loss_weighs_the_vector_reward_and_continue_heads_by_their_scales() {
+        let _torch = crate::torch_serial();
         tch::manual_seed(3);
         let (base, s) = tiny();
         let cfg = ModelConfig {
@@ -647,6 +651,7 @@ mod tests {
 
     #[test]
     fn training_lowers_the_loss_on_a_fixed_batch() {
+        let _torch = crate::torch_serial();
         tch::manual_seed(2);
         let (cfg, s) = tiny();
         let optim = OptimConfig {

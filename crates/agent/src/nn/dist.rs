@@ -351,6 +351,7 @@ mod tests {
 
     #[test]
     fn symlog_hand_values_and_inverse() {
+        let _torch = crate::torch_serial();
         let e = std::f32::consts::E;
         close(
             &symlog(&t(&[0.0, e - 1.0, -(e * e - 1.0)])),
@@ -378,6 +379,7 @@ mod tests {
 
     #[test]
     fn binned_policy_hand_values() {
+        let _torch = crate::torch_serial();
         let (d, _, values) = binned(0.0);
         // Each dimension read as its nearest value: 0.1 -> 0, 0.4 -> 0.5.
         let lp = d.log_prob(&t(&[0.1, 0.4]).unsqueeze(0));
@@ -410,6 +412,7 @@ mod tests {
 
     #[test]
     fn binned_samples_follow_the_probabilities_and_pass_the_gradient_straight_through() {
+        let _torch = crate::torch_serial();
         tch::manual_seed(11);
         let (l2, l3) = (2f32.ln(), 3f32.ln());
         let logits = t(&[0.0, l2, 0.0, 0.0, l3]).unsqueeze(0).repeat([20_000, 1]);
@@ -440,6 +443,7 @@ mod tests {
 
     #[test]
     fn twohot_weights_and_expected_value() {
+        let _torch = crate::torch_serial();
         // 5 bins on [-2, 2]: -2, -1, 0, 1, 2 in symlog space.
         let th = TwoHot::new(5, -2.0, 2.0, Device::Cpu);
         // symlog(e^0.5 - 1) = 0.5: half on bin 0 (index 2), half on bin 1 (index 3).
@@ -461,6 +465,7 @@ mod tests {
 
     #[test]
     fn twohot_loss_is_cross_entropy() {
+        let _torch = crate::torch_serial();
         let th = TwoHot::new(5, -2.0, 2.0, Device::Cpu);
         let logits = t(&[0.0, 0.0, 0.0, 0.0, 0.0]).unsqueeze(0);
         // Uniform logits: -sum w log(1/5) = ln 5 for any target weights.
@@ -469,6 +474,7 @@ mod tests {
 
     #[test]
     fn unimix_probabilities_by_hand() {
+        let _torch = crate::torch_serial();
         // Logits [0, ln 3]: softmax 0.25 / 0.75; mixed 0.99 * p + 0.005.
         let logits = t(&[0.0, 3f32.ln()]).reshape([1, 1, 2]);
         let d = OneHot::new(&logits, 0.01);
@@ -480,6 +486,7 @@ mod tests {
 
     #[test]
     fn straight_through_gradient_is_the_probabilities_gradient() {
+        let _torch = crate::torch_serial();
         tch::manual_seed(0);
         let logits = Tensor::randn([3, 4, 5], (Kind::Float, Device::Cpu)).set_requires_grad(true);
         let w = Tensor::randn([3, 4, 5], (Kind::Float, Device::Cpu));
@@ -507,6 +514,7 @@ mod tests {
 
     #[test]
     fn samples_follow_the_probabilities() {
+        let _torch = crate::torch_serial();
         // Probabilities 0.1 / 0.6 / 0.3 and 0 / 0 / 1 (the last class, where a cumulative
         // sum rounded under 1 must not index past the end), 20,000 draws of each group.
         tch::manual_seed(1);
@@ -519,6 +527,7 @@ mod tests {
 
     #[test]
     fn kl_free_nats_and_split() {
+        let _torch = crate::torch_serial();
         let a = t(&[0.0, 1.0, 2.0, 0.5]).reshape([1, 2, 2]);
         // Identical distributions: KL 0, clipped to 1 nat each.
         let (d, r) = kl_losses(&a, &a, 0.01, 1.0);
@@ -543,6 +552,7 @@ mod tests {
 
     #[test]
     fn bounded_normal_by_hand() {
+        let _torch = crate::torch_serial();
         let d = BoundedNormal::new(&t(&[0.0, 10.0]), &t(&[0.0, -100.0]), 0.1, 1.0);
         let s0 = 0.9 * (1.0 / (1.0 + (-2.0f32).exp())) + 0.1;
         close(&d.mean, &[0.0, 10f32.tanh()], 1e-6);
@@ -553,6 +563,7 @@ mod tests {
 
     #[test]
     fn bernoulli_loss_by_hand() {
+        let _torch = crate::torch_serial();
         // logit 0: p = 0.5, BCE = ln 2 for either target.
         close(
             &bernoulli_loss(&t(&[0.0, 0.0]), &t(&[1.0, 0.0])),

@@ -547,6 +547,7 @@ mod tests {
 
     #[test]
     fn bfloat16_products_agree_with_float32_and_train_float32_weights() {
+        let _torch = crate::torch_serial();
         tch::manual_seed(11);
         let vs = nn::VarStore::new(Device::Cpu);
         let mlp = Mlp::new(vs.root(), 64, 128, 2, Some(16), true, Act::Silu, false);
@@ -577,6 +578,7 @@ mod tests {
 
     #[test]
     fn a_split_first_product_is_the_product_of_the_concatenation() {
+        let _torch = crate::torch_serial();
         // The posterior's product of [h, embedding] as the product of h plus the
         // embedding's share computed apart: same values and same weight gradients, with and
         // without LayerNorm (DreamerV2 has a bias instead), in every precision.
@@ -617,6 +619,7 @@ mod tests {
 
     #[test]
     fn bfloat16_activations_stay_bfloat16_between_layers_only() {
+        let _torch = crate::torch_serial();
         // DreamerV3's precision: hidden layers hand bfloat16 to each other; heads, decoder
         // and the recurrent state are float32; the weights stay float32 and get gradients;
         // the values are float32's to bfloat16's few parts in a hundred.
@@ -672,6 +675,7 @@ mod tests {
 
     #[test]
     fn weights_cast_once_give_the_same_values_and_gradients() {
+        let _torch = crate::torch_serial();
         // A GRU applied over 6 steps, as the RSSM does: with the scope open each weight is
         // cast once; values and weight gradients must be those of casting at every step
         // (up to bfloat16's rounding of the summed gradient), including when the first use
@@ -725,6 +729,7 @@ mod tests {
 
     #[test]
     fn transposed_convolution_with_its_bias_apart_is_tchs_own() {
+        let _torch = crate::torch_serial();
         // The decoder adds the bias after the transposed convolution: values and the
         // bias gradient must be those of tch's layer with the bias inside.
         tch::manual_seed(12);
@@ -764,6 +769,7 @@ mod tests {
 
     #[test]
     fn encoder_decoder_shapes_for_every_power_of_two() {
+        let _torch = crate::torch_serial();
         for size in [16i64, 32, 64, 128] {
             let vs = nn::VarStore::new(Device::Cpu);
             let enc = ConvEncoder::new(vs.root() / "e", 11, size, 8, true, Act::Silu);
@@ -779,6 +785,7 @@ mod tests {
 
     #[test]
     fn gru_update_gate_starts_mostly_closed() {
+        let _torch = crate::torch_serial();
         // With zero weights the update gate is sigmoid(-1) = 0.269 and the candidate 0:
         // h' = 0.731 h.
         let vs = nn::VarStore::new(Device::Cpu);
@@ -797,6 +804,7 @@ mod tests {
 
     #[test]
     fn zero_initialised_heads_output_zero() {
+        let _torch = crate::torch_serial();
         let vs = nn::VarStore::new(Device::Cpu);
         let head = Mlp::new(vs.root(), 5, 8, 2, Some(255), true, Act::Silu, true);
         let y = head.forward(&Tensor::randn([3, 5], (Kind::Float, Device::Cpu)));

@@ -154,6 +154,7 @@ mod tests {
 
     #[test]
     fn global_norm_clipping_scales_all_together() {
+        let _torch = crate::torch_serial();
         // Gradients [3] and [4]: global norm 5, clipped to 1 -> [0.6] and [0.8]; with lr 1
         // and Adam's first step the update is the sign... so check the clipped gradients
         // through plain SGD-like moments instead: beta1 = 0, beta2 = 0 makes m/sqrt(v) = 1.
@@ -189,6 +190,7 @@ mod tests {
 
     #[test]
     fn adam_step_by_hand() {
+        let _torch = crate::torch_serial();
         // One step from g = 2 with lr 0.1, eps 0: update = lr * (0.1 g / 0.1) / sqrt(0.001 g^2 / 0.001) = lr.
         let p = param(&[1.0]);
         let mut opt = Adam::new(vec![("p".into(), p.shallow_clone())], 0.1, 0.0, 1000.0);
@@ -201,6 +203,7 @@ mod tests {
 
     #[test]
     fn minimises_a_quadratic_and_resumes_exactly() {
+        let _torch = crate::torch_serial();
         let run = |restore_at: Option<usize>| {
             let p = Tensor::from_slice(&[3.0f32, -2.0]).set_requires_grad(true);
             let mut opt = Adam::new(vec![("p".into(), p.shallow_clone())], 0.05, 1e-8, 100.0);
@@ -244,6 +247,7 @@ mod tests {
 
     #[test]
     fn unused_parameters_get_no_update_and_no_error() {
+        let _torch = crate::torch_serial();
         let a = param(&[1.0]);
         let unused = param(&[5.0]);
         let mut opt = Adam::new(

@@ -104,6 +104,7 @@ mod tests {
 
     #[test]
     fn at_lambda_1_the_return_is_the_rewards_then_the_last_value() {
+        let _torch = crate::torch_serial();
         // Two steps: rewards 1 and 2, continuing with 1 and 0.5, value 10 after, gamma 0.9
         // (the value between, 99, is not counted): 1 + 0.9 (2 + 0.9 x 0.5 x 10) = 6.85.
         let r = Tensor::from_slice(&[1.0f32, 2.0]).reshape([2, 1]);
@@ -115,6 +116,7 @@ mod tests {
 
     #[test]
     fn lambda_returns_by_hand() {
+        let _torch = crate::torch_serial();
         // H = 2, gamma 0.5, lambda 0.5, no terminals.
         // R_2 = V_2 = 4. R_1 = r_2 + 0.5 (0.5 V_2 + 0.5 R_2) = 1 + 0.5 * 4 = 3.
         // R_0 = r_1 + 0.5 (0.5 V_1 + 0.5 R_1) = 1 + 0.5 (1 + 1.5) = 2.25.
@@ -135,6 +137,7 @@ mod tests {
 
     #[test]
     fn replay_lambda_returns_by_hand() {
+        let _torch = crate::torch_serial();
         // One sequence of 4 steps, gamma 0.5, lambda 0.5, rewards r_t = t, boot b_t = 10 t.
         // R_3 = b_3 = 30. R_2 = r_3 + 0.5 (0.5 b_3 + 0.5 R_3) = 3 + 0.5 * 30 = 18.
         // R_1 = 2 + 0.5 (0.5 * 20 + 0.5 * 18) = 2 + 9.5 = 11.5.
@@ -175,6 +178,7 @@ mod tests {
 
     #[test]
     fn percentile_normalizer_tracks_the_spread() {
+        let _torch = crate::torch_serial();
         let mut n = PercentileNormalizer::default();
         // Returns 0..=100: P5 = 5, P95 = 95. One update moves 1% of the way.
         let x = Tensor::arange(101, (Kind::Float, tch::Device::Cpu));
