@@ -64,6 +64,11 @@ pub struct ProbeRow {
     pub gap_now: f64,
     pub physics_gap_min: f64,
     pub model_gap_min: f64,
+    /// The distance from the lane's centre now (|lateral offset|, m), and the largest the
+    /// model decodes over the horizon: an imagined end with no car coming close is the
+    /// model leaving the road if this grows.
+    pub lateral_now: f64,
+    pub model_lateral_max: f64,
     /// The share of these states whose episode really went on for `horizon` more decisions
     /// (or reached its step budget): ended by a collision, leaving the road, driving the
     /// wrong way or a stall within them, it did not. Held against `model_alive`, it shows
@@ -121,7 +126,7 @@ pub fn probe_accelerations(
     let _g = tch::no_grad_guard();
     tch::manual_seed(seed as i64);
     let (mut hs, mut zs, mut speeds, mut groups) = (vec![], vec![], vec![], vec![]);
-    let (mut gaps, mut closings) = (vec![], vec![]);
+    let (mut gaps, mut closings, mut laterals) = (vec![], vec![], vec![]);
     // Whether each state's episode went on `horizon` more decisions, known at its end.
     let mut real_alive: Vec<f64> = vec![];
     for ep in 0..episodes {
@@ -138,6 +143,7 @@ pub fn probe_accelerations(
                         speeds.push(d.obs.vector[slot::SPEED] as f64);
                         gaps.push(d.obs.vector[slot::GAP] as f64);
                         closings.push(d.obs.vector[slot::CLOSING] as f64);
+                        laterals.push((d.obs.vector[slot::LATERAL] as f64).abs());
                         groups.push(closing);
                         taken_at.push(d.k);
                     }
@@ -171,14 +177,16 @@ pub fn probe_accelerations(
         let mut gap_min = Tensor::from_slice(&gaps)
             .to_kind(Kind::Float)
             .to_device(agent.device);
+        let mut lateral_max = Tensor::zeros([n as i64], (Kind::Float, agent.device));
         for _ in 0..horizon {
             let steer = agent.ac.policy(&s.feat()).mode().narrow(1, 0, 1);
             let held = Tensor::full_like(&steer, accel);
             let a = Tensor::cat(&[&steer, &held], 1);
             let (next, _) = agent.wm.img_step(&s, &a);
             let feat = next.feat();
-            let gap = agent.wm.decode_vector(&feat).select(1, slot::GAP as i64);
-            gap_min = gap_min.minimum(&gap);
+            let vector = agent.wm.decode_vector(&feat);
+            gap_min = gap_min.minimum(&vector.select(1, slot::GAP as i64));
+            lateral_max = lateral_max.maximum(&vector.select(1, slot::LATERAL as i64).abs());
             ret += &disc * task_head_reward(&agent.wm, &feat, end_penalty);
             let cont = agent.wm.cont_of(&feat);
             disc = disc * &cont * gamma;
@@ -190,6 +198,7 @@ pub fn probe_accelerations(
         let model_speed = to_vec(&agent.wm.decode_vector(&feat).select(1, slot::SPEED as i64))?;
         let (ret, with_value, alive) = (to_vec(&ret)?, to_vec(&with_value)?, to_vec(&alive)?);
         let model_gap_min = to_vec(&gap_min.clamp_min(0.0))?;
+        let model_lateral_max = to_vec(&lateral_max)?;
         // The world runs `action_repeat` periods per decision.
         let periods = horizon * agent.cfg.env.action_repeat as usize;
         let physics: Vec<f64> = speeds
@@ -222,6 +231,8 @@ pub fn probe_accelerations(
                     gap_now: mean(&gaps),
                     physics_gap_min: mean(&physics_gap),
                     model_gap_min: mean(&model_gap_min),
+                    lateral_now: mean(&laterals),
+                    model_lateral_max: mean(&model_lateral_max),
                     real_alive: mean(&real_alive),
                 });
             }
@@ -239,7 +250,7 @@ pub fn probe_accelerations(
 /// The rows as a Markdown table.
 pub fn probe_table(rows: &[ProbeRow], horizon: usize) -> String {
     let mut out = format!(
-        "| speed band (m/s) | acceleration held | states | speed now (m/s) | physics after {horizon} (m/s) | model after {horizon} (m/s) | imagined return | with the value after | imagined still running | really still running | gap now (m) | least gap, physics (m) | least gap, model (m) |\n|---|---|---|---|---|---|---|---|---|---|---|---|---|\n"
+        "| speed band (m/s) | acceleration held | states | speed now (m/s) | physics after {horizon} (m/s) | model after {horizon} (m/s) | imagined return | with the value after | imagined still running | really still running | gap now (m) | least gap, physics (m) | least gap, model (m) | off centre now (m) | most off centre, model (m) |\n|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|\n"
     );
     for r in rows {
         let (lo, hi) = r.speed_band;
@@ -252,7 +263,7 @@ pub fn probe_table(rows: &[ProbeRow], horizon: usize) -> String {
             band += ", closing in";
         }
         out += &format!(
-            "| {band} | {:+.2} | {} | {:.2} | {:.2} | {:.2} | {:.2} | {:.2} | {:.2} | {:.2} | {:.1} | {:.1} | {:.1} |\n",
+            "| {band} | {:+.2} | {} | {:.2} | {:.2} | {:.2} | {:.2} | {:.2} | {:.2} | {:.2} | {:.1} | {:.1} | {:.1} | {:.2} | {:.2} |\n",
             r.accel,
             r.states,
             r.speed_now,
@@ -264,7 +275,9 @@ pub fn probe_table(rows: &[ProbeRow], horizon: usize) -> String {
             r.real_alive,
             r.gap_now,
             r.physics_gap_min,
-            r.model_gap_min
+            r.model_gap_min,
+            r.lateral_now,
+            r.model_lateral_max
         );
     }
     out
@@ -374,6 +387,11 @@ mod tests {
         assert!(rows.iter().all(|r| r.states == 8), "{rows:?}");
         assert!(rows.iter().all(|r| (0.0..=1.0).contains(&r.model_alive)));
         assert!(rows.iter().all(|r| r.model_return_value.is_finite()));
+        // The largest distance off centre the model decodes over 5 imagined steps is at
+        // least the first step's, which the untrained model decodes near but not at 0.
+        assert!(rows
+            .iter()
+            .all(|r| r.model_lateral_max > 0.0 && r.model_lateral_max.is_finite()));
         assert!(rows[0].physics_speed <= rows[1].physics_speed);
         assert!(rows[1].physics_speed < rows[2].physics_speed);
         let table = probe_table(&rows, 5);
