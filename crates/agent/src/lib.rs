@@ -18,11 +18,13 @@ pub mod toy;
 pub mod train;
 pub mod world_model;
 
-/// Serialises the unit tests that draw from or seed libtorch's random generator.
-/// libtorch keeps one generator per process and the test harness runs tests on several
-/// threads, so a test that seeds it and compares two runs would otherwise see the draws
-/// of whatever test ran beside it (as `imagining_from_the_last_states_leaves_the_world_model_as_it_was`
-/// did under some filters). A panicking test poisons the lock; the next one takes it anyway.
+/// Serialises the unit tests that run libtorch (every test module's tests that touch a
+/// tensor hold it, rather than telling apart, test by test, which ones draw from the
+/// generator). libtorch keeps one random generator per process and the test harness runs
+/// tests on several threads, so a test that seeds it and compares two runs would otherwise
+/// see the draws of whatever test ran beside it (as
+/// `imagining_from_the_last_states_leaves_the_world_model_as_it_was` did under some
+/// filters). A panicking test poisons the lock; the next one takes it anyway.
 #[cfg(test)]
 pub(crate) fn torch_serial() -> std::sync::MutexGuard<'static, ()> {
     static TORCH: std::sync::Mutex<()> = std::sync::Mutex::new(());

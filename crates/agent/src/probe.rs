@@ -178,24 +178,29 @@ pub fn probe_accelerations(
             .to_kind(Kind::Float)
             .to_device(agent.device);
         let mut lateral_max = Tensor::zeros([n as i64], (Kind::Float, agent.device));
+        // The latest state's features and decoded vector, carried over so that neither is
+        // computed twice (the speed after the horizon reads the last step's vector).
+        let mut feat = s.feat();
+        let mut last_vector = None;
         for _ in 0..horizon {
-            let steer = agent.ac.policy(&s.feat()).mode().narrow(1, 0, 1);
+            let steer = agent.ac.policy(&feat).mode().narrow(1, 0, 1);
             let held = Tensor::full_like(&steer, accel);
             let a = Tensor::cat(&[&steer, &held], 1);
             let (next, _) = agent.wm.img_step(&s, &a);
-            let feat = next.feat();
+            feat = next.feat();
             let vector = agent.wm.decode_vector(&feat);
             gap_min = gap_min.minimum(&vector.select(1, slot::GAP as i64));
             lateral_max = lateral_max.maximum(&vector.select(1, slot::LATERAL as i64).abs());
+            last_vector = Some(vector);
             ret += &disc * task_head_reward(&agent.wm, &feat, end_penalty);
             let cont = agent.wm.cont_of(&feat);
             disc = disc * &cont * gamma;
             alive *= cont;
             s = next;
         }
-        let feat = s.feat();
         let with_value = &ret + &disc * agent.ac.value(&feat);
-        let model_speed = to_vec(&agent.wm.decode_vector(&feat).select(1, slot::SPEED as i64))?;
+        let last_vector = last_vector.unwrap_or_else(|| agent.wm.decode_vector(&feat));
+        let model_speed = to_vec(&last_vector.select(1, slot::SPEED as i64))?;
         let (ret, with_value, alive) = (to_vec(&ret)?, to_vec(&with_value)?, to_vec(&alive)?);
         let model_gap_min = to_vec(&gap_min.clamp_min(0.0))?;
         let model_lateral_max = to_vec(&lateral_max)?;
