@@ -449,8 +449,9 @@ pub struct EnvConfig {
     pub red_light_ends: bool,
     /// The observation's vector carries the world's driving state after the car's own
     /// speed and controls: lateral offset and heading error against the route, the
-    /// route's bearing 8 m on, the gap to the car ahead and the speed of closing on it
-    /// (`indrive_world::env::VECTOR`). False: zeros there, the view alone shows them.
+    /// route's bearing 8 m on, the gap to the car ahead, the speed of closing on it and
+    /// the distance to a red or yellow light's stop line (`indrive_world::env::VECTOR`).
+    /// False: zeros there, the view alone shows them.
     pub driving_state: bool,
     /// Subtracted from every task's reward at an infraction's end (a collision, leaving
     /// the road, driving the wrong way, and a red light where `red_light_ends` ends the

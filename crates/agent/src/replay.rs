@@ -45,9 +45,11 @@ impl Stored {
     }
 }
 
-/// Version 2: vectors of `VECTOR` values (version 1 had 4, before the driving state).
-const MAGIC: &[u8; 8] = b"IDRPLY02";
+/// Version 3: vectors of `VECTOR` values (version 1 had 4, before the driving state;
+/// version 2 had 9, before the distance to a red light's stop line).
+const MAGIC: &[u8; 8] = b"IDRPLY03";
 const MAGIC_V1: &[u8; 8] = b"IDRPLY01";
+const MAGIC_V2: &[u8; 8] = b"IDRPLY02";
 /// Floats per step after the image: vector, action (2), rewards (3).
 const FLOATS: usize = VECTOR + 5;
 /// Steps per chunk file.
@@ -114,9 +116,14 @@ fn read_steps(path: &Path, image_len: usize) -> Result<Vec<Stored>, ReplayError>
     };
     let mut buf = Vec::new();
     fs::File::open(path)?.read_to_end(&mut buf)?;
-    if buf.len() >= 16 && &buf[..8] == MAGIC_V1 {
+    let older = match buf.get(..8) {
+        Some(m) if m == MAGIC_V1 => Some(4),
+        Some(m) if m == MAGIC_V2 => Some(9),
+        _ => None,
+    };
+    if let (Some(values), true) = (older, buf.len() >= 16) {
         return Err(bad(&format!(
-            "a replay chunk of an older indrive (vectors of 4 values, this one keeps \
+            "a replay chunk of an older indrive (vectors of {values} values, this one keeps \
              {VECTOR}): its run cannot be resumed by this version; train into a new logdir"
         )));
     }
@@ -558,15 +565,21 @@ mod tests {
             let e = Replay::load(2, 1 << 20, 6, dir.clone()).err().unwrap();
             assert!(e.to_string().contains("world00-00000000.bin"), "{e}");
             // So is one an older indrive wrote, with its shorter vectors.
-            let mut old = fs::read(&chunk).unwrap();
-            old[..8].copy_from_slice(MAGIC_V1);
-            fs::write(&chunk, old).unwrap();
-            let e = Replay::load(2, 1 << 20, 6, dir.clone()).err().unwrap();
-            assert!(
-                e.to_string().contains("world00-00000000.bin")
-                    && e.to_string().contains("older indrive"),
-                "{e}"
-            );
+            for (magic, values) in [(MAGIC_V1, "4 values"), (MAGIC_V2, "9 values")] {
+                let mut old = fs::read(&chunk).unwrap();
+                old[..8].copy_from_slice(magic);
+                fs::write(&chunk, old).unwrap();
+                let e = Replay::load(2, 1 << 20, 6, dir.clone())
+                    .err()
+                    .unwrap()
+                    .to_string();
+                assert!(
+                    e.contains("world00-00000000.bin")
+                        && e.contains("older indrive")
+                        && e.contains(values),
+                    "{e}"
+                );
+            }
         }
         fs::remove_dir_all(&dir).ok();
     }

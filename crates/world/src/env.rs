@@ -68,11 +68,13 @@ impl Action {
 /// "whatever low-dim state the sim offers" and as gym-carla's state vector gives it:
 /// lateral offset from the route's lane centre (m, positive left), heading error against
 /// it (rad), the bearing of the route `BEARING_AHEAD` metres on (rad, positive left), the
-/// gap to the car ahead in the ego's path (m, `GAP_RANGE` when none is nearer) and the
-/// speed the ego closes on it at (m/s, 0 when none). A policy that sees only the view must
-/// read a curve's sharpness and a stopped car's distance off a few pixels; these say it in
-/// numbers (`WorldConfig::driving_state` = false gives zeros in their place).
-pub const VECTOR: usize = 9;
+/// gap to the car ahead in the ego's path (m, `GAP_RANGE` when none is nearer), the
+/// speed the ego closes on it at (m/s, 0 when none) and the distance from its front to the
+/// stop line of the next light on the route that shows red or yellow (m, `GAP_RANGE` when
+/// none is nearer). A policy that sees only the view must read a curve's sharpness, a
+/// stopped car's distance and a light's colour off a few pixels; these say it in numbers
+/// (`WorldConfig::driving_state` = false gives zeros in their place).
+pub const VECTOR: usize = 10;
 /// Where the vector's driving state begins.
 pub const VECTOR_STATE: usize = 4;
 
@@ -88,9 +90,10 @@ pub mod slot {
     pub const BEARING: usize = super::VECTOR_STATE + 2;
     pub const GAP: usize = super::VECTOR_STATE + 3;
     pub const CLOSING: usize = super::VECTOR_STATE + 4;
-    const _: () = assert!(CLOSING + 1 == super::VECTOR && BRAKE + 1 == super::VECTOR_STATE);
+    pub const STOP: usize = super::VECTOR_STATE + 5;
+    const _: () = assert!(STOP + 1 == super::VECTOR && BRAKE + 1 == super::VECTOR_STATE);
 }
-/// How far the vector's gap to the car ahead reaches, metres.
+/// How far the vector's gap to the car ahead and to a red light's stop line reach, metres.
 pub const GAP_RANGE: f64 = 30.0;
 /// How far along the route the vector's bearing looks, metres (about a car's stopping
 /// distance at the cruise speeds, and half a right turn's arc).
@@ -746,6 +749,31 @@ impl DrivingEnv {
         vector[slot::BEARING] = bearing as f32;
         vector[slot::GAP] = around.gap as f32;
         vector[slot::CLOSING] = around.closing as f32;
+        vector[slot::STOP] = self.stop_ahead() as f32;
+    }
+
+    /// From the ego's front to the stop line of the next light on its route that shows red
+    /// or yellow, within `GAP_RANGE` (0 with the front past the line, `GAP_RANGE` when
+    /// none). Without it the drive-off at a green light and the run through a red one
+    /// look alike but for a few pixels of the view, and a model that cannot tell them apart
+    /// learns that driving off at a stop line ends some episodes in a crash.
+    fn stop_ahead(&self) -> f64 {
+        let graph = &self.town.map.graph;
+        let mut to_line = -self.route.d - 0.5 * self.cfg.vehicle.length;
+        for &lane in &self.route.lanes[self.route.idx..] {
+            to_line += graph.lanes[lane].length();
+            if to_line > GAP_RANGE {
+                break;
+            }
+            let light = self
+                .lights
+                .approach_of(lane)
+                .map(|a| self.lights.state(a, self.time));
+            if matches!(light, Some(LightState::Red | LightState::Yellow)) {
+                return to_line.max(0.0);
+            }
+        }
+        GAP_RANGE
     }
 
     /// The latest frame alone (size x size class ids).

@@ -164,6 +164,51 @@ fn the_vector_reports_the_gap_to_the_car_ahead_and_the_route_errors() {
 }
 
 #[test]
+fn the_vector_tells_the_distance_to_a_red_lights_stop_line() {
+    use indrive_world::sim::lights::LightState;
+    let mut e = env(WorldConfig {
+        stall_seconds: 1e6,
+        ..empty()
+    });
+    e.reset(3);
+    // A lane that ends at a light, long enough to stand 15 m (centre) before its line.
+    let g = &e.map().graph;
+    let lane = e
+        .lights()
+        .approaches
+        .iter()
+        .map(|a| a.lane)
+        .find(|&l| g.lanes[l].length() >= 20.0)
+        .expect("a lane with a light, 20 m long");
+    let light = e.lights().approach_of(lane).unwrap();
+    let to_line = 15.0 - 0.5 * e.cfg.vehicle.length;
+    e.place_ego(lane, g.lanes[lane].length() - 15.0, 0.0);
+    let brake = Action {
+        steer: 0.0,
+        throttle: 0.0,
+        brake: 1.0,
+    };
+    // Standing there through two whole cycles of the light (34 s each by default).
+    let mut seen = Vec::new();
+    for _ in 0..700 {
+        let s = e.step(&brake).unwrap();
+        let stop = s.obs.vector[slot::STOP] as f64;
+        let state = e.lights().state(light, e.time());
+        match state {
+            LightState::Red | LightState::Yellow => assert!(
+                (stop - to_line).abs() < 1e-3,
+                "{state:?}: {stop} m to the line, standing {to_line} m before it"
+            ),
+            LightState::Green => assert_eq!(stop, GAP_RANGE, "green"),
+        }
+        if !seen.contains(&state) {
+            seen.push(state);
+        }
+    }
+    assert_eq!(seen.len(), 3, "every colour of the light: {seen:?}");
+}
+
+#[test]
 fn the_vector_bearing_turns_with_the_route() {
     // On a turning lane (a corner, a turn through a junction) the route 8 m on lies off the car's nose, to
     // the side the lane turns to, by the chord's angle: half the heading the arc turns
