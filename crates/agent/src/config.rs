@@ -427,6 +427,11 @@ pub struct EnvConfig {
     /// Ended sooner in training, standing shows its cost within the horizon; a red light
     /// holds a car about 20 s at most (12 s green, 3 yellow, 2 all red per phase).
     pub train_stall_seconds: f64,
+    /// Training worlds count only standing free towards `train_stall_seconds`: no car
+    /// within 10 m ahead and no red or yellow light's stop line within 10 m
+    /// (`WorldConfig::stall_free_only`), so that a short training stall charges standing
+    /// on a clear road and not waiting in a queue. Evaluations count all standing.
+    pub train_stall_free_only: bool,
     /// Control periods (0.1 s each) one decision of the agent is held for, rewards summed.
     /// Episodes, stalls and the step budget stay counted in the world's own periods; the
     /// training loop's steps are decisions.
@@ -449,10 +454,14 @@ pub struct EnvConfig {
     pub red_light_ends: bool,
     /// The observation's vector carries the world's driving state after the car's own
     /// speed and controls: lateral offset and heading error against the route, the
-    /// route's bearing 8 m on, the gap to the car ahead, the speed of closing on it and
-    /// the distance to a red or yellow light's stop line (`indrive_world::env::VECTOR`).
-    /// False: zeros there, the view alone shows them.
+    /// route's bearing 8 m on, the gap to the car ahead and the speed of closing on it
+    /// (`indrive_world::env::VECTOR`). False: zeros there, the view alone shows them.
     pub driving_state: bool,
+    /// With the driving state, the distance to the stop line of the next red or yellow
+    /// light on the route in the vector's last place (`WorldConfig::stop_line`); false: 0
+    /// there. Off: one hour with it (session 30, with steer bins at +-0.57 besides,
+    /// `results/lf-cpu-hour-stop-line`) did not do better than the preset without it.
+    pub stop_line: bool,
     /// Subtracted from every task's reward at an infraction's end (a collision, leaving
     /// the road, driving the wrong way, and a red light where `red_light_ends` ends the
     /// episode there; `indrive_world::task::RewardParams`, 10 there). Success rates do not
@@ -470,6 +479,7 @@ impl Default for EnvConfig {
             schedule_every: 0,
             stall_seconds: 60.0,
             train_stall_seconds: 0.0,
+            train_stall_free_only: false,
             action_repeat: 1,
             route_width: 0.75,
             cruise_speed: 0.0,
@@ -477,6 +487,7 @@ impl Default for EnvConfig {
             steer_limit: 1.0,
             red_light_ends: false,
             driving_state: true,
+            stop_line: false,
             infraction_penalty: indrive_world::task::RewardParams::default().infraction_penalty,
         }
     }

@@ -159,6 +159,7 @@ pub fn world_config(cfg: &Config) -> Result<WorldConfig> {
         schedule_every: cfg.env.schedule_every,
         stall_seconds: cfg.env.stall_seconds,
         driving_state: cfg.env.driving_state,
+        stop_line: cfg.env.stop_line,
         rewards: RewardParams {
             infraction_penalty: cfg.env.infraction_penalty,
             ..Default::default()
@@ -170,7 +171,8 @@ pub fn world_config(cfg: &Config) -> Result<WorldConfig> {
 /// One world of `town` as the agent of `cfg` sees it: `wcfg`'s world, each decision held
 /// for the run's action repeat; a training world ends episodes on red lights where the run
 /// asks for it (`env.red_light_ends`), an evaluation world never does, and a training
-/// world's stalls come after `env.train_stall_seconds` where that is set.
+/// world's stalls come after `env.train_stall_seconds` where that is set, counting only
+/// standing free where `env.train_stall_free_only` asks for it.
 pub fn agent_world(
     town: &Arc<Town>,
     wcfg: &WorldConfig,
@@ -184,6 +186,7 @@ pub fn agent_world(
         } else {
             wcfg.stall_seconds
         },
+        stall_free_only: cfg.env.train_stall_free_only && purpose == WorldUse::Training,
         ..wcfg.clone()
     };
     let world = DrivingEnv::new(Arc::clone(town), wcfg)?;
@@ -735,6 +738,14 @@ mod tests {
         assert_eq!(stall(&both, WorldUse::Training), 25.0);
         assert_eq!(stall(&both, WorldUse::Evaluation), 60.0);
         assert_eq!(stall(&both[..1], WorldUse::Training), 60.0);
+        let free_only = |sets: &[&str], purpose| {
+            let sets: Vec<String> = sets.iter().map(|s| s.to_string()).collect();
+            world_made(&sets, purpose).inner().cfg.stall_free_only
+        };
+        let free = ["env.train_stall_free_only=true"];
+        assert!(free_only(&free, WorldUse::Training));
+        assert!(!free_only(&free, WorldUse::Evaluation));
+        assert!(!free_only(&[], WorldUse::Training));
     }
 
     #[test]
@@ -759,6 +770,13 @@ mod tests {
             let obs = world.reset(3);
             let state = &obs.vector[indrive_world::env::VECTOR_STATE..];
             assert_eq!(state.iter().any(|&x| x != 0.0), on, "{state:?}");
+        }
+        // The stop line's distance is never 0 m asked for at a reset (the car stands on a
+        // lane, not past a line; 30 m with no red light near), and 0 otherwise.
+        for on in [true, false] {
+            let mut world = world_made(&[format!("env.stop_line={on}")], WorldUse::Training);
+            let stop = world.reset(3).vector[indrive_world::env::slot::STOP];
+            assert_eq!(stop != 0.0, on, "{stop}");
         }
     }
 }

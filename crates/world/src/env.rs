@@ -69,10 +69,11 @@ impl Action {
 /// lateral offset from the route's lane centre (m, positive left), heading error against
 /// it (rad), the bearing of the route `BEARING_AHEAD` metres on (rad, positive left), the
 /// gap to the car ahead in the ego's path (m, `GAP_RANGE` when none is nearer), the
-/// speed the ego closes on it at (m/s, 0 when none) and the distance from its front to the
-/// stop line of the next light on the route that shows red or yellow (m, `GAP_RANGE` when
-/// none is nearer). A policy that sees only the view must read a curve's sharpness, a
-/// stopped car's distance and a light's colour off a few pixels; these say it in numbers
+/// speed the ego closes on it at (m/s, 0 when none) and, where `WorldConfig::stop_line`
+/// asks for it (0 otherwise), the distance from its front to the stop line of the next
+/// light on the route that shows red or yellow (m, `GAP_RANGE` when none is nearer). A
+/// policy that sees only the view must read a curve's sharpness, a stopped car's distance
+/// and a light's colour off a few pixels; these say it in numbers
 /// (`WorldConfig::driving_state` = false gives zeros in their place).
 pub const VECTOR: usize = 10;
 /// Where the vector's driving state begins.
@@ -289,7 +290,20 @@ pub struct WorldConfig {
     /// The observation's vector carries the driving state (see `VECTOR`); false: zeros
     /// there, so that the view and the car's own controls are all an agent has.
     pub driving_state: bool,
+    /// With the driving state, the vector's last value is the distance to the stop line
+    /// of the next red or yellow light on the route (`slot::STOP`); false: 0 there. Off
+    /// by default: the `cpu` preset's measured hours ran without it.
+    pub stop_line: bool,
+    /// The stall's clock runs only while the ego stands free: no car ahead in its path
+    /// within `BLOCKED_WITHIN` and no red or yellow light's stop line within it (standing
+    /// behind a car or at a red light restarts the clock). For training worlds whose
+    /// stalls come soon (a car waits up to about 20 s at a red light, longer in its queue).
+    pub stall_free_only: bool,
 }
+
+/// Standing with a car ahead or a red light's stop line this near (m) is waiting, not a
+/// stall in the making (`WorldConfig::stall_free_only`).
+pub const BLOCKED_WITHIN: f64 = 10.0;
 
 impl Default for WorldConfig {
     fn default() -> Self {
@@ -310,6 +324,8 @@ impl Default for WorldConfig {
             lights: LightTiming::default(),
             red_light_ends: false,
             driving_state: true,
+            stop_line: false,
+            stall_free_only: false,
         }
     }
 }
@@ -749,7 +765,9 @@ impl DrivingEnv {
         vector[slot::BEARING] = bearing as f32;
         vector[slot::GAP] = around.gap as f32;
         vector[slot::CLOSING] = around.closing as f32;
-        vector[slot::STOP] = self.stop_ahead() as f32;
+        if self.cfg.stop_line {
+            vector[slot::STOP] = self.stop_ahead() as f32;
+        }
     }
 
     /// From the ego's front to the stop line of the next light on its route that shows red
@@ -954,7 +972,9 @@ impl Env for DrivingEnv {
         let impact = hit.map(|(speed, _)| speed);
         let around = self.surroundings();
         let (nearest, ttc) = (around.nearest, around.ttc);
-        if self.ego.speed < 1.0 / 3.6 {
+        let waiting = self.cfg.stall_free_only
+            && (around.gap < BLOCKED_WITHIN || self.stop_ahead() < BLOCKED_WITHIN);
+        if self.ego.speed < 1.0 / 3.6 && !waiting {
             self.slow_for += DT;
         } else {
             self.slow_for = 0.0;

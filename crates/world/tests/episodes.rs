@@ -168,6 +168,7 @@ fn the_vector_tells_the_distance_to_a_red_lights_stop_line() {
     use indrive_world::sim::lights::LightState;
     let mut e = env(WorldConfig {
         stall_seconds: 1e6,
+        stop_line: true,
         ..empty()
     });
     e.reset(3);
@@ -182,7 +183,8 @@ fn the_vector_tells_the_distance_to_a_red_lights_stop_line() {
         .expect("a lane with a light, 20 m long");
     let light = e.lights().approach_of(lane).unwrap();
     let to_line = 15.0 - 0.5 * e.cfg.vehicle.length;
-    e.place_ego(lane, g.lanes[lane].length() - 15.0, 0.0);
+    let at = g.lanes[lane].length() - 15.0;
+    e.place_ego(lane, at, 0.0);
     let brake = Action {
         steer: 0.0,
         throttle: 0.0,
@@ -206,6 +208,17 @@ fn the_vector_tells_the_distance_to_a_red_lights_stop_line() {
         }
     }
     assert_eq!(seen.len(), 3, "every colour of the light: {seen:?}");
+
+    // Not asked for, the value is 0 at every colour.
+    let mut off = env(WorldConfig {
+        stall_seconds: 1e6,
+        ..empty()
+    });
+    off.reset(3);
+    off.place_ego(lane, at, 0.0);
+    for _ in 0..350 {
+        assert_eq!(off.step(&brake).unwrap().obs.vector[slot::STOP], 0.0);
+    }
 }
 
 #[test]
@@ -297,6 +310,67 @@ fn standing_still_ends_in_a_stall() {
     );
     assert_eq!(end, EndCause::Stall);
     assert_eq!(steps, 50);
+}
+
+#[test]
+fn where_only_standing_free_counts_waiting_behind_a_car_or_at_a_red_light_is_no_stall() {
+    use indrive_world::sim::lights::LightState;
+    let brake = Action {
+        steer: 0.0,
+        throttle: 0.0,
+        brake: 1.0,
+    };
+    let world = |free_only| {
+        env(WorldConfig {
+            stall_seconds: 5.0,
+            stall_free_only: free_only,
+            ..empty()
+        })
+    };
+    // Behind a parked car 2.4 m ahead: a stall after 5 s only where all standing counts.
+    for free_only in [false, true] {
+        let mut e = world(free_only);
+        e.reset(4);
+        let lane = straight_lane(&e, 40.0);
+        e.place_ego(lane, 5.0, 0.0);
+        e.place_obstacle(lane, 12.0, 0.0);
+        let ended = (1..=100).find(|_| e.step(&brake).unwrap().end.is_some());
+        if free_only {
+            assert_eq!(ended, None, "waiting behind a car");
+            // With the road cleared the clock starts then: 5 s to the stall.
+            e.clear_traffic();
+            assert_eq!(run(&mut e, brake, 100), (EndCause::Stall, 50));
+        } else {
+            assert_eq!(ended, Some(50));
+        }
+    }
+    // 8 m (centre) before a light's line: the clock runs from the green on.
+    let mut e = world(true);
+    e.reset(3);
+    let g = &e.map().graph;
+    let lane = e
+        .lights()
+        .approaches
+        .iter()
+        .map(|a| a.lane)
+        .find(|&l| g.lanes[l].length() >= 20.0)
+        .expect("a lane with a light, 20 m long");
+    let light = e.lights().approach_of(lane).unwrap();
+    let at = g.lanes[lane].length() - 8.0;
+    e.place_ego(lane, at, 0.0);
+    let mut green_for = 0;
+    let mut stalled = false;
+    for _ in 0..700 {
+        let s = e.step(&brake).unwrap();
+        let green = e.lights().state(light, e.time()) == LightState::Green;
+        green_for = if green { green_for + 1 } else { 0 };
+        if let Some(end) = s.end {
+            assert_eq!((end, green_for), (EndCause::Stall, 50), "5 s of green");
+            stalled = true;
+            break;
+        }
+    }
+    assert!(stalled, "standing through a green light is a stall");
 }
 
 #[test]
