@@ -430,7 +430,9 @@ pub struct EnvConfig {
     /// Training worlds count only standing free towards `train_stall_seconds`: no car
     /// within 10 m ahead and no red or yellow light's stop line within 10 m
     /// (`WorldConfig::stall_free_only`), so that a short training stall charges standing
-    /// on a clear road and not waiting in a queue. Evaluations count all standing.
+    /// on a clear road and not waiting in a queue. Evaluations count all standing. With
+    /// stalls after 10 s (session 30, 40 minutes, `results/lf-cpu-40min-stall-free-10s`):
+    /// half the evaluation's stalls and more of the car leaving the road; not in the preset.
     pub train_stall_free_only: bool,
     /// Control periods (0.1 s each) one decision of the agent is held for, rewards summed.
     /// Episodes, stalls and the step budget stay counted in the world's own periods; the
