@@ -37,6 +37,17 @@ fn straight_lane(e: &DrivingEnv, len: f64) -> usize {
         .expect("a long straight lane")
 }
 
+/// A lane that ends at a light's stop line, at least `len` long.
+fn lane_to_a_light(e: &DrivingEnv, len: f64) -> usize {
+    let g = &e.map().graph;
+    e.lights()
+        .approaches
+        .iter()
+        .map(|a| a.lane)
+        .find(|&l| g.lanes[l].length() >= len)
+        .expect("a lane with a light, long enough")
+}
+
 fn run(e: &mut DrivingEnv, a: Action, max: usize) -> (EndCause, usize) {
     for k in 0..max {
         let s = e.step(&a).unwrap();
@@ -174,13 +185,7 @@ fn the_vector_tells_the_distance_to_a_red_lights_stop_line() {
     e.reset(3);
     // A lane that ends at a light, long enough to stand 15 m (centre) before its line.
     let g = &e.map().graph;
-    let lane = e
-        .lights()
-        .approaches
-        .iter()
-        .map(|a| a.lane)
-        .find(|&l| g.lanes[l].length() >= 20.0)
-        .expect("a lane with a light, 20 m long");
+    let lane = lane_to_a_light(&e, 20.0);
     let light = e.lights().approach_of(lane).unwrap();
     let to_line = 15.0 - 0.5 * e.cfg.vehicle.length;
     let at = g.lanes[lane].length() - 15.0;
@@ -348,13 +353,7 @@ fn where_only_standing_free_counts_waiting_behind_a_car_or_at_a_red_light_is_no_
     let mut e = world(true);
     e.reset(3);
     let g = &e.map().graph;
-    let lane = e
-        .lights()
-        .approaches
-        .iter()
-        .map(|a| a.lane)
-        .find(|&l| g.lanes[l].length() >= 20.0)
-        .expect("a lane with a light, 20 m long");
+    let lane = lane_to_a_light(&e, 20.0);
     let light = e.lights().approach_of(lane).unwrap();
     let at = g.lanes[lane].length() - 8.0;
     e.place_ego(lane, at, 0.0);
