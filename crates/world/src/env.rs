@@ -972,9 +972,12 @@ impl Env for DrivingEnv {
         let impact = hit.map(|(speed, _)| speed);
         let around = self.surroundings();
         let (nearest, ttc) = (around.nearest, around.ttc);
-        let waiting = self.cfg.stall_free_only
+        // The route walk for the stop line only where the car stands.
+        let standing = self.ego.speed < 1.0 / 3.6;
+        let waiting = standing
+            && self.cfg.stall_free_only
             && (around.gap < BLOCKED_WITHIN || self.stop_ahead() < BLOCKED_WITHIN);
-        if self.ego.speed < 1.0 / 3.6 && !waiting {
+        if standing && !waiting {
             self.slow_for += DT;
         } else {
             self.slow_for = 0.0;

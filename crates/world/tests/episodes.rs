@@ -125,6 +125,12 @@ const COAST: Action = Action {
     brake: 0.0,
 };
 
+const BRAKE: Action = Action {
+    steer: 0.0,
+    throttle: 0.0,
+    brake: 1.0,
+};
+
 #[test]
 fn the_vector_reports_the_gap_to_the_car_ahead_and_the_route_errors() {
     let mut e = env(empty());
@@ -190,15 +196,10 @@ fn the_vector_tells_the_distance_to_a_red_lights_stop_line() {
     let to_line = 15.0 - 0.5 * e.cfg.vehicle.length;
     let at = g.lanes[lane].length() - 15.0;
     e.place_ego(lane, at, 0.0);
-    let brake = Action {
-        steer: 0.0,
-        throttle: 0.0,
-        brake: 1.0,
-    };
     // Standing there through two whole cycles of the light (34 s each by default).
     let mut seen = Vec::new();
     for _ in 0..700 {
-        let s = e.step(&brake).unwrap();
+        let s = e.step(&BRAKE).unwrap();
         let stop = s.obs.vector[slot::STOP] as f64;
         let state = e.lights().state(light, e.time());
         match state {
@@ -222,7 +223,7 @@ fn the_vector_tells_the_distance_to_a_red_lights_stop_line() {
     off.reset(3);
     off.place_ego(lane, at, 0.0);
     for _ in 0..350 {
-        assert_eq!(off.step(&brake).unwrap().obs.vector[slot::STOP], 0.0);
+        assert_eq!(off.step(&BRAKE).unwrap().obs.vector[slot::STOP], 0.0);
     }
 }
 
@@ -320,11 +321,6 @@ fn standing_still_ends_in_a_stall() {
 #[test]
 fn where_only_standing_free_counts_waiting_behind_a_car_or_at_a_red_light_is_no_stall() {
     use indrive_world::sim::lights::LightState;
-    let brake = Action {
-        steer: 0.0,
-        throttle: 0.0,
-        brake: 1.0,
-    };
     let world = |free_only| {
         env(WorldConfig {
             stall_seconds: 5.0,
@@ -339,12 +335,12 @@ fn where_only_standing_free_counts_waiting_behind_a_car_or_at_a_red_light_is_no_
         let lane = straight_lane(&e, 40.0);
         e.place_ego(lane, 5.0, 0.0);
         e.place_obstacle(lane, 12.0, 0.0);
-        let ended = (1..=100).find(|_| e.step(&brake).unwrap().end.is_some());
+        let ended = (1..=100).find(|_| e.step(&BRAKE).unwrap().end.is_some());
         if free_only {
             assert_eq!(ended, None, "waiting behind a car");
             // With the road cleared the clock starts then: 5 s to the stall.
             e.clear_traffic();
-            assert_eq!(run(&mut e, brake, 100), (EndCause::Stall, 50));
+            assert_eq!(run(&mut e, BRAKE, 100), (EndCause::Stall, 50));
         } else {
             assert_eq!(ended, Some(50));
         }
@@ -360,7 +356,7 @@ fn where_only_standing_free_counts_waiting_behind_a_car_or_at_a_red_light_is_no_
     let mut green_for = 0;
     let mut stalled = false;
     for _ in 0..700 {
-        let s = e.step(&brake).unwrap();
+        let s = e.step(&BRAKE).unwrap();
         let green = e.lights().state(light, e.time()) == LightState::Green;
         green_for = if green { green_for + 1 } else { 0 };
         if let Some(end) = s.end {
