@@ -86,6 +86,18 @@ pub fn steer_change_penalty(actions: &Tensor, prev: &Tensor, penalty: f64) -> Te
     (actions.select(-1, 0) - before.select(-1, 0)).abs() * (-penalty)
 }
 
+/// The speed (m/s) under which `standing_steer_penalty` counts a car as standing: the
+/// world's own standing (1 km/h) with room for the decoder's error.
+pub const STANDING_SPEED: f64 = 0.5;
+
+/// -`penalty` x |steer| of each action [..., A] (steer first) taken where the car stood,
+/// `speed` [...] in m/s under STANDING_SPEED; 0 where it moved: [...]. A standing car's
+/// steer moves nothing, so nothing else shapes it, and the actor, continuous in its
+/// inputs, drives off with the steer it held: this makes that steer straight.
+pub fn standing_steer_penalty(action: &Tensor, speed: &Tensor, penalty: f64) -> Tensor {
+    action.select(-1, 0).abs() * speed.lt(STANDING_SPEED).to_kind(Kind::Float) * (-penalty)
+}
+
 pub struct ActorCritic {
     pub vs: nn::VarStore,
     /// The slow (target) critic, its own store: updated by mixing, never by gradients.
@@ -1176,6 +1188,21 @@ mod tests {
         assert_eq!(
             m["ac/entropy_weight_dim0"],
             ActorCriticConfig::default().entropy
+        );
+    }
+
+    #[test]
+    fn standing_steer_penalty_by_hand() {
+        // Steers 0.35, -0.7, 0.35, 0 at speeds 0, 0.2, 3, 0: standing, standing, moving,
+        // standing straight.
+        let a =
+            Tensor::from_slice(&[0.35f32, 1.0, -0.7, 0.0, 0.35, 1.0, 0.0, -1.0]).reshape([4, 2]);
+        let v = Tensor::from_slice(&[0.0f32, 0.2, 3.0, 0.0]);
+        let p = Vec::<f32>::try_from(standing_steer_penalty(&a, &v, 0.5)).unwrap();
+        let want = [-0.175f32, -0.35, 0.0, 0.0];
+        assert!(
+            p.iter().zip(want).all(|(x, w)| (x - w).abs() < 1e-6),
+            "{p:?}"
         );
     }
 

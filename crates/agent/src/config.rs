@@ -219,6 +219,12 @@ pub struct ActorCriticConfig {
     /// the dynamics. It needs the replayed batch (the first imagined step's change is
     /// from the action that led to its start), which the training loop always hands in.
     pub steer_change_penalty: f64,
+    /// -this x |steer| per decision taken where the car stands (its decoded speed under
+    /// `behavior::STANDING_SPEED`), on the task actor-critic's imagined reward and the
+    /// replay value loss's real one: standing, a steer moves nothing and nothing else
+    /// shapes it, so the car drove off with whatever steer it had held (2026-12-20: +0.35,
+    /// to the left, before right-hand bends). 0, the default: none.
+    pub standing_steer_penalty: f64,
     /// A binned actor: one list of values per action dimension (steer, then acceleration),
     /// and a categorical over each list (CarDreamer's discrete driving actions are such a
     /// grid). Empty, the default: the bounded normal.
@@ -278,6 +284,7 @@ impl Default for ActorCriticConfig {
             steer_penalty: 0.0,
             steer_delta: 0.5,
             steer_change_penalty: 0.0,
+            standing_steer_penalty: 0.0,
             action_bins: Vec::new(),
             replay_value: 0.0,
             imag_last: 0,
@@ -887,6 +894,12 @@ impl Config {
             0.0..=f64::INFINITY,
             "0 or more",
         )?;
+        within(
+            "actor_critic.standing_steer_penalty",
+            self.actor_critic.standing_steer_penalty,
+            0.0..=f64::INFINITY,
+            "0 or more",
+        )?;
         for (key, v, what) in [
             (
                 "model.reward_scale",
@@ -1105,6 +1118,10 @@ mod tests {
             (
                 "actor_critic.steer_change_penalty=-1",
                 "actor_critic.steer_change_penalty",
+            ),
+            (
+                "actor_critic.standing_steer_penalty=-1",
+                "actor_critic.standing_steer_penalty",
             ),
             ("actor_critic.imag_last=-1", "actor_critic.imag_last"),
             ("actor_critic.imag_last=1000", "actor_critic.imag_last"),

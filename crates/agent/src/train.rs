@@ -15,7 +15,7 @@ use std::sync::Arc;
 use std::time::Instant;
 
 use anyhow::{bail, Context, Result};
-use indrive_world::env::{Action, Env, Observation, VECTOR};
+use indrive_world::env::{slot, Action, Env, Observation, VECTOR};
 use indrive_world::sensor::classes::NUM_CLASSES;
 use indrive_world::task::{EndCause, Task};
 use rand::SeedableRng;
@@ -24,8 +24,8 @@ use rayon::prelude::*;
 use tch::{Device, Kind, Tensor};
 
 use crate::behavior::{
-    steer_change_penalty, steering_penalty, task_head_reward, ActorCritic, EarlierSteps,
-    ReplayTargets,
+    standing_steer_penalty, steer_change_penalty, steering_penalty, task_head_reward, ActorCritic,
+    EarlierSteps, ReplayTargets,
 };
 use crate::bursts::{Bursts, DriveOffs};
 use crate::config::{Config, WorldModelMode};
@@ -740,7 +740,6 @@ fn drive_off(
     first: &[bool],
     decision: u64,
 ) -> bool {
-    use indrive_world::env::slot;
     let mut any = false;
     let chosen = hold.chooses(1, decision);
     for (world, action) in av.chunks_mut(ACTION_DIM as usize).enumerate() {
@@ -1284,13 +1283,18 @@ fn update(
         agent.cfg.actor_critic.steer_delta,
         agent.cfg.actor_critic.steer_penalty,
     );
-    let task_reward = |wm: &WorldModel, _before: &Tensor, a: &Tensor, after: &Tensor| {
-        let r = task_head_reward(wm, after, end_penalty);
+    let standing = agent.cfg.actor_critic.standing_steer_penalty;
+    let task_reward = |wm: &WorldModel, before: &Tensor, a: &Tensor, after: &Tensor| {
+        let mut r = task_head_reward(wm, after, end_penalty);
         if penalty > 0.0 {
-            r + steering_penalty(a, delta, penalty)
-        } else {
-            r
+            r += steering_penalty(a, delta, penalty);
         }
+        if standing > 0.0 {
+            // Standing or not where the action was taken: the model's speed there.
+            let speed = tch::no_grad(|| wm.decode_vector(before).select(-1, slot::SPEED as i64));
+            r += standing_steer_penalty(a, &speed, standing);
+        }
+        r
     };
     // The replay value loss's rewards are shaped as imagination's: the penalty of the
     // steer that led to each step.
@@ -1306,6 +1310,17 @@ fn update(
         let acts = batch.action.transpose(0, 1); // [T, B, A]
         let pen =
             steer_change_penalty(&acts.narrow(0, 1, ti - 1), &acts.get(0), change).transpose(0, 1); // [B, T - 1]
+        let pen = Tensor::cat(&[pen.narrow(1, 0, 1).zeros_like(), pen], 1);
+        replay_reward += pen * (1.0 - &batch.first);
+    }
+    if standing > 0.0 {
+        // Each action at the speed of the step it was taken from (the one before).
+        let speed = batch.vector.select(-1, slot::SPEED as i64); // [B, T]
+        let pen = standing_steer_penalty(
+            &batch.action.narrow(1, 1, ti - 1),
+            &speed.narrow(1, 0, ti - 1),
+            standing,
+        );
         let pen = Tensor::cat(&[pen.narrow(1, 0, 1).zeros_like(), pen], 1);
         replay_reward += pen * (1.0 - &batch.first);
     }
