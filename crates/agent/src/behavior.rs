@@ -1193,6 +1193,7 @@ mod tests {
 
     #[test]
     fn standing_steer_penalty_by_hand() {
+        let _torch = crate::torch_serial();
         // Steers 0.35, -0.7, 0.35, 0 at speeds 0, 0.2, 3, 0: standing, standing, moving,
         // standing straight.
         let a =
