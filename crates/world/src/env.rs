@@ -393,6 +393,10 @@ struct Surroundings {
     /// (`GAP_RANGE` when none), and the speed the ego closes on it at (0 when none).
     gap: f64,
     closing: f64,
+    /// The distance to the stop line of the next red or yellow light on the route
+    /// (`stop_ahead`), measured only where something reads it: the vector
+    /// (`WorldConfig::stop_line`) or a standing ego's stall (`stall_free_only`).
+    stop: Option<f64>,
 }
 
 /// How far ahead the route is kept planned, metres.
@@ -615,12 +619,20 @@ impl DrivingEnv {
                 (ahead_gap, ahead_closing) = (gap, closing);
             }
         }
+        // The route walk for the stop line only where it is read.
+        let stall_reads = self.cfg.stall_free_only && self.stands();
         Surroundings {
             nearest: nearest.sqrt(),
             ttc,
             gap: ahead_gap,
             closing: ahead_closing,
+            stop: (self.cfg.stop_line || stall_reads).then(|| self.stop_ahead()),
         }
+    }
+
+    /// Whether the ego stands (under 1 km/h): where the stall's clock runs.
+    fn stands(&self) -> bool {
+        self.ego.speed < 1.0 / 3.6
     }
 
     /// The first car the ego's box overlaps, if any: the relative speed of the impact and
@@ -765,8 +777,8 @@ impl DrivingEnv {
         vector[slot::BEARING] = bearing as f32;
         vector[slot::GAP] = around.gap as f32;
         vector[slot::CLOSING] = around.closing as f32;
-        if self.cfg.stop_line {
-            vector[slot::STOP] = self.stop_ahead() as f32;
+        if let Some(stop) = around.stop.filter(|_| self.cfg.stop_line) {
+            vector[slot::STOP] = stop as f32;
         }
     }
 
@@ -774,7 +786,7 @@ impl DrivingEnv {
     /// or yellow, within `GAP_RANGE` (0 with the front past the line, `GAP_RANGE` when
     /// none). Without it the drive-off at a green light and the run through a red one
     /// differ only in a pixel or two of a small view. The stall's `stall_free_only` reads
-    /// it too, whether or not the vector carries it.
+    /// it too, whether or not the vector carries it (both through `Surroundings::stop`).
     fn stop_ahead(&self) -> f64 {
         let graph = &self.town.map.graph;
         let mut to_line = -self.route.d - 0.5 * self.cfg.vehicle.length;
@@ -972,11 +984,10 @@ impl Env for DrivingEnv {
         let impact = hit.map(|(speed, _)| speed);
         let around = self.surroundings();
         let (nearest, ttc) = (around.nearest, around.ttc);
-        // The route walk for the stop line only where the car stands.
-        let standing = self.ego.speed < 1.0 / 3.6;
+        let standing = self.stands();
         let waiting = standing
             && self.cfg.stall_free_only
-            && (around.gap < BLOCKED_WITHIN || self.stop_ahead() < BLOCKED_WITHIN);
+            && (around.gap < BLOCKED_WITHIN || around.stop.is_some_and(|d| d < BLOCKED_WITHIN));
         if standing && !waiting {
             self.slow_for += DT;
         } else {
