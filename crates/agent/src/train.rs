@@ -1303,26 +1303,28 @@ fn update(
     } else {
         real_reward.shallow_clone()
     };
+    // A shaping of each step from the one before [B, T - 1] as a reward [B, T]: none at
+    // a sequence's first step, nor at an episode's (its action is zeros, its reward is
+    // weighed away).
+    let from_before = |pen: Tensor| {
+        Tensor::cat(&[pen.narrow(1, 0, 1).zeros_like(), pen], 1) * (1.0 - &batch.first)
+    };
     let change = agent.cfg.actor_critic.steer_change_penalty;
     if change > 0.0 {
-        // The change from the action before, within an episode (an episode's first step
-        // had none: its action is zeros, and its reward is weighed away).
+        // The change from the action before.
         let acts = batch.action.transpose(0, 1); // [T, B, A]
         let pen =
             steer_change_penalty(&acts.narrow(0, 1, ti - 1), &acts.get(0), change).transpose(0, 1); // [B, T - 1]
-        let pen = Tensor::cat(&[pen.narrow(1, 0, 1).zeros_like(), pen], 1);
-        replay_reward += pen * (1.0 - &batch.first);
+        replay_reward += from_before(pen);
     }
     if standing > 0.0 {
         // Each action at the speed of the step it was taken from (the one before).
         let speed = batch.vector.select(-1, slot::SPEED as i64); // [B, T]
-        let pen = standing_steer_penalty(
+        replay_reward += from_before(standing_steer_penalty(
             &batch.action.narrow(1, 1, ti - 1),
             &speed.narrow(1, 0, ti - 1),
             standing,
-        );
-        let pen = Tensor::cat(&[pen.narrow(1, 0, 1).zeros_like(), pen], 1);
-        replay_reward += pen * (1.0 - &batch.first);
+        ));
     }
     let mut targets = ReplayTargets {
         reward: replay_reward,
