@@ -730,22 +730,19 @@ mod tests {
 
     #[test]
     fn only_training_worlds_stall_after_the_training_stall_time() {
-        let stall = |sets: &[&str], purpose| {
+        // The world config of a world made with `sets` for `purpose`.
+        let cfg = |sets: &[&str], purpose| {
             let sets: Vec<String> = sets.iter().map(|s| s.to_string()).collect();
-            world_made(&sets, purpose).inner().cfg.stall_seconds
+            world_made(&sets, purpose).inner().cfg.clone()
         };
         let both = ["env.stall_seconds=60", "env.train_stall_seconds=25"];
-        assert_eq!(stall(&both, WorldUse::Training), 25.0);
-        assert_eq!(stall(&both, WorldUse::Evaluation), 60.0);
-        assert_eq!(stall(&both[..1], WorldUse::Training), 60.0);
-        let free_only = |sets: &[&str], purpose| {
-            let sets: Vec<String> = sets.iter().map(|s| s.to_string()).collect();
-            world_made(&sets, purpose).inner().cfg.stall_free_only
-        };
+        assert_eq!(cfg(&both, WorldUse::Training).stall_seconds, 25.0);
+        assert_eq!(cfg(&both, WorldUse::Evaluation).stall_seconds, 60.0);
+        assert_eq!(cfg(&both[..1], WorldUse::Training).stall_seconds, 60.0);
         let free = ["env.train_stall_free_only=true"];
-        assert!(free_only(&free, WorldUse::Training));
-        assert!(!free_only(&free, WorldUse::Evaluation));
-        assert!(!free_only(&[], WorldUse::Training));
+        assert!(cfg(&free, WorldUse::Training).stall_free_only);
+        assert!(!cfg(&free, WorldUse::Evaluation).stall_free_only);
+        assert!(!cfg(&[], WorldUse::Training).stall_free_only);
     }
 
     #[test]
