@@ -471,6 +471,12 @@ pub struct EnvConfig {
     /// there. Off: one hour with it (session 30, with steer bins at +-0.57 besides,
     /// `results/lf-cpu-hour-stop-line`) did not do better than the preset without it.
     pub stop_line: bool,
+    /// With the driving state, the seconds the car has stood free (no car within 10 m
+    /// ahead, no red or yellow light's stop line within it) in the vector's last place
+    /// (`WorldConfig::standing_clock`), alike in training and evaluation worlds; false: 0
+    /// there. A stall ends an episode a fixed time into standing: with the clock seen, the
+    /// world model can foresee it and its charge reaches the standing before it.
+    pub standing_clock: bool,
     /// Subtracted from every task's reward at an infraction's end (a collision, leaving
     /// the road, driving the wrong way, and a red light where `red_light_ends` ends the
     /// episode there; `indrive_world::task::RewardParams`, 10 there). Success rates do not
@@ -497,6 +503,7 @@ impl Default for EnvConfig {
             red_light_ends: false,
             driving_state: true,
             stop_line: false,
+            standing_clock: false,
             infraction_penalty: indrive_world::task::RewardParams::default().infraction_penalty,
         }
     }

@@ -45,11 +45,11 @@ impl Stored {
     }
 }
 
-/// Version 3: vectors of `VECTOR` values (version 1 had 4, before the driving state;
-/// version 2 had 9, before the distance to a red light's stop line).
-const MAGIC: &[u8; 8] = b"IDRPLY03";
-const MAGIC_V1: &[u8; 8] = b"IDRPLY01";
-const MAGIC_V2: &[u8; 8] = b"IDRPLY02";
+/// Version 4: vectors of `VECTOR` values.
+const MAGIC: &[u8; 8] = b"IDRPLY04";
+/// The older versions and their vectors' lengths: 4 before the driving state, 9 before
+/// the distance to a red light's stop line, 10 before the seconds stood free.
+const OLDER: [(&[u8; 8], usize); 3] = [(b"IDRPLY01", 4), (b"IDRPLY02", 9), (b"IDRPLY03", 10)];
 /// Floats per step after the image: vector, action (2), rewards (3).
 const FLOATS: usize = VECTOR + 5;
 /// Steps per chunk file.
@@ -116,12 +116,8 @@ fn read_steps(path: &Path, image_len: usize) -> Result<Vec<Stored>, ReplayError>
     };
     let mut buf = Vec::new();
     fs::File::open(path)?.read_to_end(&mut buf)?;
-    let older = match buf.get(..8) {
-        Some(m) if m == MAGIC_V1 => Some(4),
-        Some(m) if m == MAGIC_V2 => Some(9),
-        _ => None,
-    };
-    if let (Some(values), true) = (older, buf.len() >= 16) {
+    let older = OLDER.iter().find(|(m, _)| buf.starts_with(&m[..]));
+    if let (Some((_, values)), true) = (older, buf.len() >= 16) {
         return Err(bad(&format!(
             "a replay chunk of an older indrive (vectors of {values} values, this one keeps \
              {VECTOR}): its run cannot be resumed by this version; train into a new logdir"
@@ -565,7 +561,8 @@ mod tests {
             let e = Replay::load(2, 1 << 20, 6, dir.clone()).err().unwrap();
             assert!(e.to_string().contains("world00-00000000.bin"), "{e}");
             // So is one an older indrive wrote, with its shorter vectors.
-            for (magic, values) in [(MAGIC_V1, "4 values"), (MAGIC_V2, "9 values")] {
+            for (magic, values) in OLDER {
+                let values = format!("{values} values");
                 let mut old = fs::read(&chunk).unwrap();
                 old[..8].copy_from_slice(magic);
                 fs::write(&chunk, old).unwrap();
@@ -576,7 +573,7 @@ mod tests {
                 assert!(
                     e.contains("world00-00000000.bin")
                         && e.contains("older indrive")
-                        && e.contains(values),
+                        && e.contains(&values),
                     "{e}"
                 );
             }

@@ -1389,7 +1389,7 @@ mod tests {
     fn drive_offs_replace_the_speed_only_where_the_car_stands_and_the_speed_is_chosen() {
         let at = |speed: f32| Observation {
             bev: vec![],
-            vector: [speed, 0.0, 0.5, 0.0, 0.0, 0.0, 0.0, 30.0, 0.0, 0.0],
+            vector: [speed, 0.0, 0.5, 0.0, 0.0, 0.0, 0.0, 30.0, 0.0, 0.0, 0.0],
         };
         // World 0 stands, world 1 drives; a drive-off at every chance; speed held 5.
         let obs = [at(0.1), at(4.0)];

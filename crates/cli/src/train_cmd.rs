@@ -160,6 +160,7 @@ pub fn world_config(cfg: &Config) -> Result<WorldConfig> {
         stall_seconds: cfg.env.stall_seconds,
         driving_state: cfg.env.driving_state,
         stop_line: cfg.env.stop_line,
+        standing_clock: cfg.env.standing_clock,
         rewards: RewardParams {
             infraction_penalty: cfg.env.infraction_penalty,
             ..Default::default()
@@ -705,6 +706,7 @@ pub fn read_last_coverage(path: &std::path::Path) -> serde_json::Value {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use indrive_world::env::slot;
 
     /// A world of town-unseen made for `purpose` by a run of the tiny preset with `sets`.
     fn world_made(sets: &[String], purpose: WorldUse) -> ActionRepeat<DrivingEnv> {
@@ -772,8 +774,31 @@ mod tests {
         // lane, not past a line; 30 m with no red light near), and 0 otherwise.
         for on in [true, false] {
             let mut world = world_made(&[format!("env.stop_line={on}")], WorldUse::Training);
-            let stop = world.reset(3).vector[indrive_world::env::slot::STOP];
+            let stop = world.reset(3).vector[slot::STOP];
             assert_eq!(stop != 0.0, on, "{stop}");
+        }
+        // The standing clock counts from the first step in a world that starts standing
+        // on a clear road (so every reset seed is tried until one does), 0 otherwise.
+        for on in [true, false] {
+            let mut world = world_made(&[format!("env.standing_clock={on}")], WorldUse::Evaluation);
+            let brake = indrive_world::env::Action {
+                steer: 0.0,
+                throttle: 0.0,
+                brake: 1.0,
+            };
+            let (shown, free) = (0..20u64)
+                .find_map(|seed| {
+                    world.reset(seed);
+                    let shown = world.step(&brake).unwrap().obs.vector[slot::STOOD_FREE];
+                    let free = world.inner().stood_free();
+                    (free > 0.0).then_some((shown as f64, free))
+                })
+                .expect("a reset on a clear road in 20 seeds");
+            let want = if on { free } else { 0.0 };
+            assert!(
+                (shown - want).abs() < 1e-5,
+                "{shown} s shown, {free} s stood"
+            );
         }
     }
 }

@@ -71,11 +71,13 @@ impl Action {
 /// gap to the car ahead in the ego's path (m, `GAP_RANGE` when none is nearer), the
 /// speed the ego closes on it at (m/s, 0 when none) and, where `WorldConfig::stop_line`
 /// asks for it (0 otherwise), the distance from its front to the stop line of the next
-/// light on the route that shows red or yellow (m, `GAP_RANGE` when none is nearer). A
-/// policy that sees only the view must read a curve's sharpness, a stopped car's distance
-/// and a light's colour off a few pixels; these say it in numbers
-/// (`WorldConfig::driving_state` = false gives zeros in their place).
-pub const VECTOR: usize = 10;
+/// light on the route that shows red or yellow (m, `GAP_RANGE` when none is nearer) and,
+/// where `WorldConfig::standing_clock` asks for it (0 otherwise), the seconds the ego has
+/// stood free (`DrivingEnv::stood_free`). A policy that sees only the view must read a
+/// curve's sharpness, a stopped car's distance and a light's colour off a few pixels;
+/// these say it in numbers (`WorldConfig::driving_state` = false gives zeros in their
+/// place).
+pub const VECTOR: usize = 11;
 /// Where the vector's driving state begins.
 pub const VECTOR_STATE: usize = 4;
 
@@ -92,7 +94,8 @@ pub mod slot {
     pub const GAP: usize = super::VECTOR_STATE + 3;
     pub const CLOSING: usize = super::VECTOR_STATE + 4;
     pub const STOP: usize = super::VECTOR_STATE + 5;
-    const _: () = assert!(STOP + 1 == super::VECTOR && BRAKE + 1 == super::VECTOR_STATE);
+    pub const STOOD_FREE: usize = super::VECTOR_STATE + 6;
+    const _: () = assert!(STOOD_FREE + 1 == super::VECTOR && BRAKE + 1 == super::VECTOR_STATE);
 }
 /// How far the vector's gap to the car ahead and to a red light's stop line reach, metres.
 pub const GAP_RANGE: f64 = 30.0;
@@ -299,6 +302,12 @@ pub struct WorldConfig {
     /// behind a car or at a red light restarts the clock). For training worlds whose
     /// stalls come soon (a car waits up to about 20 s at a red light, longer in its queue).
     pub stall_free_only: bool,
+    /// With the driving state, the vector's last value is the seconds the ego has stood
+    /// free (`slot::STOOD_FREE`, `DrivingEnv::stood_free`); false: 0 there. A stall ends
+    /// an episode a fixed time into standing, a clock nothing else in the observation
+    /// shows: a world model that learns from sequences of a few seconds cannot foresee
+    /// it, and its charge falls on standing at random.
+    pub standing_clock: bool,
 }
 
 /// Standing with a car ahead or a red light's stop line this near (m) is waiting, not a
@@ -326,6 +335,7 @@ impl Default for WorldConfig {
             driving_state: true,
             stop_line: false,
             stall_free_only: false,
+            standing_clock: false,
         }
     }
 }
@@ -395,7 +405,8 @@ struct Surroundings {
     closing: f64,
     /// The distance to the stop line of the next red or yellow light on the route
     /// (`stop_ahead`), measured only where something reads it: the vector
-    /// (`WorldConfig::stop_line`) or a standing ego's stall (`stall_free_only`).
+    /// (`WorldConfig::stop_line`), or a standing ego's stall (`stall_free_only`) or
+    /// clock (`standing_clock`).
     stop: Option<f64>,
 }
 
@@ -421,6 +432,8 @@ pub struct DrivingEnv {
     frame_head: usize,
     last_action: Action,
     slow_for: f64,
+    /// Seconds stood free (`stood_free`).
+    free_for: f64,
     wrong_for: f64,
     done: bool,
     /// A junction lane reserved by the rule-based driver.
@@ -459,6 +472,7 @@ impl DrivingEnv {
             frame_head: 0,
             last_action: Action::default(),
             slow_for: 0.0,
+            free_for: 0.0,
             wrong_for: 0.0,
             done: true,
             ego_reserved: None,
@@ -620,7 +634,7 @@ impl DrivingEnv {
             }
         }
         // The route walk for the stop line only where it is read.
-        let stall_reads = self.cfg.stall_free_only && self.stands();
+        let stall_reads = (self.cfg.stall_free_only || self.cfg.standing_clock) && self.stands();
         Surroundings {
             nearest: nearest.sqrt(),
             ttc,
@@ -633,6 +647,16 @@ impl DrivingEnv {
     /// Whether the ego stands (under 1 km/h): where the stall's clock runs.
     fn stands(&self) -> bool {
         self.ego.speed < 1.0 / 3.6
+    }
+
+    /// Seconds the ego has stood (under 1 km/h) with no car ahead in its path within
+    /// `BLOCKED_WITHIN` and no red or yellow light's stop line within it, 0 while it
+    /// moves or waits; where `stall_free_only` is set, the stall's own clock. With
+    /// `standing_clock` it is measured alike whatever a world's stall counts, so that the
+    /// vector's value means the same in training and evaluation (without it or
+    /// `stall_free_only` the stop line is not looked for and only a car ahead blocks).
+    pub fn stood_free(&self) -> f64 {
+        self.free_for
     }
 
     /// The first car the ego's box overlaps, if any: the relative speed of the impact and
@@ -780,6 +804,9 @@ impl DrivingEnv {
         if let Some(stop) = around.stop.filter(|_| self.cfg.stop_line) {
             vector[slot::STOP] = stop as f32;
         }
+        if self.cfg.standing_clock {
+            vector[slot::STOOD_FREE] = self.free_for as f32;
+        }
     }
 
     /// From the ego's front to the stop line of the next light on its route that shows red
@@ -903,6 +930,7 @@ impl Env for DrivingEnv {
         self.steps = 0;
         self.last_action = Action::default();
         self.slow_for = 0.0;
+        self.free_for = 0.0;
         self.wrong_for = 0.0;
         self.ego_reserved = None;
         self.done = false;
@@ -985,9 +1013,12 @@ impl Env for DrivingEnv {
         let around = self.surroundings();
         let (nearest, ttc) = (around.nearest, around.ttc);
         let standing = self.stands();
-        let waiting = standing
-            && self.cfg.stall_free_only
-            && (around.gap < BLOCKED_WITHIN || around.stop.is_some_and(|d| d < BLOCKED_WITHIN));
+        // The stop line is measured standing where either clock reads it (`surroundings`).
+        let blocked =
+            around.gap < BLOCKED_WITHIN || around.stop.is_some_and(|d| d < BLOCKED_WITHIN);
+        let free = standing && !blocked;
+        self.free_for = if free { self.free_for + DT } else { 0.0 };
+        let waiting = standing && self.cfg.stall_free_only && blocked;
         if standing && !waiting {
             self.slow_for += DT;
         } else {

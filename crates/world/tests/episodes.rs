@@ -369,6 +369,67 @@ fn where_only_standing_free_counts_waiting_behind_a_car_or_at_a_red_light_is_no_
 }
 
 #[test]
+fn the_vector_counts_the_seconds_stood_free() {
+    let world = |clock| {
+        env(WorldConfig {
+            stall_seconds: 1e6,
+            standing_clock: clock,
+            ..empty()
+        })
+    };
+    // Behind a parked car 2.4 m ahead the clock stands at 0; with the road cleared it
+    // counts a tenth of a second a step; driving off puts it back to 0.
+    for clock in [true, false] {
+        let mut e = world(clock);
+        e.reset(4);
+        let lane = straight_lane(&e, 40.0);
+        e.place_ego(lane, 5.0, 0.0);
+        e.place_obstacle(lane, 12.0, 0.0);
+        for _ in 0..30 {
+            assert_eq!(e.step(&BRAKE).unwrap().obs.vector[slot::STOOD_FREE], 0.0);
+        }
+        e.clear_traffic();
+        let mut last = 0.0;
+        for k in 1..=40 {
+            let v = e.step(&BRAKE).unwrap().obs.vector[slot::STOOD_FREE] as f64;
+            let want = if clock { 0.1 * k as f64 } else { 0.0 };
+            assert!((v - want).abs() < 1e-4, "step {k}: {v} s, want {want}");
+            assert!((e.stood_free() - 0.1 * k as f64).abs() < 1e-9);
+            last = v;
+        }
+        assert_eq!(last > 3.9, clock);
+        let go = Action {
+            steer: 0.0,
+            throttle: 1.0,
+            brake: 0.0,
+        };
+        let moved = (0..30).map(|_| e.step(&go).unwrap()).last().unwrap();
+        assert_eq!(moved.obs.vector[slot::STOOD_FREE], 0.0, "moving");
+    }
+    // 8 m (centre) before a red light's line the clock waits for the green.
+    use indrive_world::sim::lights::LightState;
+    let mut e = world(true);
+    e.reset(3);
+    let lane = lane_to_a_light(&e, 20.0);
+    let light = e.lights().approach_of(lane).unwrap();
+    let at = e.map().graph.lanes[lane].length() - 8.0;
+    e.place_ego(lane, at, 0.0);
+    let mut green_for = 0;
+    let mut seen_green = false;
+    for _ in 0..400 {
+        let v = e.step(&BRAKE).unwrap().obs.vector[slot::STOOD_FREE] as f64;
+        let green = e.lights().state(light, e.time()) == LightState::Green;
+        green_for = if green { green_for + 1 } else { 0 };
+        seen_green |= green;
+        assert!(
+            (v - 0.1 * green_for as f64).abs() < 1e-4,
+            "{v} s, {green_for} steps of green"
+        );
+    }
+    assert!(seen_green);
+}
+
+#[test]
 fn finishing_the_budget_is_success() {
     let cfg = WorldConfig {
         episode_steps: 30,
