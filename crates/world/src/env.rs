@@ -633,14 +633,15 @@ impl DrivingEnv {
                 (ahead_gap, ahead_closing) = (gap, closing);
             }
         }
-        // The route walk for the stop line only where it is read.
-        let stall_reads = (self.cfg.stall_free_only || self.cfg.standing_clock) && self.stands();
+        // The route walk for the stop line only where it is read: the vector's distance,
+        // or a standing ego's free-only stall or standing clock.
+        let clocks_read = (self.cfg.stall_free_only || self.cfg.standing_clock) && self.stands();
         Surroundings {
             nearest: nearest.sqrt(),
             ttc,
             gap: ahead_gap,
             closing: ahead_closing,
-            stop: (self.cfg.stop_line || stall_reads).then(|| self.stop_ahead()),
+            stop: (self.cfg.stop_line || clocks_read).then(|| self.stop_ahead()),
         }
     }
 
