@@ -431,8 +431,9 @@ pub struct DrivingEnv {
     frames: Vec<Vec<u8>>,
     frame_head: usize,
     last_action: Action,
-    slow_for: f64,
-    /// Seconds stood free (`stood_free`).
+    /// Seconds stood (under 1 km/h), and of those the seconds stood free (`stood_free`):
+    /// the stall counts one or the other (`WorldConfig::stall_free_only`).
+    stood_for: f64,
     free_for: f64,
     wrong_for: f64,
     done: bool,
@@ -471,7 +472,7 @@ impl DrivingEnv {
             frames: vec![vec![0; n]; cfg.bev.frames],
             frame_head: 0,
             last_action: Action::default(),
-            slow_for: 0.0,
+            stood_for: 0.0,
             free_for: 0.0,
             wrong_for: 0.0,
             done: true,
@@ -930,7 +931,7 @@ impl Env for DrivingEnv {
         self.time = 0.0;
         self.steps = 0;
         self.last_action = Action::default();
-        self.slow_for = 0.0;
+        self.stood_for = 0.0;
         self.free_for = 0.0;
         self.wrong_for = 0.0;
         self.ego_reserved = None;
@@ -1017,14 +1018,17 @@ impl Env for DrivingEnv {
         // The stop line is measured standing where either clock reads it (`surroundings`).
         let blocked =
             around.gap < BLOCKED_WITHIN || around.stop.is_some_and(|d| d < BLOCKED_WITHIN);
-        let free = standing && !blocked;
-        self.free_for = if free { self.free_for + DT } else { 0.0 };
-        let waiting = standing && self.cfg.stall_free_only && blocked;
-        if standing && !waiting {
-            self.slow_for += DT;
+        self.stood_for = if standing { self.stood_for + DT } else { 0.0 };
+        self.free_for = if standing && !blocked {
+            self.free_for + DT
         } else {
-            self.slow_for = 0.0;
-        }
+            0.0
+        };
+        let stall_clock = if self.cfg.stall_free_only {
+            self.free_for
+        } else {
+            self.stood_for
+        };
         match self.against_lane() {
             Some(err) if err > self.cfg.wrong_way_degrees.to_radians() => self.wrong_for += DT,
             _ => self.wrong_for = 0.0,
@@ -1037,7 +1041,7 @@ impl Env for DrivingEnv {
             Some(EndCause::WrongWay)
         } else if self.cfg.red_light_ends && ran_red_light {
             Some(EndCause::RedLight)
-        } else if self.slow_for >= self.cfg.stall_seconds - 1e-9 {
+        } else if stall_clock >= self.cfg.stall_seconds - 1e-9 {
             Some(EndCause::Stall)
         } else if self.steps >= self.cfg.episode_steps {
             Some(EndCause::Success)
