@@ -387,6 +387,56 @@ pub struct EvalResult {
     /// shows it here below `mean_speed_m_s`; one that drives the same speed whatever is
     /// ahead, not.
     pub mean_speed_closing_m_s: f64,
+    /// Each episode's end, in the order of the episodes (not in the JSON line: `indrive
+    /// eval --ends` writes them as CSV).
+    #[serde(skip)]
+    pub episode_ends: Vec<EpisodeEnd>,
+}
+
+/// How and where one evaluation episode ended: the place in the lane graph and the car's
+/// state at its last step, so that ends of one kind can be told apart by where they
+/// happen (the wrong-way ends of one junction, the bends a car leaves the road at).
+#[derive(Debug, Clone, PartialEq)]
+pub struct EpisodeEnd {
+    /// The episode's index (its world seed is `episode_seed(seed, episode)`).
+    pub episode: u64,
+    pub end: EndCause,
+    pub metres: f64,
+    pub seconds: f64,
+    pub road: i64,
+    pub lane: i32,
+    pub s: f64,
+    pub lateral_offset: f64,
+    pub heading_error: f64,
+    pub speed: f64,
+    pub route_progress: f64,
+    pub red_lights_run: u64,
+    pub collision: Option<indrive_world::env::Collider>,
+}
+
+impl EpisodeEnd {
+    pub const CSV_HEADER: &'static str = "episode,end,metres,seconds,road,lane,s_m,\
+         lateral_offset_m,heading_error_deg,speed_m_s,route_progress_m,red_lights_run,collision";
+
+    /// One CSV row under `CSV_HEADER` (the heading error in degrees, for reading).
+    pub fn csv_row(&self) -> String {
+        format!(
+            "{},{},{:.1},{:.1},{},{},{:.1},{:.2},{:.1},{:.2},{:.1},{},{}",
+            self.episode,
+            self.end.name(),
+            self.metres,
+            self.seconds,
+            self.road,
+            self.lane,
+            self.s,
+            self.lateral_offset,
+            self.heading_error.to_degrees(),
+            self.speed,
+            self.route_progress,
+            self.red_lights_run,
+            self.collision.map_or("", |c| c.name()),
+        )
+    }
 }
 
 /// Seconds to collision with the car ahead under which a step counts as closing in on it:
@@ -399,8 +449,9 @@ struct Tally {
     totals: [f64; 3],
     distance: f64,
     end_causes: BTreeMap<String, u64>,
-    /// The running episode's distance in each world evaluated side by side.
-    episode_distance: Vec<f64>,
+    /// The running episode in each world evaluated side by side.
+    running: Vec<RunningEpisode>,
+    ends: Vec<EpisodeEnd>,
     distance_by_end: BTreeMap<String, f64>,
     collisions: BTreeMap<String, u64>,
     red_lights_run: u64,
@@ -411,9 +462,17 @@ struct Tally {
     closing_speed: f64,
 }
 
+/// What a tally keeps of the episode a world is running.
+#[derive(Default, Clone)]
+struct RunningEpisode {
+    metres: f64,
+    periods: u64,
+    red_lights_run: u64,
+}
+
 impl Tally {
-    /// One step of the episode running in world `lane`.
-    fn add(&mut self, lane: usize, step: &indrive_world::env::Step) {
+    /// One step of episode `episode`, running in world `lane`.
+    fn add(&mut self, lane: usize, episode: u64, step: &indrive_world::env::Step) {
         for t in Task::ALL {
             self.totals[task_index(t)] += step.rewards.get(t);
         }
@@ -422,15 +481,34 @@ impl Tally {
         let metres = step.info.distance;
         self.distance += metres;
         self.periods += step.info.periods as u64;
-        if self.episode_distance.len() <= lane {
-            self.episode_distance.resize(lane + 1, 0.0);
+        if self.running.len() <= lane {
+            self.running.resize(lane + 1, RunningEpisode::default());
         }
-        self.episode_distance[lane] += metres;
+        let run = &mut self.running[lane];
+        run.metres += metres;
+        run.periods += step.info.periods as u64;
+        run.red_lights_run += step.info.ran_red_light as u64;
         if let Some(end) = step.end {
+            let run = std::mem::take(run);
             let name = end.name().to_string();
-            *self.distance_by_end.entry(name.clone()).or_default() +=
-                std::mem::take(&mut self.episode_distance[lane]);
+            *self.distance_by_end.entry(name.clone()).or_default() += run.metres;
             *self.end_causes.entry(name).or_default() += 1;
+            let i = &step.info;
+            self.ends.push(EpisodeEnd {
+                episode,
+                end,
+                metres: run.metres,
+                seconds: run.periods as f64 * indrive_world::env::DT,
+                road: i.road,
+                lane: i.lane,
+                s: i.s,
+                lateral_offset: i.lateral_offset,
+                heading_error: i.heading_error,
+                speed: i.speed,
+                route_progress: i.route_progress,
+                red_lights_run: run.red_lights_run,
+                collision: i.collision,
+            });
         }
         self.red_lights_run += step.info.ran_red_light as u64;
         self.steps += 1;
@@ -443,8 +521,9 @@ impl Tally {
         }
     }
 
-    fn result(self, task: Task, episodes: u64) -> EvalResult {
+    fn result(mut self, task: Task, episodes: u64) -> EvalResult {
         let n = episodes.max(1) as f64;
+        self.ends.sort_by_key(|e| e.episode);
         let count = |c: EndCause| *self.end_causes.get(c.name()).unwrap_or(&0);
         let inf: u64 = EndCause::ALL
             .iter()
@@ -472,6 +551,7 @@ impl Tally {
             mean_speed_m_s: self.distance / (self.periods.max(1) as f64 * indrive_world::env::DT),
             closing_share: self.closing_steps as f64 / self.steps.max(1) as f64,
             mean_speed_closing_m_s: self.closing_speed / self.closing_steps.max(1) as f64,
+            episode_ends: self.ends,
         }
     }
 }
@@ -512,7 +592,7 @@ pub fn evaluate<E: Env + ?Sized>(
             let av = Vec::<f32>::try_from(a.flatten(0, -1).to_device(Device::Cpu))?;
             let step = env.step(&controls.action(&av, &obs.vector))?;
             record(&*env);
-            tally.add(0, &step);
+            tally.add(0, ep, &step);
             state = s;
             prev = a;
             first = false;
@@ -557,8 +637,10 @@ pub fn evaluate_side_by_side<E: Env + Send + ?Sized>(
     // none left idles (its world is not stepped, its row of the batch is ignored).
     let mut running = vec![true; lanes];
     let mut obs = Vec::with_capacity(lanes);
+    let mut episode_on = Vec::with_capacity(lanes);
     for env in envs.iter_mut().take(lanes) {
         obs.push(env.reset(episode_seed(seed, next_episode)));
+        episode_on.push(next_episode);
         next_episode += 1;
     }
     let mut first_episode_on_lane0 = true;
@@ -591,11 +673,12 @@ pub fn evaluate_side_by_side<E: Env + Send + ?Sized>(
                 first_episode_on_lane0 = step.end.is_none();
             }
             first[lane] = false;
-            tally.add(lane, &step);
+            tally.add(lane, episode_on[lane], &step);
             obs[lane] = step.obs;
             if step.end.is_some() {
                 if next_episode < episodes {
                     obs[lane] = envs[lane].reset(episode_seed(seed, next_episode));
+                    episode_on[lane] = next_episode;
                     next_episode += 1;
                     first[lane] = true;
                 } else {
@@ -834,6 +917,8 @@ pub fn train(
         .enumerate()
         .map(|(i, e)| e.reset(seed_of(tc.seed, 1, episodes + i as u64) as u64))
         .collect();
+    // The episode each world runs: the index its seed was drawn with.
+    let mut world_episode: Vec<u64> = (0..n as u64).map(|i| episodes + i).collect();
     episodes += n as u64;
     for (i, o) in obs.iter().enumerate() {
         replay.add(i, Stored::first_of(o))?;
@@ -943,7 +1028,7 @@ pub fn train(
             let st = st?;
             let r = &st.rewards;
             running[i] += r.get(opts.task);
-            log_tally.add(i, &st);
+            log_tally.add(i, world_episode[i], &st);
             let done = st.end.is_some();
             replay.add(
                 i,
@@ -966,6 +1051,7 @@ pub fn train(
                 }
                 running[i] = 0.0;
                 obs[i] = envs[i].reset(seed_of(tc.seed, 1, episodes) as u64);
+                world_episode[i] = episodes;
                 episodes += 1;
                 let o = &obs[i];
                 replay.add(i, Stored::first_of(o))?;
@@ -1490,6 +1576,9 @@ mod tests {
                     distance: speed / 10.0 * periods as f64,
                     periods,
                     time_to_collision: if self.t == 2 { 1.5 } else { f64::INFINITY },
+                    // Where it is: the episode's seed as its road, its step as s.
+                    road: self.seed as i64,
+                    s: self.t as f64,
                     ..StepInfo::default()
                 },
             })
@@ -1729,6 +1818,7 @@ mod tests {
         // success when even.
         let mut by_end: BTreeMap<String, (f64, f64)> = BTreeMap::new();
         let (mut metres, mut periods) = (0.0, 0);
+        let mut ends = Vec::new();
         for &s in &want {
             let end = match (s % 2, s % 3) {
                 (0, _) => "success",
@@ -1745,7 +1835,42 @@ mod tests {
             metres += d;
             let e = by_end.entry(end.into()).or_default();
             (e.0, e.1) = (e.0 + d, e.1 + 1.0);
+            // Seconds: the periods of this episode, two per step but the last.
+            let seconds = (2 * n - 1) as f64 * 0.1;
+            ends.push((
+                s - episode_seed(seed, 0),
+                end,
+                d,
+                seconds,
+                s as i64,
+                n as f64,
+            ));
         }
+        // Each episode's end, in the order of the episodes, with the last step's place.
+        let got: Vec<_> = one
+            .episode_ends
+            .iter()
+            .map(|e| (e.episode, e.end.name(), e.metres, e.seconds, e.road, e.s))
+            .collect();
+        assert_eq!(got.len(), ends.len());
+        for (g, w) in got.iter().zip(&ends) {
+            assert_eq!((g.0, g.1, g.4, g.5), (w.0, w.1, w.4, w.5));
+            assert!(
+                (g.2 - w.2).abs() < 1e-9 && (g.3 - w.3).abs() < 1e-9,
+                "{g:?} {w:?}"
+            );
+        }
+        for e in &one.episode_ends {
+            assert_eq!(e.red_lights_run, 1, "{e:?}");
+            let hit = e.end == EndCause::Collision;
+            assert_eq!(e.collision, hit.then_some(Collider::Ahead), "{e:?}");
+        }
+        let row = one.episode_ends[0].csv_row();
+        assert_eq!(
+            row.split(',').count(),
+            EpisodeEnd::CSV_HEADER.split(',').count(),
+            "{row}"
+        );
         assert!(
             (one.mean_distance_m - metres / episodes as f64).abs() < 1e-9,
             "{} m",
@@ -1802,6 +1927,7 @@ mod tests {
             got.sort();
             assert_eq!(got, want, "{lanes} worlds ran other episodes");
             assert_eq!(many.end_causes, one.end_causes, "{lanes} worlds");
+            assert_eq!(many.episode_ends, one.episode_ends, "{lanes} worlds");
             assert_eq!(many.collisions, one.collisions, "{lanes} worlds");
             assert_eq!(many.red_lights_run, episodes, "{lanes} worlds");
             assert_eq!(many.closing_share, one.closing_share, "{lanes} worlds");

@@ -269,6 +269,9 @@ impl Runner<'_> {
                 videos.join(format!("{id}-dream.gif")),
             );
             let with_video = video && self.plan.videos && k == 0;
+            let ends_dir = self.dir.join("ends");
+            std::fs::create_dir_all(&ends_dir)?;
+            let ends = ends_dir.join(format!("{id}.csv"));
             let spec = EvalSpec {
                 map: &map,
                 task,
@@ -280,6 +283,7 @@ impl Runner<'_> {
                 video: with_video.then_some(gif.as_path()),
                 dream: with_video.then_some(dream.as_path()),
                 probe: None,
+                ends: Some(&ends),
             };
             let r: EvalResult = evaluate_dir(&self.dir.join(run), &spec, self.device)?;
             let row = Row {

@@ -1,6 +1,7 @@
 //! `indrive train`, `indrive eval`: the learner from the command line.
 
 use std::collections::BTreeMap;
+use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
@@ -112,6 +113,10 @@ pub struct EvalArgs {
     /// return and chance of going on beside the car's physics and what really happened
     #[arg(long)]
     probe: Option<PathBuf>,
+    /// Write one CSV row per episode: how it ended, after how many metres and seconds,
+    /// where (road, lane, s, offset and heading against the lane) and at what speed
+    #[arg(long)]
+    ends: Option<PathBuf>,
     /// task: the task actor-critic; explore: the frozen exploration policy of an
     /// `indrive explore` run (zero-shot in the first sense)
     #[arg(long, value_enum, default_value = "task")]
@@ -326,6 +331,7 @@ pub struct EvalSpec<'a> {
     pub video: Option<&'a Path>,
     pub dream: Option<&'a Path>,
     pub probe: Option<&'a Path>,
+    pub ends: Option<&'a Path>,
 }
 
 pub use indrive_agent::train::read_run_config as read_config;
@@ -418,6 +424,9 @@ pub fn evaluate_dir(dir: &Path, spec: &EvalSpec, device: tch::Device) -> Result<
         std::fs::write(path, &table).with_context(|| format!("writing {}", path.display()))?;
         eprintln!("wrote {}:\n{table}", path.display());
     }
+    if let Some(path) = spec.ends {
+        write_episode_ends(path, &res.episode_ends, &town.map)?;
+    }
     if let (Some(path), Some(r)) = (spec.video, rec.as_ref()) {
         r.write(path)
             .with_context(|| format!("writing {}", path.display()))?;
@@ -437,6 +446,7 @@ pub fn run_eval(a: EvalArgs) -> Result<()> {
         video: a.video.as_deref(),
         dream: a.dream.as_deref(),
         probe: a.probe.as_deref(),
+        ends: a.ends.as_deref(),
     };
     let res = evaluate_dir(&a.from, &spec, a.device.device()?)?;
     if !a.json {
@@ -457,6 +467,49 @@ pub fn run_eval(a: EvalArgs) -> Result<()> {
         );
     }
     json_line(&serde_json::to_value(&res)?);
+    Ok(())
+}
+
+/// Metres of road (of s) either side of an episode's end over which `ends.csv` measures
+/// the lane's turn: 10 m in all, most of a built-in town's corner arc (15.7 m for 90
+/// degrees), where 10 m turn 57 degrees.
+const TURN_HALF_M: f64 = 5.0;
+
+/// Degrees of lane turn under which `ends.csv` calls the place straight.
+const STRAIGHT_DEG: f64 = 10.0;
+
+/// Writes an evaluation's episodes, one CSV row each (`EpisodeEnd::CSV_HEADER`), with the
+/// lane's turn where each ended (`RoadMap::lane_turn`) and the car's side of it: inside
+/// when it is off the centre towards the turn (a right-hand bend cut), outside otherwise.
+fn write_episode_ends(
+    path: &Path,
+    ends: &[indrive_agent::train::EpisodeEnd],
+    map: &indrive_world::RoadMap,
+) -> Result<()> {
+    let mut csv = format!(
+        "{},lane_turn_deg,side\n",
+        indrive_agent::train::EpisodeEnd::CSV_HEADER
+    );
+    for e in ends {
+        let turn = map
+            .lane_turn(e.road, e.lane, e.s, TURN_HALF_M)
+            .map(f64::to_degrees);
+        let side = match turn {
+            Some(t) if t.abs() >= STRAIGHT_DEG => {
+                if (t > 0.0) == (e.lateral_offset > 0.0) {
+                    "inside"
+                } else {
+                    "outside"
+                }
+            }
+            _ => "",
+        };
+        let turn = turn.map_or(String::new(), |t| format!("{t:.1}"));
+        writeln!(csv, "{},{turn},{side}", e.csv_row())?;
+    }
+    indrive_world::atomic_write(path, csv.as_bytes())
+        .with_context(|| format!("writing {}", path.display()))?;
+    eprintln!("wrote {} ({} episodes)", path.display(), ends.len());
     Ok(())
 }
 

@@ -179,6 +179,7 @@ fn train_resume_and_eval_from_the_command_line() {
         "{err}"
     );
     let gif = dir.join("eval.gif");
+    let ends = dir.join("ends.csv");
     let (code, out, err) = indrive(&[
         "eval",
         "--from",
@@ -191,11 +192,23 @@ fn train_resume_and_eval_from_the_command_line() {
         "cpu",
         "--video",
         gif.to_str().unwrap(),
+        "--ends",
+        ends.to_str().unwrap(),
         "--json",
     ]);
     assert_eq!(code, 0, "{err}");
     let v = last_json(&out);
     assert!(v["success_rate"].as_f64().is_some() && v["end_causes"].is_object());
+    // The episode's row: its end is the one the summary counts, a field for every column.
+    let csv = std::fs::read_to_string(&ends).unwrap();
+    let lines: Vec<&str> = csv.lines().collect();
+    assert_eq!(lines.len(), 2, "{csv}");
+    assert!(lines[0].starts_with("episode,end,metres,") && lines[0].ends_with(",side"));
+    let row: Vec<&str> = lines[1].split(',').collect();
+    assert_eq!(row.len(), lines[0].split(',').count(), "{csv}");
+    assert_eq!(row[0], "0");
+    assert_eq!(v["end_causes"][row[1]].as_u64(), Some(1), "{csv} {v}");
+    assert!(row[13].parse::<f64>().is_ok(), "the lane's turn: {csv}");
     assert!(
         v["collisions"].is_object() && v["red_lights_run"].is_u64(),
         "{v}"
@@ -273,6 +286,11 @@ fn experiment_smoke_writes_the_report_and_resumes() {
     let curves = std::fs::read_to_string(dir.join("curves.csv")).unwrap();
     assert!(curves.lines().any(|l| l.starts_with("dreamerv2-ca,ca,")));
     assert!(dir.join("videos/indrive-fewshot-lf-seen.gif").exists());
+    let ends = std::fs::read_to_string(dir.join("ends/dreamerv2-ca-unseen.csv")).unwrap();
+    assert!(
+        ends.starts_with("episode,end,") && ends.lines().count() == 3,
+        "{ends}"
+    );
 
     // Run again: nothing is trained again, a lost result is made again.
     let metrics = dir.join("dreamerv3-lf/metrics.jsonl");

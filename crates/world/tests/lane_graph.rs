@@ -120,3 +120,34 @@ fn projection_far_from_any_road_still_answers() {
     assert!(p.distance > 5000.0);
     assert!(map.project(f64::NAN, 0.0).is_none());
 }
+
+/// The lane's turn around a place, by hand on the built-in town-seen's road 0 (a straight
+/// of 77.07 m, then an arc of curvature -0.1 for 15.71 m: a right-hand quarter turn for
+/// lane -1, a left-hand one for lane 1, which drives against s). The turn is over s, the
+/// road's length, so 10 m of s in the arc turn either lane by 1 rad.
+#[test]
+fn a_lane_turns_by_its_arc_and_its_direction() {
+    let map = indrive_world::map::towns::builtin("town-seen");
+    let map = map.unwrap().unwrap();
+    let check = |lane, s, half, want: f64| {
+        let got = map.lane_turn(0, lane, s, half).unwrap();
+        assert!(
+            (got - want).abs() < 1e-6,
+            "lane {lane} at {s}: {got} against {want}"
+        );
+    };
+    check(-1, 85.0, 5.0, -1.0);
+    check(1, 85.0, 5.0, 1.0);
+    // Half in the arc: from s 72 to 82, the last 4.93 m of it.
+    check(-1, 77.0, 5.0, -0.1 * (82.0 - 77.074_569_909_945_44));
+    // The whole arc and more: a quarter turn, whatever lies beyond on the straights.
+    let quarter = std::f64::consts::FRAC_PI_2;
+    check(-1, 85.0, 30.0, -quarter);
+    check(1, 85.0, 30.0, quarter);
+    // On the straight, none.
+    check(-1, 40.0, 5.0, 0.0);
+    // No such lane or road, or s beyond the road: no answer.
+    assert!(map.lane_turn(0, -2, 40.0, 5.0).is_none());
+    assert!(map.lane_turn(9999, -1, 40.0, 5.0).is_none());
+    assert!(map.lane_turn(0, -1, 400.0, 5.0).is_none());
+}

@@ -209,6 +209,17 @@ impl RoadMap {
         Some(self.waypoint_on(li, s))
     }
 
+    /// How far lane `lane` of road `road_id` turns over `half` metres of the road (of s)
+    /// either side of `s` in its direction of travel, clamped to the graph lane in force
+    /// at `s`: the heading after minus the heading before, radians, positive to the left.
+    /// Where a car's episode ended, it tells a bend from a straight and its hand.
+    pub fn lane_turn(&self, road_id: i64, lane: i32, s: f64, half: f64) -> Option<f64> {
+        let wp = self.waypoint_xodr(road_id, lane, s)?;
+        let dir = self.graph.lanes[wp.lane_index].direction();
+        let at = |ds: f64| self.waypoint_on(wp.lane_index, s + dir * ds).heading;
+        Some(wrap_angle(at(half) - at(-half)))
+    }
+
     /// Waypoints every `spacing` metres on every driving lane, as CARLA's
     /// `generate_waypoints`: at s = 0, d, 2d, ... of each road, one per driving lane of
     /// the section in force there.
