@@ -393,9 +393,10 @@ pub struct EvalResult {
     pub episode_ends: Vec<EpisodeEnd>,
 }
 
-/// How and where one evaluation episode ended: the place in the lane graph and the car's
-/// state at its last step, so that ends of one kind can be told apart by where they
-/// happen (the wrong-way ends of one junction, the bends a car leaves the road at).
+/// How and where one evaluation episode ended: its totals and what the world measured at
+/// its last step (the place in the lane graph, the car's offset, heading and speed, what it
+/// hit), so that ends of one kind can be told apart by where they happen (the wrong-way
+/// ends of one junction, the bends a car leaves the road at).
 #[derive(Debug, Clone, PartialEq)]
 pub struct EpisodeEnd {
     /// The episode's index (its world seed is `episode_seed(seed, episode)`).
@@ -403,15 +404,8 @@ pub struct EpisodeEnd {
     pub end: EndCause,
     pub metres: f64,
     pub seconds: f64,
-    pub road: i64,
-    pub lane: i32,
-    pub s: f64,
-    pub lateral_offset: f64,
-    pub heading_error: f64,
-    pub speed: f64,
-    pub route_progress: f64,
     pub red_lights_run: u64,
-    pub collision: Option<indrive_world::env::Collider>,
+    pub last: indrive_world::env::StepInfo,
 }
 
 impl EpisodeEnd {
@@ -420,21 +414,22 @@ impl EpisodeEnd {
 
     /// One CSV row under `CSV_HEADER` (the heading error in degrees, for reading).
     pub fn csv_row(&self) -> String {
+        let i = &self.last;
         format!(
             "{},{},{:.1},{:.1},{},{},{:.1},{:.2},{:.1},{:.2},{:.1},{},{}",
             self.episode,
             self.end.name(),
             self.metres,
             self.seconds,
-            self.road,
-            self.lane,
-            self.s,
-            self.lateral_offset,
-            self.heading_error.to_degrees(),
-            self.speed,
-            self.route_progress,
+            i.road,
+            i.lane,
+            i.s,
+            i.lateral_offset,
+            i.heading_error.to_degrees(),
+            i.speed,
+            i.route_progress,
             self.red_lights_run,
-            self.collision.map_or("", |c| c.name()),
+            i.collision.map_or("", |c| c.name()),
         )
     }
 }
@@ -493,21 +488,13 @@ impl Tally {
             let name = end.name().to_string();
             *self.distance_by_end.entry(name.clone()).or_default() += run.metres;
             *self.end_causes.entry(name).or_default() += 1;
-            let i = &step.info;
             self.ends.push(EpisodeEnd {
                 episode,
                 end,
                 metres: run.metres,
                 seconds: run.periods as f64 * indrive_world::env::DT,
-                road: i.road,
-                lane: i.lane,
-                s: i.s,
-                lateral_offset: i.lateral_offset,
-                heading_error: i.heading_error,
-                speed: i.speed,
-                route_progress: i.route_progress,
                 red_lights_run: run.red_lights_run,
-                collision: i.collision,
+                last: step.info,
             });
         }
         self.red_lights_run += step.info.ran_red_light as u64;
@@ -1850,7 +1837,16 @@ mod tests {
         let got: Vec<_> = one
             .episode_ends
             .iter()
-            .map(|e| (e.episode, e.end.name(), e.metres, e.seconds, e.road, e.s))
+            .map(|e| {
+                (
+                    e.episode,
+                    e.end.name(),
+                    e.metres,
+                    e.seconds,
+                    e.last.road,
+                    e.last.s,
+                )
+            })
             .collect();
         assert_eq!(got.len(), ends.len());
         for (g, w) in got.iter().zip(&ends) {
@@ -1863,7 +1859,7 @@ mod tests {
         for e in &one.episode_ends {
             assert_eq!(e.red_lights_run, 1, "{e:?}");
             let hit = e.end == EndCause::Collision;
-            assert_eq!(e.collision, hit.then_some(Collider::Ahead), "{e:?}");
+            assert_eq!(e.last.collision, hit.then_some(Collider::Ahead), "{e:?}");
         }
         let row = one.episode_ends[0].csv_row();
         assert_eq!(

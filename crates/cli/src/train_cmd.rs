@@ -492,11 +492,11 @@ fn write_episode_ends(
     );
     for e in ends {
         let turn = map
-            .lane_turn(e.road, e.lane, e.s, TURN_HALF_M)
+            .lane_turn(e.last.road, e.last.lane, e.last.s, TURN_HALF_M)
             .map(f64::to_degrees);
         let side = match turn {
             Some(t) if t.abs() >= STRAIGHT_DEG => {
-                if (t > 0.0) == (e.lateral_offset > 0.0) {
+                if (t > 0.0) == (e.last.lateral_offset > 0.0) {
                     "inside"
                 } else {
                     "outside"
