@@ -114,7 +114,8 @@ pub struct EvalArgs {
     #[arg(long)]
     probe: Option<PathBuf>,
     /// Write one CSV row per episode: how it ended, after how many metres and seconds,
-    /// where (road, lane, s, offset and heading against the lane) and at what speed
+    /// where (road, lane, s, offset and heading against the lane), at what speed, and the
+    /// lane's turn there with the car's side of the bend
     #[arg(long)]
     ends: Option<PathBuf>,
     /// task: the task actor-critic; explore: the frozen exploration policy of an
@@ -760,6 +761,45 @@ pub fn read_last_coverage(path: &std::path::Path) -> serde_json::Value {
 mod tests {
     use super::*;
     use indrive_world::env::slot;
+
+    /// The lane's turn and the car's side of it, on town-seen's road 0, whose lane -1
+    /// turns right by 0.1 rad per metre of s from s 77 to 93 m.
+    #[test]
+    fn the_ends_say_which_side_of_a_bend_the_car_was_on() {
+        let end = |s, lateral_offset| indrive_agent::train::EpisodeEnd {
+            episode: 3,
+            end: indrive_world::task::EndCause::OffRoad,
+            metres: 120.0,
+            seconds: 30.0,
+            red_lights_run: 0,
+            last: indrive_world::env::StepInfo {
+                road: 0,
+                lane: -1,
+                s,
+                lateral_offset,
+                ..Default::default()
+            },
+        };
+        let dir = std::env::temp_dir().join(format!("indrive-ends-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let path = dir.join("ends.csv");
+        let ends = [end(85.0, -0.3), end(85.0, 0.3), end(40.0, -0.3)];
+        write_episode_ends(&path, &ends, &load_map("town-seen").unwrap()).unwrap();
+        let csv = std::fs::read_to_string(&path).unwrap();
+        let tails: Vec<String> = csv
+            .lines()
+            .skip(1)
+            .map(|l| l.split(',').skip(13).collect::<Vec<_>>().join(","))
+            .collect();
+        // 10 m of s in the arc: 1 rad to the right. Right of the centre is its inside.
+        assert_eq!(tails, ["-57.3,inside", "-57.3,outside", "0.0,"], "{csv}");
+        assert!(csv
+            .lines()
+            .nth(1)
+            .unwrap()
+            .starts_with("3,off_road,120.0,30.0,0,-1,85.0,"));
+        std::fs::remove_dir_all(&dir).ok();
+    }
 
     /// A world of town-unseen made for `purpose` by a run of the tiny preset with `sets`.
     fn world_made(sets: &[String], purpose: WorldUse) -> ActionRepeat<DrivingEnv> {
