@@ -214,10 +214,10 @@ impl RoadMap {
     /// at `s`: the heading after minus the heading before, radians, positive to the left.
     /// Where a car's episode ended, it tells a bend from a straight and its hand.
     pub fn lane_turn(&self, road_id: i64, lane: i32, s: f64, half: f64) -> Option<f64> {
-        let wp = self.waypoint_xodr(road_id, lane, s)?;
-        let dir = self.graph.lanes[wp.lane_index].direction();
-        let at = |ds: f64| self.waypoint_on(wp.lane_index, s + dir * ds).heading;
-        Some(wrap_angle(at(half) - at(-half)))
+        let li = self.waypoint_xodr(road_id, lane, s)?.lane_index;
+        let d = self.graph.lanes[li].d_at(s);
+        let heading = |d: f64| self.pose_along(li, d).heading;
+        Some(wrap_angle(heading(d + half) - heading(d - half)))
     }
 
     /// Waypoints every `spacing` metres on every driving lane, as CARLA's
