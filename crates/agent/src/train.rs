@@ -466,8 +466,9 @@ struct RunningEpisode {
 }
 
 impl Tally {
-    /// One step of episode `episode`, running in world `lane`.
-    fn add(&mut self, lane: usize, episode: u64, step: &indrive_world::env::Step) {
+    /// One step of the episode running in world `lane`; `episode` is its index where its
+    /// end is to be kept (evaluations), None where only the counts are (the training log).
+    fn add(&mut self, lane: usize, episode: Option<u64>, step: &indrive_world::env::Step) {
         for t in Task::ALL {
             self.totals[task_index(t)] += step.rewards.get(t);
         }
@@ -488,14 +489,16 @@ impl Tally {
             let name = end.name().to_string();
             *self.distance_by_end.entry(name.clone()).or_default() += run.metres;
             *self.end_causes.entry(name).or_default() += 1;
-            self.ends.push(EpisodeEnd {
-                episode,
-                end,
-                metres: run.metres,
-                seconds: run.periods as f64 * indrive_world::env::DT,
-                red_lights_run: run.red_lights_run,
-                last: step.info,
-            });
+            if let Some(episode) = episode {
+                self.ends.push(EpisodeEnd {
+                    episode,
+                    end,
+                    metres: run.metres,
+                    seconds: run.periods as f64 * indrive_world::env::DT,
+                    red_lights_run: run.red_lights_run,
+                    last: step.info,
+                });
+            }
         }
         self.red_lights_run += step.info.ran_red_light as u64;
         self.steps += 1;
@@ -579,7 +582,7 @@ pub fn evaluate<E: Env + ?Sized>(
             let av = Vec::<f32>::try_from(a.flatten(0, -1).to_device(Device::Cpu))?;
             let step = env.step(&controls.action(&av, &obs.vector))?;
             record(&*env);
-            tally.add(0, ep, &step);
+            tally.add(0, Some(ep), &step);
             state = s;
             prev = a;
             first = false;
@@ -660,7 +663,7 @@ pub fn evaluate_side_by_side<E: Env + Send + ?Sized>(
                 first_episode_on_lane0 = step.end.is_none();
             }
             first[lane] = false;
-            tally.add(lane, episode_on[lane], &step);
+            tally.add(lane, Some(episode_on[lane]), &step);
             obs[lane] = step.obs;
             if step.end.is_some() {
                 if next_episode < episodes {
@@ -904,8 +907,6 @@ pub fn train(
         .enumerate()
         .map(|(i, e)| e.reset(seed_of(tc.seed, 1, episodes + i as u64) as u64))
         .collect();
-    // The episode each world runs: the index its seed was drawn with.
-    let mut world_episode: Vec<u64> = (0..n as u64).map(|i| episodes + i).collect();
     episodes += n as u64;
     for (i, o) in obs.iter().enumerate() {
         replay.add(i, Stored::first_of(o))?;
@@ -1015,7 +1016,7 @@ pub fn train(
             let st = st?;
             let r = &st.rewards;
             running[i] += r.get(opts.task);
-            log_tally.add(i, world_episode[i], &st);
+            log_tally.add(i, None, &st);
             let done = st.end.is_some();
             replay.add(
                 i,
@@ -1038,7 +1039,6 @@ pub fn train(
                 }
                 running[i] = 0.0;
                 obs[i] = envs[i].reset(seed_of(tc.seed, 1, episodes) as u64);
-                world_episode[i] = episodes;
                 episodes += 1;
                 let o = &obs[i];
                 replay.add(i, Stored::first_of(o))?;
