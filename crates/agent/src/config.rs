@@ -378,6 +378,11 @@ pub struct TrainConfig {
     /// default: none. Not in the prefill, nor in evaluations.
     pub driveoff_chance: f64,
     pub driveoff_below: f64,
+    /// Decisions from each drive-off on whose steer is the route's (`Env::route_steer`,
+    /// the rule-based driver's pure pursuit) in place of the policy's, so that a drive-off
+    /// before a bend follows the lane. 0, the default: the policy's steer throughout (it
+    /// keeps its standing steer, mostly straight).
+    pub driveoff_steer: u64,
     pub eval_every: u64,
     pub eval_episodes: u64,
     pub checkpoint_minutes: f64,
@@ -403,6 +408,7 @@ impl Default for TrainConfig {
             burst_dim: 1,
             driveoff_chance: 0.0,
             driveoff_below: 0.3,
+            driveoff_steer: 0,
             eval_every: 10_000,
             eval_episodes: 5,
             checkpoint_minutes: 10.0,
@@ -964,6 +970,12 @@ impl Config {
                 t.driveoff_chance, t.driveoff_below
             ));
         }
+        if t.driveoff_steer > 0 && t.driveoff_chance == 0.0 {
+            return bad(format!(
+                "train.driveoff_steer ({}) steers drive-offs, and there are none: it needs train.driveoff_chance above 0",
+                t.driveoff_steer
+            ));
+        }
         let stall = self.env.train_stall_seconds;
         if !(stall.is_finite() && stall >= 0.0) {
             return bad(format!(
@@ -1138,6 +1150,7 @@ mod tests {
             ("train.burst_dim=2", "train.burst_dim"),
             ("train.driveoff_chance=-0.1", "train.driveoff_chance"),
             ("train.driveoff_below=0", "train.driveoff_below"),
+            ("train.driveoff_steer=5", "train.driveoff_steer"),
             ("env.train_stall_seconds=-1", "env.train_stall_seconds"),
             (
                 "actor_critic.action_hold=[1, 0]",

@@ -90,6 +90,19 @@ impl Controls {
         }
         out
     }
+
+    /// The policy's first number that gives the world's `steer` from the `last` one:
+    /// the steer itself, or under `steer_rate` the change toward it (the inverse of
+    /// `action_at`'s, where one decision reaches it).
+    pub fn steer_action(&self, steer: f64, last: f64) -> f32 {
+        let steer = steer.clamp(-self.steer_limit, self.steer_limit);
+        let a = if self.steer_rate > 0.0 {
+            (steer - last) / self.steer_rate
+        } else {
+            steer
+        };
+        a.clamp(-1.0, 1.0) as f32
+    }
 }
 
 /// The steer after a change `a` in [-1, 1] of at most `rate` from `last`, within +-`limit`.
@@ -101,6 +114,70 @@ pub fn steer_after(a: f64, last: f64, rate: f64, limit: f64) -> f64 {
 mod tests {
     use super::*;
     use indrive_world::env::DT;
+
+    #[test]
+    fn the_steer_action_gives_the_steer_asked_for() {
+        let c = Controls::pedals();
+        assert_eq!(c.steer_action(-0.57, 0.3), -0.57);
+        assert_eq!(c.steer_action(1.4, 0.0), 1.0);
+        // As a change of at most 0.2 per decision: from straight, all of it toward -0.57;
+        // from -0.5, the rest of the way, (-0.57 + 0.5) / 0.2 = -0.35.
+        let rate = Controls {
+            steer_rate: 0.2,
+            steer_limit: 0.8,
+            ..c
+        };
+        assert_eq!(rate.steer_action(-0.57, 0.0), -1.0);
+        let a = rate.steer_action(-0.57, -0.5);
+        assert!((a + 0.35).abs() < 1e-6, "{a}");
+        assert!((rate.action_at(&[a, 0.0], 0.0, -0.5).steer + 0.57).abs() < 1e-6);
+        // Within the limit: 0.9 is asked, 0.8 reached.
+        let a = rate.steer_action(0.9, 0.7);
+        assert!((rate.action_at(&[a, 0.0], 0.0, 0.7).steer - 0.8).abs() < 1e-6);
+    }
+
+    #[test]
+    fn the_route_steer_drives_the_towns_bends_at_the_drive_offs_speeds() {
+        use indrive_world::env::{DrivingEnv, Env, Town, WorldConfig};
+        use indrive_world::task::EndCause;
+        // The drive-offs' steer (`train.driveoff_steer`) must follow the lane wherever the
+        // car drives off: from a standstill, held at the targets a drive-off draws (3 to 6
+        // m/s), through both towns' 8 m right-hand and 12 m left-hand arcs and their
+        // junctions, alone on the road.
+        let c = Controls {
+            cruise: 6.0,
+            ..Controls::pedals()
+        };
+        for name in ["town-seen", "town-unseen"] {
+            let map = indrive_world::map::towns::builtin(name).unwrap().unwrap();
+            let cfg = WorldConfig {
+                cars: Some(0),
+                parked: Some(0),
+                ..WorldConfig::default()
+            };
+            let mut env = DrivingEnv::new(Town::new(map, cfg.bev.res), cfg).unwrap();
+            for (seed, target) in [(0, 0.0f32), (1, 1.0), (2, 0.5), (3, 1.0)] {
+                let mut obs = env.reset(seed);
+                let mut metres = 0.0;
+                loop {
+                    let steer = c.steer_action(Env::route_steer(&env).unwrap(), 0.0);
+                    let step = env.step(&c.action(&[steer, target], &obs.vector)).unwrap();
+                    metres += step.info.distance;
+                    if let Some(end) = step.end {
+                        assert_eq!(
+                            end,
+                            EndCause::Success,
+                            "{name} seed {seed} at {metres:.0} m"
+                        );
+                        break;
+                    }
+                    obs = step.obs;
+                }
+                // 1000 periods of 0.1 s at 3 m/s or more.
+                assert!(metres > 250.0, "{name} seed {seed}: {metres:.0} m");
+            }
+        }
+    }
 
     #[test]
     fn pedals_by_hand() {

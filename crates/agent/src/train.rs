@@ -804,7 +804,9 @@ fn hold_bursts(av: &mut [f32], held: &HeldBursts, decision: u64) -> bool {
 
 /// Puts a drawn forward value into the speed dimension of every world in `av` whose car
 /// stands (`DriveOffs`) where the speed is chosen at `decision` (by `hold`, or a new
-/// episode's first decision); whether any was.
+/// episode's first decision); whether any was. `guided` counts each world's decisions
+/// its drive-off still steers (`steer_drive_offs`): its `decisions` from a drive-off on,
+/// none from a new episode on.
 fn drive_off(
     av: &mut [f32],
     offs: &DriveOffs,
@@ -812,15 +814,68 @@ fn drive_off(
     obs: &[Observation],
     first: &[bool],
     decision: u64,
+    guided: &mut Guided,
 ) -> bool {
     let mut any = false;
     let chosen = hold.chooses(1, decision);
     for (world, action) in av.chunks_mut(ACTION_DIM as usize).enumerate() {
+        if first[world] {
+            guided.left[world] = 0;
+        }
         if !(chosen || first[world]) {
             continue;
         }
         if let Some(v) = offs.value(world, decision, obs[world].vector[slot::SPEED]) {
             action[1] = v;
+            guided.left[world] = guided.decisions;
+            any = true;
+        }
+    }
+    any
+}
+
+/// The drive-offs' steered decisions (`train.driveoff_steer`): how many each world's
+/// drive-off still steers, and how many a new one does.
+#[derive(Debug, Clone, PartialEq)]
+struct Guided {
+    left: Vec<u64>,
+    decisions: u64,
+}
+
+impl Guided {
+    fn new(worlds: usize, decisions: u64) -> Self {
+        Guided {
+            left: vec![0; worlds],
+            decisions,
+        }
+    }
+}
+
+/// Puts the route's steer (`Env::route_steer`, the rule-based driver's, as the policy's
+/// first number) into the steer dimension of every world in `av` whose drive-off still
+/// steers (`guided` above 0, counted down here) and whose world tells that steer;
+/// whether any was. Session 34's drive-offs before right-hand bends kept the policy's
+/// standing steer, straight on (-0.003 over their first 5 decisions), and half of them
+/// left the road within 15 decisions, so the model learnt that driving off there ends
+/// the episode and the greedy car stood there; steered, a drive-off shows what following
+/// the lane from a standstill leads to.
+fn steer_drive_offs(
+    av: &mut [f32],
+    guided: &mut Guided,
+    obs: &[Observation],
+    route_steer: impl Fn(usize) -> Option<f64>,
+    controls: &crate::control::Controls,
+) -> bool {
+    let mut any = false;
+    let chunks = av.chunks_mut(ACTION_DIM as usize);
+    for (world, (action, left)) in chunks.zip(&mut guided.left).enumerate() {
+        if *left == 0 {
+            continue;
+        }
+        *left -= 1;
+        if let Some(steer) = route_steer(world) {
+            let last = obs[world].vector[slot::STEER] as f64;
+            action[0] = controls.steer_action(steer, last);
             any = true;
         }
     }
@@ -961,6 +1016,9 @@ pub fn train(
         chance: tc.driveoff_chance,
         below: tc.driveoff_below as f32,
     };
+    // Decisions each world's drive-off still steers; none after a resume, whose worlds
+    // begin new episodes.
+    let mut guided = Guided::new(n, tc.driveoff_steer);
     while env_steps < opts.steps && !stop.load(Ordering::SeqCst) {
         tch::manual_seed(seed_of(tc.seed, 2, env_steps));
         // Every world's decisions so far: the counter of holds, bursts and the prefill.
@@ -989,6 +1047,14 @@ pub fn train(
                     &obs,
                     &first,
                     decision,
+                    &mut guided,
+                )
+                | steer_drive_offs(
+                    &mut av,
+                    &mut guided,
+                    &obs,
+                    |w| envs[w].route_steer(),
+                    &controls,
                 ));
         if exploring {
             // The held values, moved onto the actor's values as the prefill's are, replace
@@ -1473,8 +1539,22 @@ mod tests {
         };
         let hold = crate::hold::ActionHold::new(&[1, 5]);
         let policy = [0.2f32, -1.0, -0.3, -1.0];
+        let mut guided = Guided::new(2, 3);
         let mut av = policy;
-        assert!(drive_off(&mut av, &offs, &hold, &obs, &[false, false], 10));
+        assert!(drive_off(
+            &mut av,
+            &offs,
+            &hold,
+            &obs,
+            &[false, false],
+            10,
+            &mut guided,
+        ));
+        assert_eq!(
+            guided.left,
+            [3, 0],
+            "world 0's drive-off steers 3 decisions"
+        );
         assert_eq!(
             [av[0], av[2], av[3]],
             [0.2, -0.3, -1.0],
@@ -1484,18 +1564,98 @@ mod tests {
         // Between choices the hold keeps the speed: nothing is drawn, unless an episode
         // begins there.
         let mut av = policy;
-        assert!(!drive_off(&mut av, &offs, &hold, &obs, &[false, false], 11));
+        assert!(!drive_off(
+            &mut av,
+            &offs,
+            &hold,
+            &obs,
+            &[false, false],
+            11,
+            &mut guided,
+        ));
         assert_eq!(av, policy);
-        assert!(drive_off(&mut av, &offs, &hold, &obs, &[true, false], 11));
+        assert_eq!(guided.left, [3, 0], "a drive-off's steer outlasts its draw");
+        // A new episode ends the last one's steer, and an unsteered drive-off steers none.
+        let mut unsteered = Guided::new(2, 0);
+        unsteered.left[0] = 3;
+        assert!(drive_off(
+            &mut av,
+            &offs,
+            &hold,
+            &obs,
+            &[true, false],
+            11,
+            &mut unsteered,
+        ));
         assert!(av[1] >= 0.0);
+        assert_eq!(
+            unsteered.left,
+            [0, 0],
+            "a new episode's drive-off, unsteered"
+        );
         // No chance: the policy's actions.
         let mut av = policy;
         let none = DriveOffs {
             chance: 0.0,
             ..offs
         };
-        assert!(!drive_off(&mut av, &none, &hold, &obs, &[true, true], 10));
+        let mut guided = Guided::new(2, 3);
+        guided.left[0] = 2;
+        assert!(!drive_off(
+            &mut av,
+            &none,
+            &hold,
+            &obs,
+            &[true, true],
+            10,
+            &mut guided,
+        ));
         assert_eq!(av, policy);
+        assert_eq!(
+            guided.left,
+            [0, 0],
+            "a new episode ends the last one's drive-off"
+        );
+    }
+
+    #[test]
+    fn a_steered_drive_off_takes_the_routes_steer_for_its_decisions_only() {
+        let obs = [0.1f32, 0.3, 4.0].map(|speed| Observation {
+            bev: vec![],
+            vector: padded_vector(&[speed, 0.0]),
+        });
+        // World 0 drives off before a right-hand bend, world 1 is not driving off, world
+        // 2's drive-off is in a world that cannot tell the route's steer.
+        let route = |w: usize| [Some(-0.57), Some(0.4), None][w];
+        let controls = crate::control::Controls::pedals();
+        let policy = [0.0f32, 0.8, 0.1, 0.0, 0.2, 0.5];
+        let mut guided = Guided::new(3, 2);
+        guided.left = vec![2, 0, 2];
+        for left in [1u64, 0] {
+            let mut av = policy;
+            assert!(steer_drive_offs(
+                &mut av,
+                &mut guided,
+                &obs,
+                route,
+                &controls
+            ));
+            assert_eq!(
+                av,
+                [-0.57, 0.8, 0.1, 0.0, 0.2, 0.5],
+                "steer only, world 0 only"
+            );
+            assert_eq!(guided.left, [left, 0, left]);
+        }
+        let mut av = policy;
+        assert!(!steer_drive_offs(
+            &mut av,
+            &mut guided,
+            &obs,
+            route,
+            &controls
+        ));
+        assert_eq!(av, policy, "the policy's steer once the count is spent");
     }
 
     /// A world whose episodes do not depend on the actions: seed s lasts 2 + s % 7 steps,

@@ -48,15 +48,21 @@ impl DrivingEnv {
         };
         let a = idm_accel(&idm, v, lead);
         let (throttle, brake) = pedals_for(&self.cfg.vehicle, a, v);
-        let p = &self.cfg.traffic;
-        let look = p.lookahead_min + p.lookahead_gain * v;
-        let (tx, ty, _) = point_along(map, &route, d - self.cfg.vehicle.rear_to_centre + look);
-        let steer = pure_pursuit(&self.ego, &self.cfg.vehicle, tx, ty);
         Action {
-            steer,
+            steer: self.route_steer(),
             throttle,
             brake,
         }
+    }
+
+    /// The driver's steer: pure pursuit from the rear axle onto the route a speed's
+    /// lookahead on (3 m + 0.4 s x the speed, the traffic's).
+    pub fn route_steer(&self) -> f64 {
+        let p = &self.cfg.traffic;
+        let look = p.lookahead_min + p.lookahead_gain * self.ego.speed;
+        let along = self.route_d() - self.cfg.vehicle.rear_to_centre + look;
+        let (tx, ty, _) = point_along(&self.town.map, self.route_ahead(), along);
+        pure_pursuit(&self.ego, &self.cfg.vehicle, tx, ty)
     }
 }
 

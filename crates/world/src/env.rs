@@ -219,6 +219,11 @@ pub trait Env {
     fn stats(&self) -> Vec<(&'static str, f64)> {
         Vec::new()
     }
+    /// The steer in [-1, 1] that follows the route from the present state, the rule-based
+    /// driver's (`DrivingEnv::route_steer`), where the world can tell it; None where not.
+    fn route_steer(&self) -> Option<f64> {
+        None
+    }
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
@@ -1089,6 +1094,10 @@ impl Env for DrivingEnv {
             end,
             info,
         })
+    }
+
+    fn route_steer(&self) -> Option<f64> {
+        Some(DrivingEnv::route_steer(self))
     }
 
     fn stats(&self) -> Vec<(&'static str, f64)> {
