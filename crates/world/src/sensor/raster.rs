@@ -1,7 +1,7 @@
-//! The static layers of a map drawn once at the sensor's resolution: a class raster (road,
+//! The static layers of a map drawn once: a class raster at the sensor's resolution (road,
 //! markings; everything else off-road) and the drivable mask (driving lanes only) that the
-//! off-road check reads. The sensor then only samples them, so a step costs a lookup per
-//! pixel instead of geometry.
+//! off-road check reads, at `DRIVABLE_RES_M` or finer. The sensor then only samples them,
+//! so a step costs a lookup per pixel instead of geometry.
 
 use tiny_skia::{FillRule, Paint, Pixmap, Stroke, StrokeDash, Transform};
 
@@ -11,6 +11,15 @@ use crate::render::{lane_outline, mark_lines, path_of, View};
 use crate::RoadMap;
 
 const MARGIN_M: f64 = 40.0;
+
+/// The coarsest the drivable mask is drawn at, metres per pixel, whatever the sensor's
+/// resolution. The off-road check reads the car's corners from it, and a pixel is drivable
+/// where its centre is: drawn at the `cpu` preset's 1 m per pixel, a corner up to 0.7 m
+/// inside a lane's edge could read off the road and one as far outside on it (session 36:
+/// 7 of 50 evaluation episodes in town-unseen ended off the road with the car on its
+/// lane's centre, 11-13 degrees out of line, all four corners inside the lane). At 0.25 m
+/// the error is under 0.18 m.
+pub const DRIVABLE_RES_M: f64 = 0.25;
 
 #[derive(Debug, Clone)]
 pub struct StaticLayers {
@@ -23,7 +32,17 @@ pub struct StaticLayers {
     /// Class ids, row-major. (Storing them in 8 x 8 tiles, one cache line each, was
     /// measured slower: the index arithmetic costs more than the misses it saves.)
     classes: Vec<u8>,
-    drivable: Vec<bool>,
+    /// The drivable mask over the same extent, at its own resolution.
+    drivable: Mask,
+}
+
+/// A boolean raster over the layers' extent (from `x0`, down from `y1`).
+#[derive(Debug, Clone)]
+struct Mask {
+    res: f64,
+    width: usize,
+    height: usize,
+    cells: Vec<bool>,
 }
 
 fn class_paint(c: u8) -> Paint<'static> {
@@ -49,9 +68,19 @@ impl StaticLayers {
             y1,
             scale: 1.0 / res,
         };
+        let dres = res.min(DRIVABLE_RES_M);
+        let (dwidth, dheight) = (
+            ((x1 - x0) / dres).ceil() as usize,
+            ((y1 - y0) / dres).ceil() as usize,
+        );
+        let drive_view = View {
+            x0,
+            y1,
+            scale: 1.0 / dres,
+        };
         let id = Transform::identity();
         let mut classes_px = Pixmap::new(width as u32, height as u32).expect("map raster size");
-        let mut drive_px = Pixmap::new(width as u32, height as u32).expect("map raster size");
+        let mut drive_px = Pixmap::new(dwidth as u32, dheight as u32).expect("drivable mask size");
         for road in &map.roads {
             for (si, sec) in road.sections.iter().enumerate() {
                 for lane in sec.lanes.iter().filter(|l| l.id != 0) {
@@ -62,7 +91,8 @@ impl StaticLayers {
                     if !road_like {
                         continue;
                     }
-                    let Some(path) = path_of(&view, &lane_outline(road, si, lane.id), true) else {
+                    let outline = lane_outline(road, si, lane.id);
+                    let Some(path) = path_of(&view, &outline, true) else {
                         continue;
                     };
                     classes_px.fill_path(
@@ -72,7 +102,10 @@ impl StaticLayers {
                         id,
                         None,
                     );
-                    if lane.kind == LaneType::Driving {
+                    if lane.kind != LaneType::Driving {
+                        continue;
+                    }
+                    if let Some(path) = path_of(&drive_view, &outline, true) {
                         drive_px.fill_path(&path, &class_paint(1), FillRule::Winding, id, None);
                     }
                 }
@@ -100,7 +133,12 @@ impl StaticLayers {
             .iter()
             .map(|p| if p.alpha() > 0 { p.red() } else { 0 })
             .collect();
-        let drivable = drive_px.pixels().iter().map(|p| p.alpha() > 0).collect();
+        let drivable = Mask {
+            res: dres,
+            width: dwidth,
+            height: dheight,
+            cells: drive_px.pixels().iter().map(|p| p.alpha() > 0).collect(),
+        };
         StaticLayers {
             res,
             x0,
@@ -120,13 +158,7 @@ impl StaticLayers {
 
     #[inline]
     fn index(&self, x: f64, y: f64) -> Option<usize> {
-        let c = (x - self.x0) / self.res;
-        let r = (self.y1 - y) / self.res;
-        if c >= 0.0 && r >= 0.0 && (c as usize) < self.width && (r as usize) < self.height {
-            Some(r as usize * self.width + c as usize)
-        } else {
-            None
-        }
+        cell(self.x0, self.y1, self.res, self.width, self.height, x, y)
     }
 
     /// The class at a map point.
@@ -137,13 +169,64 @@ impl StaticLayers {
 
     /// Whether a map point lies on a driving lane.
     pub fn drivable_at(&self, x: f64, y: f64) -> bool {
-        self.index(x, y).is_some_and(|i| self.drivable[i])
+        let d = &self.drivable;
+        cell(self.x0, self.y1, d.res, d.width, d.height, x, y).is_some_and(|i| d.cells[i])
+    }
+}
+
+/// The row-major index of the pixel holding map point (x, y) in a raster of `width` x
+/// `height` pixels of `res` m from `x0` and down from `y1`, if it is inside.
+#[inline]
+fn cell(x0: f64, y1: f64, res: f64, width: usize, height: usize, x: f64, y: f64) -> Option<usize> {
+    let c = (x - x0) / res;
+    let r = (y1 - y) / res;
+    if c >= 0.0 && r >= 0.0 && (c as usize) < width && (r as usize) < height {
+        Some(r as usize * width + c as usize)
+    } else {
+        None
     }
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_drivable_mask_keeps_the_lanes_edges_whatever_the_sensors_resolution() {
+        // The built-in towns have one driving lane each way: right of a lane's centre
+        // (in its direction of travel) lies its outer edge, then the 0.3 m shoulder.
+        for town in ["town-seen", "town-unseen"] {
+            let map = crate::map::towns::builtin(town).unwrap().unwrap();
+            for res in [1.0, 0.5, 0.25] {
+                let layers = StaticLayers::build(&map, res);
+                for w in map.generate_waypoints(2.0) {
+                    // Away from a lane's ends, where a junction's lanes go on from it.
+                    let gl = &map.graph.lanes[w.lane_index];
+                    let inner = gl.s_start + 1.0..=gl.s_end - 1.0;
+                    if w.junction.is_some() || !inner.contains(&w.s) {
+                        continue;
+                    }
+                    let (rx, ry) = (w.heading.sin(), -w.heading.cos());
+                    let at = |t: f64| layers.drivable_at(w.x + t * rx, w.y + t * ry);
+                    let edge = 0.5 * w.width;
+                    assert!(
+                        at(edge - 0.2),
+                        "{town} at {res} m/px: road {} lane {} s {:.1}, 0.2 m inside the edge",
+                        w.road_id,
+                        w.lane,
+                        w.s
+                    );
+                    assert!(
+                        !at(edge + 0.2),
+                        "{town} at {res} m/px: road {} lane {} s {:.1}, 0.2 m outside",
+                        w.road_id,
+                        w.lane,
+                        w.s
+                    );
+                }
+            }
+        }
+    }
 
     #[test]
     fn lane_centres_are_drivable_road_and_sidewalks_are_not() {
