@@ -383,6 +383,14 @@ pub struct TrainConfig {
     /// before a bend follows the lane. 0, the default: the policy's steer throughout (it
     /// keeps its standing steer, mostly straight).
     pub driveoff_steer: u64,
+    /// Decisions from each drive-off on whose speed is the drive-off's drawn value, also
+    /// where the policy chooses again (under `actor_critic.action_hold`, every `hold`
+    /// decisions), so that a drive-off lasts past its first hold. 0, the default: the
+    /// draw lasts one hold, and the policy's next choice may stop the car again (session
+    /// 35's replay: 57 of its 63 stretches of 5 s standing in right-hand bends began
+    /// within 2 s of driving off, mostly drive-offs run 5 decisions to 3.4 m/s, where the
+    /// policy stopped the car again, steering -0.1 where the arc takes -0.57).
+    pub driveoff_hold: u64,
     pub eval_every: u64,
     pub eval_episodes: u64,
     pub checkpoint_minutes: f64,
@@ -409,6 +417,7 @@ impl Default for TrainConfig {
             driveoff_chance: 0.0,
             driveoff_below: 0.3,
             driveoff_steer: 0,
+            driveoff_hold: 0,
             eval_every: 10_000,
             eval_episodes: 5,
             checkpoint_minutes: 10.0,
@@ -976,6 +985,12 @@ impl Config {
                 t.driveoff_steer
             ));
         }
+        if t.driveoff_hold > 0 && t.driveoff_chance == 0.0 {
+            return bad(format!(
+                "train.driveoff_hold ({}) holds drive-offs' speed, and there are none: it needs train.driveoff_chance above 0",
+                t.driveoff_hold
+            ));
+        }
         let stall = self.env.train_stall_seconds;
         if !(stall.is_finite() && stall >= 0.0) {
             return bad(format!(
@@ -1151,6 +1166,7 @@ mod tests {
             ("train.driveoff_chance=-0.1", "train.driveoff_chance"),
             ("train.driveoff_below=0", "train.driveoff_below"),
             ("train.driveoff_steer=5", "train.driveoff_steer"),
+            ("train.driveoff_hold=15", "train.driveoff_hold"),
             ("env.train_stall_seconds=-1", "env.train_stall_seconds"),
             (
                 "actor_critic.action_hold=[1, 0]",

@@ -552,15 +552,15 @@ fn episode_seed(seed: u64, ep: u64) -> u64 {
     seed.wrapping_mul(1_000_033).wrapping_add(ep)
 }
 
-/// Runs `episodes` episodes of `env` with the greedy policy; `record` sees every world
-/// after each step (for videos).
+/// Runs `episodes` episodes of `env` with the greedy policy; `record` sees the world
+/// after each step with the number of its episode (for videos).
 pub fn evaluate<E: Env + ?Sized>(
     agent: &Agent,
     env: &mut E,
     task: Task,
     episodes: u64,
     seed: u64,
-    record: &mut dyn FnMut(&E),
+    record: &mut dyn FnMut(u64, &E),
 ) -> Result<EvalResult> {
     let mut tally = Tally::default();
     let controls = agent.controls();
@@ -581,7 +581,7 @@ pub fn evaluate<E: Env + ?Sized>(
             );
             let av = Vec::<f32>::try_from(a.flatten(0, -1).to_device(Device::Cpu))?;
             let step = env.step(&controls.action(&av, &obs.vector))?;
-            record(&*env);
+            record(ep, &*env);
             tally.add(0, Some(ep), &step);
             state = s;
             prev = a;
@@ -604,7 +604,8 @@ pub const EVAL_WORLDS: u64 = 16;
 /// batch: with 5 to 50 episodes this is several times faster than one after another,
 /// where a batch of one spends most of its time starting threads. The latent samples
 /// differ from `evaluate`'s (one generator draws for the batch), so the two agree on the
-/// scenarios, not step for step. `record` sees the first episode's world after each step.
+/// scenarios, not step for step. `record` sees each episode's world after each of its
+/// steps, with the episode's number (a video of episode `k` keeps the calls with `k`).
 pub fn evaluate_side_by_side<E: Env + Send + ?Sized>(
     agent: &Agent,
     envs: &mut [Box<E>],
@@ -612,7 +613,7 @@ pub fn evaluate_side_by_side<E: Env + Send + ?Sized>(
     episodes: u64,
     seed: u64,
     greedy: bool,
-    record: &mut dyn FnMut(&E),
+    record: &mut dyn FnMut(u64, &E),
 ) -> Result<EvalResult> {
     let lanes = envs.len().min(episodes as usize);
     let mut tally = Tally::default();
@@ -633,7 +634,6 @@ pub fn evaluate_side_by_side<E: Env + Send + ?Sized>(
         episode_on.push(next_episode);
         next_episode += 1;
     }
-    let mut first_episode_on_lane0 = true;
     let mut first = vec![true; lanes];
     let mut state = agent.wm.initial(lanes as i64);
     let mut prev = Tensor::zeros([lanes as i64, ACTION_DIM], (Kind::Float, device));
@@ -658,10 +658,7 @@ pub fn evaluate_side_by_side<E: Env + Send + ?Sized>(
         for (lane, step) in steps.into_iter().enumerate() {
             let Some(step) = step else { continue };
             let step = step?;
-            if lane == 0 && first_episode_on_lane0 {
-                record(&envs[0]);
-                first_episode_on_lane0 = step.end.is_none();
-            }
+            record(episode_on[lane], &envs[lane]);
             first[lane] = false;
             tally.add(lane, Some(episode_on[lane]), &step);
             obs[lane] = step.obs;
@@ -805,8 +802,9 @@ fn hold_bursts(av: &mut [f32], held: &HeldBursts, decision: u64) -> bool {
 /// Puts a drawn forward value into the speed dimension of every world in `av` whose car
 /// stands (`DriveOffs`) where the speed is chosen at `decision` (by `hold`, or a new
 /// episode's first decision); whether any was. `guided` counts each world's decisions
-/// its drive-off still steers (`steer_drive_offs`): its `decisions` from a drive-off on,
-/// none from a new episode on.
+/// its drive-off still steers (`steer_drive_offs`) and still holds its speed
+/// (`hold_drive_off_speeds`): their counts from a drive-off on, none from a new episode
+/// on.
 fn drive_off(
     av: &mut [f32],
     offs: &DriveOffs,
@@ -821,6 +819,7 @@ fn drive_off(
     for (world, action) in av.chunks_mut(ACTION_DIM as usize).enumerate() {
         if first[world] {
             guided.left[world] = 0;
+            guided.speed_left[world] = 0;
         }
         if !(chosen || first[world]) {
             continue;
@@ -828,6 +827,8 @@ fn drive_off(
         if let Some(v) = offs.value(world, decision, obs[world].vector[slot::SPEED]) {
             action[1] = v;
             guided.left[world] = guided.decisions;
+            guided.speed[world] = v;
+            guided.speed_left[world] = guided.speed_decisions;
             any = true;
         }
     }
@@ -835,20 +836,56 @@ fn drive_off(
 }
 
 /// The drive-offs' steered decisions (`train.driveoff_steer`): how many each world's
-/// drive-off still steers, and how many a new one does.
+/// drive-off still steers, and how many a new one does; and their held speeds
+/// (`train.driveoff_hold`): each world's drawn value, how many decisions it still holds
+/// it, and how many a new one does.
 #[derive(Debug, Clone, PartialEq)]
 struct Guided {
     left: Vec<u64>,
     decisions: u64,
+    speed: Vec<f32>,
+    speed_left: Vec<u64>,
+    speed_decisions: u64,
 }
 
 impl Guided {
-    fn new(worlds: usize, decisions: u64) -> Self {
+    fn new(worlds: usize, decisions: u64, speed_decisions: u64) -> Self {
         Guided {
             left: vec![0; worlds],
             decisions,
+            speed: vec![0.0; worlds],
+            speed_left: vec![0; worlds],
+            speed_decisions,
         }
     }
+}
+
+/// A held drive-off ends where the car ahead is nearer than this (m): held into it, one
+/// behind a queue at a light would end in a collision, and the model would learn that
+/// driving off from standing ends the episode (as session 27's did).
+const HELD_DRIVE_OFF_GAP_M: f32 = 10.0;
+
+/// Puts each world's drive-off speed into the speed dimension of `av` while its drive-off
+/// still holds it (`guided.speed_left` above 0, counted down here), over the policy's own
+/// choices too, and the car ahead is `HELD_DRIVE_OFF_GAP_M` away or more (nearer, the
+/// hold ends); whether any was.
+fn hold_drive_off_speeds(av: &mut [f32], guided: &mut Guided, obs: &[Observation]) -> bool {
+    let mut any = false;
+    let chunks = av.chunks_mut(ACTION_DIM as usize);
+    let held = guided.speed_left.iter_mut().zip(&guided.speed);
+    for ((action, (left, &v)), o) in chunks.zip(held).zip(obs) {
+        if *left == 0 {
+            continue;
+        }
+        if o.vector[slot::GAP] < HELD_DRIVE_OFF_GAP_M {
+            *left = 0;
+            continue;
+        }
+        *left -= 1;
+        action[1] = v;
+        any = true;
+    }
+    any
 }
 
 /// Puts the route's steer (`Env::route_steer`, the rule-based driver's, as the policy's
@@ -1016,9 +1053,9 @@ pub fn train(
         chance: tc.driveoff_chance,
         below: tc.driveoff_below as f32,
     };
-    // Decisions each world's drive-off still steers; none after a resume, whose worlds
-    // begin new episodes.
-    let mut guided = Guided::new(n, tc.driveoff_steer);
+    // Decisions each world's drive-off still steers and holds its speed; none after a
+    // resume, whose worlds begin new episodes.
+    let mut guided = Guided::new(n, tc.driveoff_steer, tc.driveoff_hold);
     while env_steps < opts.steps && !stop.load(Ordering::SeqCst) {
         tch::manual_seed(seed_of(tc.seed, 2, env_steps));
         // Every world's decisions so far: the counter of holds, bursts and the prefill.
@@ -1049,6 +1086,7 @@ pub fn train(
                     decision,
                     &mut guided,
                 )
+                | hold_drive_off_speeds(&mut av, &mut guided, &obs)
                 | steer_drive_offs(
                     &mut av,
                     &mut guided,
@@ -1146,7 +1184,7 @@ pub fn train(
                 tc.eval_episodes,
                 seed_of(tc.seed, 3, env_steps) as u64,
                 true,
-                &mut |_| {},
+                &mut |_, _| {},
             )?;
             tb.scalars(
                 env_steps as i64,
@@ -1539,7 +1577,7 @@ mod tests {
         };
         let hold = crate::hold::ActionHold::new(&[1, 5]);
         let policy = [0.2f32, -1.0, -0.3, -1.0];
-        let mut guided = Guided::new(2, 3);
+        let mut guided = Guided::new(2, 3, 0);
         let mut av = policy;
         assert!(drive_off(
             &mut av,
@@ -1576,7 +1614,7 @@ mod tests {
         assert_eq!(av, policy);
         assert_eq!(guided.left, [3, 0], "a drive-off's steer outlasts its draw");
         // A new episode ends the last one's steer, and an unsteered drive-off steers none.
-        let mut unsteered = Guided::new(2, 0);
+        let mut unsteered = Guided::new(2, 0, 0);
         unsteered.left[0] = 3;
         assert!(drive_off(
             &mut av,
@@ -1599,7 +1637,7 @@ mod tests {
             chance: 0.0,
             ..offs
         };
-        let mut guided = Guided::new(2, 3);
+        let mut guided = Guided::new(2, 3, 0);
         guided.left[0] = 2;
         assert!(!drive_off(
             &mut av,
@@ -1619,6 +1657,109 @@ mod tests {
     }
 
     #[test]
+    fn a_held_drive_off_keeps_its_speed_over_the_policys_choices_for_its_decisions_only() {
+        // A car at `speed` m/s with the car ahead `gap` m away.
+        let at_gap = |speed: f32, gap: f32| {
+            let mut vector = padded_vector(&[speed, 0.0]);
+            vector[slot::GAP] = gap;
+            Observation {
+                bev: vec![],
+                vector,
+            }
+        };
+        let at = |speed: f32| at_gap(speed, 30.0);
+        let offs = DriveOffs {
+            seed: 3,
+            chance: 1.0,
+            below: 0.3,
+        };
+        let hold = crate::hold::ActionHold::new(&[1, 5]);
+        // The policy would stop both cars at every decision; world 0 stands at decision
+        // 10, where the speed is chosen, and drives off holding its draw for 7 decisions.
+        let policy = [0.1f32, -1.0, -0.2, -1.0];
+        let mut guided = Guided::new(2, 0, 7);
+        let mut av = policy;
+        let obs = [at(0.0), at(4.0)];
+        assert!(drive_off(
+            &mut av,
+            &offs,
+            &hold,
+            &obs,
+            &[false; 2],
+            10,
+            &mut guided
+        ));
+        let drawn = av[1];
+        assert!((0.0..=1.0).contains(&drawn));
+        assert!(hold_drive_off_speeds(&mut av, &mut guided, &obs));
+        assert_eq!(av, [0.1, drawn, -0.2, -1.0]);
+        // Decisions 11 to 16, the choice at 15 among them: the draw, steer and world 1 the
+        // policy's; at 17 the policy's own speed again.
+        let moving = [at(2.0), at(4.0)];
+        for decision in 11..=17u64 {
+            let mut av = policy;
+            assert!(!drive_off(
+                &mut av,
+                &offs,
+                &hold,
+                &moving,
+                &[false; 2],
+                decision,
+                &mut guided
+            ));
+            let held = hold_drive_off_speeds(&mut av, &mut guided, &moving);
+            let want = if decision <= 16 { drawn } else { -1.0 };
+            assert_eq!(held, decision <= 16, "decision {decision}");
+            assert_eq!(av, [0.1, want, -0.2, -1.0], "decision {decision}");
+        }
+        // A new episode ends a held drive-off (here one with no draw of its own).
+        let none = DriveOffs {
+            chance: 0.0,
+            ..offs
+        };
+        guided.speed_left[0] = 4;
+        let mut av = policy;
+        assert!(!drive_off(
+            &mut av,
+            &none,
+            &hold,
+            &obs,
+            &[true, false],
+            20,
+            &mut guided
+        ));
+        assert!(!hold_drive_off_speeds(&mut av, &mut guided, &obs));
+        assert_eq!(av, policy);
+        // A car ahead nearer than 10 m ends it too, for good.
+        guided.speed_left[0] = 4;
+        let mut av = policy;
+        let queued = [at_gap(2.0, 9.0), at(4.0)];
+        assert!(!hold_drive_off_speeds(&mut av, &mut guided, &queued));
+        assert_eq!((av, guided.speed_left[0]), (policy, 0));
+        assert!(
+            !hold_drive_off_speeds(&mut av, &mut guided, &obs),
+            "ended, not paused"
+        );
+        // Unheld (the default) a drive-off holds nothing past its own decision.
+        let mut unheld = Guided::new(2, 0, 0);
+        let mut av = policy;
+        assert!(drive_off(
+            &mut av,
+            &offs,
+            &hold,
+            &obs,
+            &[false; 2],
+            10,
+            &mut unheld
+        ));
+        assert!(!hold_drive_off_speeds(&mut av, &mut unheld, &obs));
+        assert_eq!(
+            av[1], drawn,
+            "the same draw for the same (seed, world, decision)"
+        );
+    }
+
+    #[test]
     fn a_steered_drive_off_takes_the_routes_steer_for_its_decisions_only() {
         let obs = [0.1f32, 0.3, 4.0].map(|speed| Observation {
             bev: vec![],
@@ -1629,7 +1770,7 @@ mod tests {
         let route = |w: usize| [Some(-0.57), Some(0.4), None][w];
         let controls = crate::control::Controls::pedals();
         let policy = [0.0f32, 0.8, 0.1, 0.0, 0.2, 0.5];
-        let mut guided = Guided::new(3, 2);
+        let mut guided = Guided::new(3, 2, 0);
         guided.left = vec![2, 0, 2];
         for left in [1u64, 0] {
             let mut av = policy;
@@ -1948,15 +2089,20 @@ mod tests {
             seeds: Arc::clone(&seeds),
         };
         let (episodes, seed) = (7, 5);
+        // Every step of every episode is recorded under its episode's number: seed s
+        // drives 2 + s % 7 steps (below).
+        let steps_of = |k: u64| 2 + episode_seed(seed, k) % 7;
+        let mut recorded = BTreeMap::new();
         let one = evaluate(
             &agent,
             &mut world(),
             Task::LaneFollowing,
             episodes,
             seed,
-            &mut |_| {},
+            &mut |ep, _| *recorded.entry(ep).or_insert(0) += 1,
         )
         .unwrap();
+        assert_eq!(recorded, (0..episodes).map(|k| (k, steps_of(k))).collect());
         let mut want = std::mem::take(&mut *seeds.lock().unwrap());
         want.sort();
         assert_eq!(one.end_causes.values().sum::<u64>(), episodes);
@@ -2068,7 +2214,7 @@ mod tests {
         // Fewer worlds than episodes (worlds take the next episode), as many, and more.
         for lanes in [1, 3, 7, 9] {
             let mut envs: Vec<Box<Scripted>> = (0..lanes).map(|_| Box::new(world())).collect();
-            let mut recorded = 0;
+            let mut recorded = BTreeMap::new();
             let many = evaluate_side_by_side(
                 &agent,
                 &mut envs,
@@ -2076,7 +2222,7 @@ mod tests {
                 episodes,
                 seed,
                 true,
-                &mut |_| recorded += 1,
+                &mut |ep, _| *recorded.entry(ep).or_insert(0) += 1,
             )
             .unwrap();
             let mut got = std::mem::take(&mut *seeds.lock().unwrap());
@@ -2099,8 +2245,11 @@ mod tests {
             }
             assert_eq!(many.success_rate, one.success_rate, "{lanes} worlds");
             assert_eq!(many.task_returns, one.task_returns, "{lanes} worlds");
-            // The first episode alone is recorded, every one of its steps.
-            assert_eq!(recorded, 2 + episode_seed(seed, 0) % 7, "{lanes} worlds");
+            // Every episode is recorded under its own number, every one of its steps,
+            // whichever world ran it.
+            let want_recorded: BTreeMap<u64, u64> =
+                (0..episodes).map(|k| (k, steps_of(k))).collect();
+            assert_eq!(recorded, want_recorded, "{lanes} worlds");
         }
     }
 }

@@ -44,7 +44,7 @@ fn tiny_dreamer_improves_the_return() {
         tch::manual_seed(0);
         let agent = Agent::new(&c, 1, 16, Device::Cpu);
         let mut env = CentreEnv::default();
-        evaluate(&agent, &mut env, Task::LaneFollowing, 20, 7, &mut |_| {})
+        evaluate(&agent, &mut env, Task::LaneFollowing, 20, 7, &mut |_, _| {})
             .unwrap()
             .mean_return
     };
@@ -90,7 +90,7 @@ fn tiny_dreamer_improves_the_return() {
         .collect();
     agent.load_tensors(&named, "checkpoint").unwrap();
     let mut env = CentreEnv::default();
-    let after = evaluate(&agent, &mut env, Task::LaneFollowing, 20, 7, &mut |_| {})
+    let after = evaluate(&agent, &mut env, Task::LaneFollowing, 20, 7, &mut |_, _| {})
         .unwrap()
         .mean_return;
     eprintln!(

@@ -281,6 +281,7 @@ impl Runner<'_> {
                 policy,
                 sample: false,
                 video: with_video.then_some(gif.as_path()),
+                video_episode: 0,
                 dream: with_video.then_some(dream.as_path()),
                 probe: None,
                 ends: Some(&ends),

@@ -100,9 +100,13 @@ pub struct EvalArgs {
     episodes: u64,
     #[arg(long, default_value_t = 0)]
     seed: u64,
-    /// Write the first episode as an animated GIF
+    /// Write an episode as an animated GIF (the first unless --video-episode says)
     #[arg(long)]
     video: Option<PathBuf>,
+    /// Which episode --video writes, counted from 0 as --ends numbers its rows (with the
+    /// same --episodes and --seed it is the episode of that row, step for step)
+    #[arg(long, default_value_t = 0)]
+    video_episode: u64,
     /// Write the model's open-loop predictions beside what really happened as a GIF
     /// (10 observed steps, then up to 90 imagined)
     #[arg(long)]
@@ -330,6 +334,8 @@ pub struct EvalSpec<'a> {
     /// Sampled actions instead of the greedy ones.
     pub sample: bool,
     pub video: Option<&'a Path>,
+    /// The episode the video shows.
+    pub video_episode: u64,
     pub dream: Option<&'a Path>,
     pub probe: Option<&'a Path>,
     pub ends: Option<&'a Path>,
@@ -340,6 +346,13 @@ pub use indrive_agent::train::read_run_config as read_config;
 /// Evaluates the agent saved in `dir` (a --logdir of train, explore or finetune) with the
 /// greedy policy (or its samples), and writes the videos asked for.
 pub fn evaluate_dir(dir: &Path, spec: &EvalSpec, device: tch::Device) -> Result<EvalResult> {
+    if spec.video.is_some() && spec.video_episode >= spec.episodes {
+        bail!(
+            "--video-episode {}: there are only {} episodes (counted from 0)",
+            spec.video_episode,
+            spec.episodes
+        );
+    }
     let cfg = read_config(dir)?;
     let wcfg = world_config(&cfg)?;
     let town = Town::new(load_map(spec.map)?, wcfg.bev.res);
@@ -369,10 +382,10 @@ pub fn evaluate_dir(dir: &Path, spec: &EvalSpec, device: tch::Device) -> Result<
     }
     agent.load_tensors(&named, &ck.display().to_string())?;
     let mut rec = spec.video.map(|_| GifRecorder::new(envs[0].inner()));
-    // Called with the first episode's world after each of its steps (each decision, with
-    // an action repeat).
-    let mut record = |e: &ActionRepeat<DrivingEnv>| {
-        if let Some(r) = rec.as_mut() {
+    // Called with each episode's world after each of its steps (each decision, with an
+    // action repeat); the video keeps its episode's.
+    let mut record = |ep: u64, e: &ActionRepeat<DrivingEnv>| {
+        if let Some(r) = rec.as_mut().filter(|_| ep == spec.video_episode) {
             r.push(e.inner());
         }
     };
@@ -445,6 +458,7 @@ pub fn run_eval(a: EvalArgs) -> Result<()> {
         policy: a.policy,
         sample: a.sample,
         video: a.video.as_deref(),
+        video_episode: a.video_episode,
         dream: a.dream.as_deref(),
         probe: a.probe.as_deref(),
         ends: a.ends.as_deref(),

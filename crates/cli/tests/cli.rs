@@ -214,6 +214,35 @@ fn train_resume_and_eval_from_the_command_line() {
         "{v}"
     );
     assert!(std::fs::metadata(&gif).unwrap().len() > 1000);
+    // The video of another episode than the first: of the second of two, written; of one
+    // beyond the episodes asked for, refused before anything runs.
+    let second = dir.join("second.gif");
+    for (episodes, code_want) in [("2", 0), ("1", 1)] {
+        let (code, _, err) = indrive(&[
+            "eval",
+            "--from",
+            l,
+            "--episodes",
+            episodes,
+            "--device",
+            "cpu",
+            "--video",
+            second.to_str().unwrap(),
+            "--video-episode",
+            "1",
+        ]);
+        assert_eq!(code, code_want, "{err}");
+        if code_want == 1 {
+            assert!(
+                err.contains("--video-episode 1: there are only 1 episodes"),
+                "{err}"
+            );
+        } else {
+            assert!(std::fs::metadata(&second).unwrap().len() > 1000);
+            std::fs::remove_file(&second).unwrap();
+        }
+    }
+    assert!(!second.exists());
     // A misspelt key is named.
     let (code, _, err) = indrive(&[
         "train",
