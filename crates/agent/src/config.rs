@@ -193,12 +193,6 @@ pub struct ActorCriticConfig {
     /// REINFORCE's weight in the actor's objective when `actor_grad = "both"` (DreamerV2:
     /// 0.1); the rest is the gradient through the dynamics.
     pub actor_grad_mix: f64,
-    /// `actor_grad` for each action dimension (steer, then acceleration), in its place;
-    /// empty, the default: `actor_grad` for all. Driving's two dimensions differ: a
-    /// throttle's effect on speed is small per step and long-lasting, which the gradient
-    /// through a learned model of speed carries better than REINFORCE's noisy score, while
-    /// a steer's effect on the lane is what a young model gets wrong.
-    pub actor_grad_dims: Vec<ActorGrad>,
     /// Percentile return normalisation (DreamerV3); off: advantages as they are.
     pub return_norm: bool,
     /// Slow critic: EMA mix per update and weight of the regulariser toward it (DreamerV3),
@@ -219,12 +213,6 @@ pub struct ActorCriticConfig {
     /// the dynamics. It needs the replayed batch (the first imagined step's change is
     /// from the action that led to its start), which the training loop always hands in.
     pub steer_change_penalty: f64,
-    /// -this x |steer| per decision taken where the car stands (its decoded speed under
-    /// `behavior::STANDING_SPEED`), on the task actor-critic's imagined reward and the
-    /// replay value loss's real one: standing, a steer moves nothing and nothing else
-    /// shapes it, so the car drove off with whatever steer it had held (2026-12-20: +0.35,
-    /// to the left, before right-hand bends). 0, the default: none.
-    pub standing_steer_penalty: f64,
     /// A binned actor: one list of values per action dimension (steer, then acceleration),
     /// and a categorical over each list (CarDreamer's discrete driving actions are such a
     /// grid). Empty, the default: the bounded normal.
@@ -241,28 +229,11 @@ pub struct ActorCriticConfig {
     /// starts: with 4 of 16 it is about a quarter, while the world model still learns
     /// from the whole batch. The last states have seen the most of their sequence.
     pub imag_last: i64,
-    /// For a binned actor, an entropy floor per action dimension (steer, then
-    /// acceleration), in nats; empty, the default: none. Below its floor a dimension's entropy weight grows on top of
-    /// `entropy` (SAC's learned temperature, one per dimension: its log moves by
-    /// `entropy_floor_rate` x the shortfall every update, and back down, to nothing extra,
-    /// once the entropy is above the floor). 0 leaves that dimension as it is. Driving
-    /// wants it for the speed: a fixed 3e-4 against advantages normalised by a return
-    /// range of ~90 let the speed collapse to its top within ~30,000 decisions, after
-    /// which neither the replay nor imagination held braking near a car.
-    pub entropy_floor: Vec<f64>,
-    pub entropy_floor_rate: f64,
     /// How many decisions each action dimension's choice lasts (steer, then
     /// acceleration; `hold.rs`): the policy chooses dimension d every `action_hold[d]`-th
     /// decision and at each episode's first, holding it in between, in the worlds, the
     /// evaluations and imagination. Empty, the default: every decision.
     pub action_hold: Vec<u64>,
-    /// For a binned actor, dimension `lookahead_dim`'s choice learnt by looking ahead
-    /// (`lookahead.rs`): from each start every value is held for its `action_hold` (1
-    /// without one) and the policy there moves by cross-entropy toward prior x
-    /// exp(advantage / (lookahead_eta x the return scale)), in place of REINFORCE's score.
-    /// 0, the default: off.
-    pub lookahead_eta: f64,
-    pub lookahead_dim: usize,
 }
 
 impl Default for ActorCriticConfig {
@@ -276,7 +247,6 @@ impl Default for ActorCriticConfig {
             max_std: 1.0,
             actor_grad: ActorGrad::Dynamics,
             actor_grad_mix: 0.1,
-            actor_grad_dims: Vec::new(),
             return_norm: true,
             slow_mix: 0.02,
             slow_reg: 1.0,
@@ -284,15 +254,10 @@ impl Default for ActorCriticConfig {
             steer_penalty: 0.0,
             steer_delta: 0.5,
             steer_change_penalty: 0.0,
-            standing_steer_penalty: 0.0,
             action_bins: Vec::new(),
             replay_value: 0.0,
             imag_last: 0,
-            entropy_floor: Vec::new(),
-            entropy_floor_rate: 0.05,
             action_hold: Vec::new(),
-            lookahead_eta: 0.0,
-            lookahead_dim: 1,
         }
     }
 }
@@ -336,11 +301,6 @@ pub struct TrainConfig {
     pub train_ratio: f64,
     /// Environment steps before the first update (at least batch x seq).
     pub prefill: u64,
-    /// Decisions each random prefill action is held for (1: a fresh uniform action every
-    /// step, DreamerV3's prefill). Uniform steps cancel out: a car under them hardly moves
-    /// (braking is stronger than the throttle), so the model would first see driving only
-    /// once the actor drives.
-    pub prefill_hold: u64,
     pub envs: usize,
     pub replay_capacity: usize,
     /// The share of each batch's sequences that hold an episode's terminal step (a crash,
@@ -354,43 +314,6 @@ pub struct TrainConfig {
     pub terminal_share: f64,
     /// Where those sequences hold their terminal (`TerminalPlace`).
     pub terminal_place: TerminalPlace,
-    /// The continue head's loss weighs each sequence by its importance weight
-    /// (`Replay::sample_weighted`): with `terminal_share` a share of the sequences is
-    /// drawn because an end is in or just after them (at 0.25 "ahead" in session 27's
-    /// hour, each about 8 times as often as uniform sampling would), and the head would
-    /// learn its chance of an end from that biased sample, which imagination then
-    /// charges (in full under `model.penalty_by_continue`). The rest of the model still
-    /// learns from the batch as drawn.
-    pub cont_importance: bool,
-    /// Exploration bursts (`bursts.rs`): the chance per decision that a training world
-    /// starts holding one drawn value of action dimension `burst_dim` (0 steer, 1 the
-    /// acceleration or speed target; moved onto the actor's values when binned) for
-    /// `burst_len` decisions, in place of the policy's; the other dimension stays the
-    /// policy's. 0, the default: none (DreamerV3 explores by its entropy alone). Not in
-    /// the prefill, nor in evaluations.
-    pub burst_chance: f64,
-    pub burst_len: u64,
-    pub burst_dim: usize,
-    /// Driving off from a standstill (`bursts::DriveOffs`): the chance, at a decision
-    /// where a training world's car is under `driveoff_below` m/s and the speed is
-    /// chosen, that its speed takes a forward value drawn in [0, 1] in place of the
-    /// policy's (held as the policy's would be under `actor_critic.action_hold`). 0, the
-    /// default: none. Not in the prefill, nor in evaluations.
-    pub driveoff_chance: f64,
-    pub driveoff_below: f64,
-    /// Decisions from each drive-off on whose steer is the route's (`Env::route_steer`,
-    /// the rule-based driver's pure pursuit) in place of the policy's, so that a drive-off
-    /// before a bend follows the lane. 0, the default: the policy's steer throughout (it
-    /// keeps its standing steer, mostly straight).
-    pub driveoff_steer: u64,
-    /// Decisions from each drive-off on whose speed is the drive-off's drawn value, also
-    /// where the policy chooses again (under `actor_critic.action_hold`, every `hold`
-    /// decisions), so that a drive-off lasts past its first hold. 0, the default: the
-    /// draw lasts one hold, and the policy's next choice may stop the car again (session
-    /// 35's replay: 57 of its 63 stretches of 5 s standing in right-hand bends began
-    /// within 2 s of driving off, mostly drive-offs run 5 decisions to 3.4 m/s, where the
-    /// policy stopped the car again, steering -0.1 where the arc takes -0.57).
-    pub driveoff_hold: u64,
     pub eval_every: u64,
     pub eval_episodes: u64,
     pub checkpoint_minutes: f64,
@@ -405,19 +328,10 @@ impl Default for TrainConfig {
             seq: 64,
             train_ratio: 512.0,
             prefill: 2048,
-            prefill_hold: 1,
             envs: 1,
             replay_capacity: 100_000,
             terminal_share: 0.0,
             terminal_place: TerminalPlace::Anywhere,
-            cont_importance: false,
-            burst_chance: 0.0,
-            burst_len: 15,
-            burst_dim: 1,
-            driveoff_chance: 0.0,
-            driveoff_below: 0.3,
-            driveoff_steer: 0,
-            driveoff_hold: 0,
             eval_every: 10_000,
             eval_episodes: 5,
             checkpoint_minutes: 10.0,
@@ -467,25 +381,11 @@ pub struct EnvConfig {
     /// speed in m/s: it is a target speed, (a + 1) / 2 times this, which a cruise control
     /// holds (`control.rs`).
     pub cruise_speed: f64,
-    /// 0: the action's first number is the steer. Above 0: it is a change of steer, the
-    /// last steer plus the number times this (`control.rs`), within +-`steer_limit`.
-    pub steer_rate: f64,
-    /// The largest steer a change reaches, with `steer_rate` > 0 (1: full lock).
-    pub steer_limit: f64,
-    /// Training episodes end when the car runs a red light, with the infraction penalty
-    /// (false: they go on, as in the paper). Evaluations always keep the paper's episode
-    /// ends, so success rates stay comparable; this only changes what training sees.
-    pub red_light_ends: bool,
     /// The observation's vector carries the world's driving state after the car's own
     /// speed and controls: lateral offset and heading error against the route, the
     /// route's bearing 8 m on, the gap to the car ahead and the speed of closing on it
     /// (`indrive_world::env::VECTOR`). False: zeros there, the view alone shows them.
     pub driving_state: bool,
-    /// With the driving state, the distance to the stop line of the next red or yellow
-    /// light on the route in the vector's last place (`WorldConfig::stop_line`); false: 0
-    /// there. Off: one hour with it (session 30, with steer bins at +-0.57 besides,
-    /// `results/lf-cpu-hour-stop-line`) did not do better than the preset without it.
-    pub stop_line: bool,
     /// With the driving state, the seconds the car has stood free (no car within 10 m
     /// ahead, no red or yellow light's stop line within it) in the vector's last place
     /// (`WorldConfig::standing_clock`), alike in training and evaluation worlds; false: 0
@@ -493,8 +393,8 @@ pub struct EnvConfig {
     /// world model can foresee it and its charge reaches the standing before it.
     pub standing_clock: bool,
     /// Subtracted from every task's reward at an infraction's end (a collision, leaving
-    /// the road, driving the wrong way, and a red light where `red_light_ends` ends the
-    /// episode there; `indrive_world::task::RewardParams`, 10 there). Success rates do not
+    /// the road, driving the wrong way; `indrive_world::task::RewardParams`, 10 there).
+    /// Success rates do not
     /// depend on it, returns do.
     pub infraction_penalty: f64,
 }
@@ -513,11 +413,7 @@ impl Default for EnvConfig {
             action_repeat: 1,
             route_width: 0.75,
             cruise_speed: 0.0,
-            steer_rate: 0.0,
-            steer_limit: 1.0,
-            red_light_ends: false,
             driving_state: true,
-            stop_line: false,
             standing_clock: false,
             infraction_penalty: indrive_world::task::RewardParams::default().infraction_penalty,
         }
@@ -809,10 +705,10 @@ impl Config {
         }
         // Lists with one entry per action dimension, or none.
         let per_dimension = |key: &str, what: &str, len: usize| {
-            if len != 0 && len != crate::train::ACTION_DIM as usize {
+            if len != 0 && len != indrive_world::control::ACTION_DIM as usize {
                 return bad(format!(
                     "actor_critic.{key} must hold {} {what} (steer, acceleration) or none, got {len}",
-                    crate::train::ACTION_DIM
+                    indrive_world::control::ACTION_DIM
                 ));
             }
             Ok(())
@@ -827,55 +723,11 @@ impl Config {
                 ));
             }
         }
-        per_dimension(
-            "actor_grad_dims",
-            "entries",
-            self.actor_critic.actor_grad_dims.len(),
-        )?;
-        let floor = &self.actor_critic.entropy_floor;
-        per_dimension("entropy_floor", "entries", floor.len())?;
-        if !floor.is_empty() && bins.is_empty() {
-            // The normal's spread has its floor already: min_std.
-            return bad(
-                "actor_critic.entropy_floor needs a binned actor (actor_critic.action_bins); the normal actor's floor is actor_critic.min_std".into(),
-            );
-        }
-        for (d, (&f, v)) in floor.iter().zip(bins).enumerate() {
-            // A categorical's entropy is at most ln K: a floor there could never be met
-            // and its weight would only grow.
-            let most = (v.len() as f64).ln();
-            if !(f >= 0.0 && f < most) {
-                return bad(format!(
-                    "actor_critic.entropy_floor[{d}] must be from 0 to below {most:.3} nats (a uniform choice over its {} values), got {f}",
-                    v.len()
-                ));
-            }
-        }
         let hold = &self.actor_critic.action_hold;
         per_dimension("action_hold", "entries", hold.len())?;
         if hold.contains(&0) {
             return bad(format!(
                 "actor_critic.action_hold must be at least 1 decision per choice, got {hold:?}"
-            ));
-        }
-        let (eta, dim) = (
-            self.actor_critic.lookahead_eta,
-            self.actor_critic.lookahead_dim,
-        );
-        if !(eta.is_finite() && eta >= 0.0) || dim >= crate::train::ACTION_DIM as usize {
-            return bad(format!(
-                "actor_critic.lookahead_eta must be 0 (off) or above and actor_critic.lookahead_dim 0 (steer) or 1 (acceleration), got {eta} and {dim}"
-            ));
-        }
-        if eta > 0.0 && bins.is_empty() {
-            return bad(
-                "actor_critic.lookahead_eta needs a binned actor (actor_critic.action_bins): it holds each of the dimension's values".into(),
-            );
-        }
-        let rate = self.actor_critic.entropy_floor_rate;
-        if !(rate.is_finite() && rate > 0.0 && rate <= 1.0) {
-            return bad(format!(
-                "actor_critic.entropy_floor_rate must be above 0 and at most 1, got {rate}"
             ));
         }
         let mix = self.actor_critic.actor_grad_mix;
@@ -899,26 +751,8 @@ impl Config {
             "a speed from 0 (off) to 30 m/s",
         )?;
         within(
-            "env.steer_rate",
-            self.env.steer_rate,
-            0.0..=2.0,
-            "a change of steer from 0 (off) to 2",
-        )?;
-        let sl = self.env.steer_limit;
-        if !(sl.is_finite() && sl > 0.0 && sl <= 1.0) {
-            return bad(format!(
-                "env.steer_limit must be a steer above 0 and at most 1, got {sl}"
-            ));
-        }
-        within(
             "actor_critic.steer_change_penalty",
             self.actor_critic.steer_change_penalty,
-            0.0..=f64::INFINITY,
-            "0 or more",
-        )?;
-        within(
-            "actor_critic.standing_steer_penalty",
-            self.actor_critic.standing_steer_penalty,
             0.0..=f64::INFINITY,
             "0 or more",
         )?;
@@ -959,46 +793,11 @@ impl Config {
                 self.train.seq
             ));
         }
-        let t = &self.train;
-        if !(0.0..=1.0).contains(&t.burst_chance) || t.burst_len == 0 {
-            return bad(format!(
-                "train.burst_chance must be from 0 to 1 and train.burst_len at least 1, got {} and {}",
-                t.burst_chance, t.burst_len
-            ));
-        }
-        if t.burst_dim >= crate::train::ACTION_DIM as usize {
-            return bad(format!(
-                "train.burst_dim must be 0 (steer) or 1 (acceleration), got {}",
-                t.burst_dim
-            ));
-        }
-        let chance_ok = (0.0..=1.0).contains(&t.driveoff_chance);
-        if !(chance_ok && t.driveoff_below.is_finite() && t.driveoff_below > 0.0) {
-            return bad(format!(
-                "train.driveoff_chance must be from 0 to 1 and train.driveoff_below a speed over 0 m/s, got {} and {}",
-                t.driveoff_chance, t.driveoff_below
-            ));
-        }
-        if t.driveoff_steer > 0 && t.driveoff_chance == 0.0 {
-            return bad(format!(
-                "train.driveoff_steer ({}) steers drive-offs, and there are none: it needs train.driveoff_chance above 0",
-                t.driveoff_steer
-            ));
-        }
-        if t.driveoff_hold > 0 && t.driveoff_chance == 0.0 {
-            return bad(format!(
-                "train.driveoff_hold ({}) holds drive-offs' speed, and there are none: it needs train.driveoff_chance above 0",
-                t.driveoff_hold
-            ));
-        }
         let stall = self.env.train_stall_seconds;
         if !(stall.is_finite() && stall >= 0.0) {
             return bad(format!(
                 "env.train_stall_seconds must be 0 (env.stall_seconds) or a time in seconds, got {stall}"
             ));
-        }
-        if self.train.prefill_hold == 0 {
-            return bad("train.prefill_hold must be at least 1".into());
         }
         within(
             "env.route_width",
@@ -1013,9 +812,8 @@ impl Config {
         toml::to_string_pretty(self).expect("config serialises")
     }
 
-    /// The keys (dotted, as `--set` names them) whose values differ from `other`'s, with
-    /// this configuration's value and the other's, in key order.
-    pub fn differences(&self, other: &Config) -> Vec<(String, String, String)> {
+    /// Every setting as `--set` names it (dotted), with its value as TOML writes it.
+    pub fn settings(&self) -> BTreeMap<String, String> {
         fn flatten(prefix: &str, v: &toml::Value, out: &mut BTreeMap<String, String>) {
             match v {
                 toml::Value::Table(t) => {
@@ -1033,16 +831,19 @@ impl Config {
                 }
             }
         }
-        let table = |c: &Config| {
-            let mut out = BTreeMap::new();
-            flatten(
-                "",
-                &toml::Value::try_from(c).expect("configurations serialise"),
-                &mut out,
-            );
-            out
-        };
-        let (mine, theirs) = (table(self), table(other));
+        let mut out = BTreeMap::new();
+        flatten(
+            "",
+            &toml::Value::try_from(self).expect("configurations serialise"),
+            &mut out,
+        );
+        out
+    }
+
+    /// The keys (dotted, as `--set` names them) whose values differ from `other`'s, with
+    /// this configuration's value and the other's, in key order.
+    pub fn differences(&self, other: &Config) -> Vec<(String, String, String)> {
+        let (mine, theirs) = (self.settings(), other.settings());
         let keys: std::collections::BTreeSet<&String> = mine.keys().chain(theirs.keys()).collect();
         let missing = || "(none)".to_string();
         keys.into_iter()
@@ -1141,10 +942,6 @@ mod tests {
         for (set, key) in [
             ("env.cruise_speed=-1", "env.cruise_speed"),
             ("env.cruise_speed=40", "env.cruise_speed"),
-            ("env.steer_rate=-0.1", "env.steer_rate"),
-            ("env.steer_rate=3", "env.steer_rate"),
-            ("env.steer_limit=0", "env.steer_limit"),
-            ("env.steer_limit=1.5", "env.steer_limit"),
             (
                 "actor_critic.replay_value=-0.3",
                 "actor_critic.replay_value",
@@ -1153,32 +950,14 @@ mod tests {
                 "actor_critic.steer_change_penalty=-1",
                 "actor_critic.steer_change_penalty",
             ),
-            (
-                "actor_critic.standing_steer_penalty=-1",
-                "actor_critic.standing_steer_penalty",
-            ),
             ("actor_critic.imag_last=-1", "actor_critic.imag_last"),
             ("actor_critic.imag_last=1000", "actor_critic.imag_last"),
-            ("train.burst_chance=1.5", "train.burst_chance"),
-            ("train.burst_chance=nan", "train.burst_chance"),
-            ("train.burst_len=0", "train.burst_len"),
-            ("train.burst_dim=2", "train.burst_dim"),
-            ("train.driveoff_chance=-0.1", "train.driveoff_chance"),
-            ("train.driveoff_below=0", "train.driveoff_below"),
-            ("train.driveoff_steer=5", "train.driveoff_steer"),
-            ("train.driveoff_hold=15", "train.driveoff_hold"),
             ("env.train_stall_seconds=-1", "env.train_stall_seconds"),
             (
                 "actor_critic.action_hold=[1, 0]",
                 "actor_critic.action_hold",
             ),
             ("actor_critic.action_hold=[5]", "actor_critic.action_hold"),
-            (
-                "actor_critic.lookahead_eta=-0.1",
-                "actor_critic.lookahead_eta",
-            ),
-            ("actor_critic.lookahead_dim=2", "actor_critic.lookahead_dim"),
-            ("actor_critic.lookahead_eta=0.02", "binned actor"),
         ] {
             let e = error_of(&[set]);
             assert!(e.contains(key), "{set}: {e}");
@@ -1193,8 +972,6 @@ mod tests {
             ],
         )
         .is_ok());
-        let e = error_of(&["train.prefill_hold=0"]);
-        assert!(e.contains("train.prefill_hold"), "{e}");
         let e = error_of(&["model.precision=half"]);
         assert!(e.contains("precision"), "{e}");
         let c = Config::build(
@@ -1236,47 +1013,108 @@ mod tests {
             let e = bins(bad).unwrap_err().to_string();
             assert!(e.contains("actor_critic.action_bins"), "{bad}: {e}");
         }
-        let grads = |v: &str| {
-            Config::build(
-                "tiny",
-                Algo::Dreamerv3,
-                &[format!("actor_critic.actor_grad_dims={v}")],
-            )
-        };
-        let c = grads(r#"["reinforce", "dynamics"]"#).unwrap();
-        assert_eq!(
-            c.actor_critic.actor_grad_dims,
-            vec![ActorGrad::Reinforce, ActorGrad::Dynamics]
+        assert!(Config::build("huge", Algo::Dreamerv3, &[]).is_err());
+    }
+
+    /// The settings table of docs/learner.md, its first three columns from the code: key,
+    /// default, and the presets that change it with their values.
+    fn settings_rows() -> Vec<(String, String, String)> {
+        let default = Config::default();
+        let presets: Vec<(&str, Config)> = ["tiny", "cpu", "paper"]
+            .iter()
+            .map(|p| (*p, Config::build(p, Algo::Dreamerv3, &[]).unwrap()))
+            .collect();
+        let v2 = Config::build("tiny", Algo::Dreamerv2, &[]).unwrap();
+        let tiny = &presets[0].1;
+        default
+            .settings()
+            .into_iter()
+            .filter(|(k, _)| k != "algo")
+            .map(|(key, value)| {
+                let mut changed: Vec<String> = presets
+                    .iter()
+                    .filter_map(|(name, c)| {
+                        let v = &c.settings()[&key];
+                        (*v != value).then(|| format!("{name} `{v}`"))
+                    })
+                    .collect();
+                let (v2v, tv) = (&v2.settings()[&key], &tiny.settings()[&key]);
+                if v2v != tv {
+                    changed.push(format!("v2 `{v2v}`"));
+                }
+                (format!("`{key}`"), format!("`{value}`"), changed.join(", "))
+            })
+            .collect()
+    }
+
+    #[test]
+    fn the_learner_doc_lists_every_setting() {
+        let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../docs/learner.md");
+        let doc = std::fs::read_to_string(&path).unwrap();
+        let (begin, end) = ("<!-- settings:begin -->\n", "<!-- settings:end -->");
+        let (a, b) = (
+            doc.find(begin).unwrap() + begin.len(),
+            doc.find(end).unwrap(),
         );
-        let e = grads(r#"["dynamics"]"#).unwrap_err().to_string();
-        assert!(e.contains("actor_critic.actor_grad_dims"), "{e}");
-        assert!(grads(r#"["sideways", "dynamics"]"#).is_err());
-        let floors = |v: &str, bins: bool| {
-            let mut sets = vec![format!("actor_critic.entropy_floor={v}")];
-            if bins {
-                sets.push("actor_critic.action_bins=[[-0.5, 0.0, 0.5], [0.0, 1.0]]".into());
-            }
-            Config::build("tiny", Algo::Dreamerv3, &sets)
-        };
-        let c = floors("[0.0, 0.5]", true).unwrap();
-        assert_eq!(c.actor_critic.entropy_floor, vec![0.0, 0.5]);
-        // Two values hold at most ln 2 = 0.693 nats; a floor needs bins and one per
-        // dimension; none is negative.
-        for (bad, bins, says) in [
-            ("[0.0, 0.7]", true, "below 0.693 nats"),
-            ("[0.5]", true, "2 entries"),
-            ("[-0.1, 0.5]", true, "entropy_floor[0]"),
-            ("[0.0, 0.5]", false, "needs a binned actor"),
-        ] {
-            let e = floors(bad, bins).unwrap_err().to_string();
+        // The description column of each key, as the doc has it.
+        let described: BTreeMap<String, String> = doc[a..b]
+            .lines()
+            .filter(|l| l.starts_with("| `"))
+            .filter_map(|l| {
+                let cells: Vec<&str> = l.trim_matches('|').split(" | ").collect();
+                Some((
+                    cells.first()?.trim().to_string(),
+                    cells.get(3)?.trim().to_string(),
+                ))
+            })
+            .collect();
+        let mut table =
+            String::from("| key | default | presets | what it does |\n|---|---|---|---|\n");
+        for (key, default, presets) in settings_rows() {
+            let what = described.get(&key).cloned().unwrap_or_default();
+            table += &format!("| {key} | {default} | {presets} | {what} |\n");
+        }
+        let want = format!("{}{}{}", &doc[..a], table, &doc[b..]);
+        if std::env::var_os("INDRIVE_BLESS").is_some() {
+            std::fs::write(&path, &want).unwrap();
+        }
+        assert!(
+            doc == want,
+            "{} is out of date with the configuration (INDRIVE_BLESS=1 rewrites it)",
+            path.display()
+        );
+        for (key, what) in &described {
             assert!(
-                e.contains("actor_critic.entropy_floor") && e.contains(says),
-                "{bad}: {e}"
+                !what.is_empty(),
+                "{key} has no description in {}",
+                path.display()
             );
         }
-        let e = error_of(&["actor_critic.entropy_floor_rate=0"]);
-        assert!(e.contains("entropy_floor_rate"), "{e}");
-        assert!(Config::build("huge", Algo::Dreamerv3, &[]).is_err());
+    }
+
+    #[test]
+    fn retired_settings_are_unknown_keys() {
+        // Settings that no preset used and no measurement supported are gone: a run
+        // config or --set naming one is refused with the key, not silently ignored.
+        for key in [
+            "actor_critic.entropy_floor=[0.0, 0.5]",
+            "actor_critic.lookahead_eta=0.1",
+            "actor_critic.actor_grad_dims=[\"reinforce\", \"dynamics\"]",
+            "actor_critic.standing_steer_penalty=0.1",
+            "train.burst_chance=0.1",
+            "train.cont_importance=true",
+            "train.prefill_hold=5",
+            "train.driveoff_chance=0.2",
+            "train.driveoff_steer=5",
+            "train.driveoff_hold=15",
+            "env.steer_rate=0.2",
+            "env.stop_line=true",
+            "env.red_light_ends=true",
+        ] {
+            let e = error_of(&[key]);
+            let name = key.split('=').next().unwrap();
+            assert!(e.contains(name), "{key}: {e}");
+        }
     }
 
     #[test]

@@ -7,8 +7,8 @@ use indrive_world::env::Env;
 use indrive_world::sensor::classes::NUM_CLASSES;
 use tch::{Device, Kind, Tensor};
 
+use crate::agent::Agent;
 use crate::episode::greedy_episode;
-use crate::train::Agent;
 use crate::world_model::State;
 
 /// (real, dreamed) latest frames of one episode: `context` observed steps, then up to

@@ -6,7 +6,9 @@ use indrive_world::env::{Env, Observation};
 use indrive_world::task::EndCause;
 use tch::{Device, Kind, Tensor};
 
-use crate::train::{Agent, ACTION_DIM};
+use indrive_world::control::ACTION_DIM;
+
+use crate::agent::Agent;
 use crate::world_model::State;
 
 /// What `greedy_episode` shows of each decision, before the world steps.

@@ -1,21 +1,22 @@
 //! The learner: DreamerV3 (and DreamerV2 as a configuration of it) on libtorch.
 
+pub mod agent;
 pub mod behavior;
-pub mod bursts;
+pub mod checkpoint;
 pub mod config;
-pub mod control;
 pub mod curiosity;
 pub mod dream;
 pub mod episode;
+pub mod evaluate;
 pub mod explore;
 pub mod hold;
-pub mod lookahead;
 pub mod nn;
 pub mod probe;
 pub mod replay;
 pub mod tb;
 pub mod toy;
 pub mod train;
+pub mod update;
 pub mod world_model;
 
 /// Serialises the unit tests that run libtorch (every test module's tests that touch a

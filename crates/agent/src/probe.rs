@@ -12,15 +12,14 @@
 //! whether it reads a crash from a gap it does see.
 
 use anyhow::Result;
+use indrive_world::control::Controls;
 use indrive_world::env::{slot, Env, Observation, DT};
-use indrive_world::sim::vehicle::commanded_accel;
 use indrive_world::task::EndCause;
 use tch::{Device, Kind, Tensor};
 
+use crate::agent::Agent;
 use crate::behavior::task_head_reward;
-use crate::control::Controls;
 use crate::episode::greedy_episode;
-use crate::train::Agent;
 use crate::world_model::State;
 
 /// The real speeds (m/s) the probed states are grouped by.
@@ -80,24 +79,15 @@ pub struct ProbeRow {
 /// Speed after `steps` periods of a held action value (pedals, or a target speed under a
 /// cruise control) on a level dry road, from `v`.
 fn physics_speed(c: &Controls, accel: f64, v: f64, steps: usize) -> f64 {
-    let p = &c.vehicle;
-    let mut v = v;
-    for _ in 0..steps {
-        let a = c.action_at(&[0.0, accel as f32], v, 0.0);
-        v = (v + commanded_accel(p, a.throttle, a.brake, v) * DT).clamp(0.0, p.max_speed);
-    }
-    v
+    c.speeds_held(accel, v, steps).last().copied().unwrap_or(v)
 }
 
 /// The least gap (m, not under 0) over `steps` periods of a held action value from speed
 /// `v` and `gap` to a car ahead that holds its speed, `v` - `closing` (not under 0).
 fn physics_gap_min(c: &Controls, accel: f64, v: f64, gap: f64, closing: f64, steps: usize) -> f64 {
-    let p = &c.vehicle;
     let ahead = (v - closing).max(0.0);
-    let (mut v, mut gap, mut least) = (v, gap, gap);
-    for _ in 0..steps {
-        let a = c.action_at(&[0.0, accel as f32], v, 0.0);
-        v = (v + commanded_accel(p, a.throttle, a.brake, v) * DT).clamp(0.0, p.max_speed);
+    let (mut gap, mut least) = (gap, gap);
+    for v in c.speeds_held(accel, v, steps) {
         gap += (ahead - v) * DT;
         least = least.min(gap);
     }

@@ -71,16 +71,6 @@ pub struct Replay {
     dir: Option<PathBuf>,
 }
 
-/// One draw of `Replay::sample`: where its sequences start, (stream, step), the first
-/// `ending` of them drawn for a terminal among `terminals`, the rest uniformly among
-/// `total` starts.
-struct Draw {
-    picks: Vec<(usize, usize)>,
-    terminals: Vec<(usize, usize)>,
-    ending: usize,
-    total: usize,
-}
-
 #[derive(Debug, thiserror::Error)]
 pub enum ReplayError {
     #[error("{path}: {message}")]
@@ -317,30 +307,12 @@ impl Replay {
         terminal_place: TerminalPlace,
         rng: &mut impl Rng,
     ) -> Option<Vec<Vec<&Stored>>> {
-        let draw = self.draw(batch, seq, terminal_share, terminal_place, rng)?;
-        Some(self.sequences(&draw.picks, seq))
+        let picks = self.draw(batch, seq, terminal_share, terminal_place, rng)?;
+        Some(self.sequences(&picks, seq))
     }
 
-    /// `sample`, with each sequence's importance weight: how likely uniform sampling was
-    /// to draw it over how likely this mixture of uniform and terminal-holding draws was,
-    /// u / q (1 for all at `terminal_share` 0; its mean under the mixture is 1). Weighing
-    /// a loss by it undoes the over-weighting: a head that predicts the chance of an end
-    /// learns the replay's chance, not the batch's, where a quarter of the sequences were
-    /// chosen because one follows.
-    pub fn sample_weighted(
-        &self,
-        batch: usize,
-        seq: usize,
-        terminal_share: f64,
-        terminal_place: TerminalPlace,
-        rng: &mut impl Rng,
-    ) -> Option<(Vec<Vec<&Stored>>, Vec<f64>)> {
-        let draw = self.draw(batch, seq, terminal_share, terminal_place, rng)?;
-        let weights = self.importance(&draw, seq, terminal_place);
-        Some((self.sequences(&draw.picks, seq), weights))
-    }
-
-    /// Where `sample`'s sequences start, (stream, step), and what the draw was over.
+    /// Where `sample`'s sequences start, (stream, step): the first share drawn for a
+    /// terminal, the rest uniformly.
     fn draw(
         &self,
         batch: usize,
@@ -348,7 +320,7 @@ impl Replay {
         terminal_share: f64,
         terminal_place: TerminalPlace,
         rng: &mut impl Rng,
-    ) -> Option<Draw> {
+    ) -> Option<Vec<(usize, usize)>> {
         let weights: Vec<usize> = self
             .streams
             .iter()
@@ -400,12 +372,7 @@ impl Replay {
             };
             picks.push((w, start));
         }
-        Some(Draw {
-            picks,
-            terminals,
-            ending,
-            total,
-        })
+        Some(picks)
     }
 
     /// The sequences of `seq` steps starting at `picks`.
@@ -413,34 +380,6 @@ impl Replay {
         picks
             .iter()
             .map(|&(w, start)| self.streams[w].steps[start..start + seq].iter().collect())
-            .collect()
-    }
-
-    /// Each of a draw's sequences' importance weight, u / q = 1 / ((1 - f) + f t / u):
-    /// u = 1 / total uniform sampling's chance, f the share drawn for a terminal, t the
-    /// chance that such a draw gives this sequence (the (terminal, place) pairs that
-    /// start it, of all of them).
-    fn importance(&self, draw: &Draw, seq: usize, at: TerminalPlace) -> Vec<f64> {
-        if draw.ending == 0 {
-            return vec![1.0; draw.picks.len()];
-        }
-        let f = draw.ending as f64 / draw.picks.len() as f64;
-        draw.picks
-            .iter()
-            .map(|&(w, start)| {
-                let hits = draw
-                    .terminals
-                    .iter()
-                    .filter(|&&(tw, _)| tw == w)
-                    .map(|&(_, i)| {
-                        (0..seq)
-                            .filter(|&p| self.start_around(w, i, p, seq, at) == start)
-                            .count()
-                    })
-                    .sum::<usize>();
-                let t = hits as f64 / (draw.terminals.len() * seq) as f64;
-                1.0 / ((1.0 - f) + f * t * draw.total as f64)
-            })
             .collect()
     }
 
@@ -623,42 +562,6 @@ mod tests {
             seqs.iter().map(|s| s[0].vector[0]).collect()
         };
         assert_eq!(starts(0.5), starts(0.0));
-    }
-
-    #[test]
-    fn importance_weights_give_back_the_uniform_share_of_terminals() {
-        let r = two_worlds_of_500_steps();
-        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(7);
-        // The share of sequences that end in a terminal (both places over-draw those), as
-        // drawn and weighed by each sequence's importance weight.
-        let mut shares = |share: f64, place: TerminalPlace| {
-            let (mut drawn, mut weighed, mut n) = (0.0, 0.0, 0.0);
-            for _ in 0..4000 {
-                let (seqs, w) = r.sample_weighted(16, 8, share, place, &mut rng).unwrap();
-                for (s, w) in seqs.iter().zip(w) {
-                    let ends = f64::from(u8::from(s[7].terminal));
-                    drawn += ends;
-                    weighed += ends * w;
-                    n += 1.0;
-                }
-            }
-            (drawn / n, weighed / n)
-        };
-        let (uniform, same) = shares(0.0, TerminalPlace::Anywhere);
-        assert_eq!(uniform, same, "no terminal share, every weight 1");
-        // 10 of the 11 terminals can end a sequence (not world 0's first step), each one
-        // of 986 starts.
-        assert!((uniform - 10.0 / 986.0).abs() < 0.15 * uniform, "{uniform}");
-        for place in [TerminalPlace::Anywhere, TerminalPlace::Ahead] {
-            let (drawn, weighed) = shares(0.25, place);
-            // A quarter of the sequences drawn for a terminal, an eighth of those ending
-            // in it: several times the uniform share.
-            assert!(drawn > 2.5 * uniform, "{place:?}: {drawn} vs {uniform}");
-            assert!(
-                (weighed - uniform).abs() < 0.15 * uniform,
-                "{place:?}: weighed {weighed} vs uniform {uniform}"
-            );
-        }
     }
 
     #[test]

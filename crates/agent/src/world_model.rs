@@ -58,9 +58,7 @@ impl State {
 
 /// A batch of sequences on the model's device: image [B, T, C, S, S] in {0, 1}, vector
 /// [B, T, V], action [B, T, A] (the action that led to each step), reward and cont
-/// (1 - terminal) [B, T], first [B, T] (1 where a new episode starts); `cont_weight`
-/// [B], each sequence's weight in the continue head's loss (`train.cont_importance`),
-/// none for 1.
+/// (1 - terminal) [B, T], first [B, T] (1 where a new episode starts).
 #[derive(Debug)]
 pub struct Batch {
     pub image: Tensor,
@@ -69,7 +67,6 @@ pub struct Batch {
     pub reward: Tensor,
     pub cont: Tensor,
     pub first: Tensor,
-    pub cont_weight: Option<Tensor>,
 }
 
 /// What the observation looks like to the model.
@@ -461,10 +458,7 @@ impl WorldModel {
             .mean(Kind::Float);
         let rew_loss = self.reward_loss(&feat, &batch.reward);
         let cont_loss = bernoulli_loss(&self.cont.forward(&feat).squeeze_dim(-1), &batch.cont);
-        let cont_loss = match &batch.cont_weight {
-            Some(w) => (cont_loss * w.unsqueeze(-1)).mean(Kind::Float),
-            None => cont_loss.mean(Kind::Float),
-        };
+        let cont_loss = cont_loss.mean(Kind::Float);
         let (dyn_loss, rep_loss) = kl_losses(&post, &prior, self.cfg.unimix, self.cfg.free_nats);
         let loss = &img_loss
             + &vec_loss * self.cfg.vector_scale
@@ -565,7 +559,6 @@ mod tests {
             reward: Tensor::randn([b, t], o),
             cont: Tensor::ones([b, t], o),
             first: Tensor::zeros([b, t], o),
-            cont_weight: None,
         }
     }
 

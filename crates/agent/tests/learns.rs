@@ -3,9 +3,11 @@
 use std::sync::atomic::AtomicBool;
 use std::sync::Arc;
 
+use indrive_agent::agent::Agent;
 use indrive_agent::config::{Algo, Config};
+use indrive_agent::evaluate::evaluate;
 use indrive_agent::toy::CentreEnv;
-use indrive_agent::train::{evaluate, train, Agent, TrainOptions, WorldUse};
+use indrive_agent::train::{train, Silent, TrainOptions, WorldUse};
 use indrive_world::env::Env;
 use indrive_world::task::Task;
 use tch::Device;
@@ -54,7 +56,7 @@ fn tiny_dreamer_improves_the_return() {
         steps: 4000,
         logdir: dir.clone(),
         resume: false,
-        progress: false,
+        progress: Silent::shared(),
         explore: false,
         init: None,
     };
@@ -121,7 +123,7 @@ fn resume_continues_counters_replay_and_weights() {
             steps,
             logdir: dir.clone(),
             resume,
-            progress: false,
+            progress: Silent::shared(),
             explore: false,
             init: None,
         };
@@ -143,7 +145,7 @@ fn resume_continues_counters_replay_and_weights() {
         steps: 500,
         logdir: dir.clone(),
         resume: false,
-        progress: false,
+        progress: Silent::shared(),
         explore: false,
         init: None,
     };
@@ -203,7 +205,7 @@ fn exploration_trains_the_ensemble_and_resumes() {
             steps,
             logdir: dir.clone(),
             resume,
-            progress: false,
+            progress: Silent::shared(),
             explore: true,
             init: None,
         };
@@ -275,7 +277,7 @@ fn adaptation_learns_the_reward_head_with_the_world_model_frozen() {
         steps: 400,
         logdir: xdir.clone(),
         resume: false,
-        progress: false,
+        progress: Silent::shared(),
         explore: true,
         init: None,
     };
@@ -359,7 +361,7 @@ fn training_and_evaluation_worlds_are_asked_for_as_such() {
         steps: 200,
         logdir: dir.clone(),
         resume: false,
-        progress: false,
+        progress: Silent::shared(),
         explore: false,
         init: None,
     };

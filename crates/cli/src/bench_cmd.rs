@@ -185,7 +185,6 @@ fn bench_learner(
         reward: Tensor::randn([b, t], o),
         cont: Tensor::ones([b, t], o),
         first: Tensor::zeros([b, t], o),
-        cont_weight: None,
     };
     let (mut times, mut wm_times) = (Vec::new(), Vec::new());
     for k in 0..updates + 2 {

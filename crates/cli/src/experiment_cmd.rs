@@ -17,7 +17,8 @@ use std::time::Instant;
 use anyhow::{bail, Context, Result};
 use clap::Args;
 use indrive_agent::config::{Algo, Config};
-use indrive_agent::train::{EvalResult, TrainOptions};
+use indrive_agent::evaluate::EvalResult;
+use indrive_agent::train::TrainOptions;
 use indrive_world::env::Town;
 use indrive_world::task::Task;
 use serde::{Deserialize, Serialize};
@@ -217,7 +218,7 @@ impl Runner<'_> {
         let t = Instant::now();
         let opts = TrainOptions {
             resume,
-            progress: !self.quiet,
+            progress: crate::progress::Bar::shared(!self.quiet),
             ..opts
         };
         let s = train_on(
@@ -383,7 +384,7 @@ pub fn run(a: ExperimentArgs) -> Result<()> {
         steps: p.explore_steps,
         logdir: xdir.clone(),
         resume: false,
-        progress: true,
+        progress: crate::progress::Bar::shared(true),
         explore: true,
         init: None,
     };
@@ -455,7 +456,7 @@ pub fn run(a: ExperimentArgs) -> Result<()> {
             steps: 0,
             logdir: dir.join(&run),
             resume: false,
-            progress: true,
+            progress: crate::progress::Bar::shared(true),
             explore: false,
             init: Some(xdir.clone()),
         };
@@ -500,7 +501,7 @@ pub fn run(a: ExperimentArgs) -> Result<()> {
                 steps: p.scratch_steps(),
                 logdir: dir.join(&run),
                 resume: false,
-                progress: true,
+                progress: crate::progress::Bar::shared(true),
                 explore: false,
                 init: None,
             };

@@ -6,6 +6,7 @@ mod experiment_cmd;
 mod map_cmd;
 #[cfg(target_os = "linux")]
 mod memory;
+mod progress;
 mod report;
 mod run_curves;
 mod sim_cmd;

@@ -23,7 +23,7 @@ const MIN_GAP: Duration = Duration::from_secs(300);
 /// The anonymous part of the resident size in MB: what the allocator holds, without the
 /// mapped files (libtorch's libraries, which other threads may be loading meanwhile).
 fn resident_mb() -> Option<f64> {
-    indrive_agent::train::proc_status_mb("RssAnon:")
+    crate::progress::proc_status_mb("RssAnon:")
 }
 
 /// Returns every arena's unused dirty and muzzy pages to the system.

@@ -8,11 +8,11 @@ use std::sync::Arc;
 
 use anyhow::{bail, Context, Result};
 use clap::{Args, ValueEnum};
+use indrive_agent::agent::Agent;
+use indrive_agent::checkpoint::read_checkpoint;
 use indrive_agent::config::{native_bf16, Algo, Config, Precision};
-use indrive_agent::train::{
-    evaluate_side_by_side, read_checkpoint, train, Agent, EvalResult, Summary, TrainOptions,
-    WorldUse, EVAL_WORLDS,
-};
+use indrive_agent::evaluate::{evaluate_side_by_side, EpisodeEnd, EvalResult, EVAL_WORLDS};
+use indrive_agent::train::{train, Summary, TrainOptions, WorldUse};
 use indrive_world::env::{Density, DrivingEnv, Env, Town, WorldConfig};
 use indrive_world::repeat::ActionRepeat;
 use indrive_world::sensor::bev::BevConfig;
@@ -169,7 +169,6 @@ pub fn world_config(cfg: &Config) -> Result<WorldConfig> {
         schedule_every: cfg.env.schedule_every,
         stall_seconds: cfg.env.stall_seconds,
         driving_state: cfg.env.driving_state,
-        stop_line: cfg.env.stop_line,
         standing_clock: cfg.env.standing_clock,
         rewards: RewardParams {
             infraction_penalty: cfg.env.infraction_penalty,
@@ -180,9 +179,7 @@ pub fn world_config(cfg: &Config) -> Result<WorldConfig> {
 }
 
 /// One world of `town` as the agent of `cfg` sees it: `wcfg`'s world, each decision held
-/// for the run's action repeat; a training world ends episodes on red lights where the run
-/// asks for it (`env.red_light_ends`), an evaluation world never does, and a training
-/// world's stalls come after `env.train_stall_seconds` where that is set, counting only
+/// for the run's action repeat; a training world's stalls come after `env.train_stall_seconds` where that is set, counting only
 /// standing free where `env.train_stall_free_only` asks for it.
 pub fn agent_world(
     town: &Arc<Town>,
@@ -191,7 +188,6 @@ pub fn agent_world(
     purpose: WorldUse,
 ) -> Result<ActionRepeat<DrivingEnv>> {
     let wcfg = WorldConfig {
-        red_light_ends: cfg.env.red_light_ends && purpose == WorldUse::Training,
         stall_seconds: if purpose == WorldUse::Training && cfg.env.train_stall_seconds > 0.0 {
             cfg.env.train_stall_seconds
         } else {
@@ -287,7 +283,7 @@ pub fn run_train(a: TrainArgs) -> Result<()> {
         steps: a.steps,
         logdir: a.logdir.clone(),
         resume: a.resume,
-        progress: !a.json,
+        progress: crate::progress::Bar::shared(!a.json),
         explore: false,
         init: None,
     };
@@ -341,7 +337,7 @@ pub struct EvalSpec<'a> {
     pub ends: Option<&'a Path>,
 }
 
-pub use indrive_agent::train::read_run_config as read_config;
+pub use indrive_agent::checkpoint::read_run_config as read_config;
 
 /// Evaluates the agent saved in `dir` (a --logdir of train, explore or finetune) with the
 /// greedy policy (or its samples), and writes the videos asked for.
@@ -498,13 +494,10 @@ const STRAIGHT_DEG: f64 = 10.0;
 /// when it is off the centre towards the turn (a right-hand bend cut), outside otherwise.
 fn write_episode_ends(
     path: &Path,
-    ends: &[indrive_agent::train::EpisodeEnd],
+    ends: &[EpisodeEnd],
     map: &indrive_world::RoadMap,
 ) -> Result<()> {
-    let mut csv = format!(
-        "{},lane_turn_deg,side\n",
-        indrive_agent::train::EpisodeEnd::CSV_HEADER
-    );
+    let mut csv = format!("{},lane_turn_deg,side\n", EpisodeEnd::CSV_HEADER);
     for e in ends {
         let turn = map
             .lane_turn(e.last.road, e.last.lane, e.last.s, TURN_HALF_M)
@@ -616,7 +609,7 @@ pub fn run_finetune(a: FinetuneArgs) -> Result<()> {
         steps: a.steps,
         logdir: a.logdir.clone(),
         resume: a.resume,
-        progress: !a.json,
+        progress: crate::progress::Bar::shared(!a.json),
         explore: false,
         init: Some(a.from.clone()),
     };
@@ -678,7 +671,7 @@ pub fn run_explore(a: ExploreArgs) -> Result<()> {
         steps: a.steps,
         logdir: a.logdir.clone(),
         resume: a.resume,
-        progress: !a.json,
+        progress: crate::progress::Bar::shared(!a.json),
         explore: true,
         init: None,
     };
@@ -780,7 +773,7 @@ mod tests {
     /// turns right by 0.1 rad per metre of s from s 77 to 93 m.
     #[test]
     fn the_ends_say_which_side_of_a_bend_the_car_was_on() {
-        let end = |s, lateral_offset| indrive_agent::train::EpisodeEnd {
+        let end = |s, lateral_offset| EpisodeEnd {
             episode: 3,
             end: indrive_world::task::EndCause::OffRoad,
             metres: 120.0,
@@ -823,20 +816,6 @@ mod tests {
         agent_world(&town, &wcfg, &cfg, purpose).unwrap()
     }
 
-    /// Whether a world made for `purpose` by a run that sets `env.red_light_ends` to `ends`
-    /// ends its episodes on red lights.
-    fn ends_on_red(ends: bool, purpose: WorldUse) -> bool {
-        let world = world_made(&[format!("env.red_light_ends={ends}")], purpose);
-        world.inner().cfg.red_light_ends
-    }
-
-    #[test]
-    fn only_training_worlds_end_episodes_on_red_lights() {
-        assert!(ends_on_red(true, WorldUse::Training));
-        assert!(!ends_on_red(true, WorldUse::Evaluation));
-        assert!(!ends_on_red(false, WorldUse::Training));
-    }
-
     #[test]
     fn only_training_worlds_stall_after_the_training_stall_time() {
         // The world config of a world made with `sets` for `purpose`.
@@ -876,13 +855,6 @@ mod tests {
             let obs = world.reset(3);
             let state = &obs.vector[indrive_world::env::VECTOR_STATE..];
             assert_eq!(state.iter().any(|&x| x != 0.0), on, "{state:?}");
-        }
-        // The stop line's distance is never 0 m asked for at a reset (the car stands on a
-        // lane, not past a line; 30 m with no red light near), and 0 otherwise.
-        for on in [true, false] {
-            let mut world = world_made(&[format!("env.stop_line={on}")], WorldUse::Training);
-            let stop = world.reset(3).vector[slot::STOP];
-            assert_eq!(stop != 0.0, on, "{stop}");
         }
         // The standing clock counts from the first step in a world that starts standing
         // on a clear road (so every reset seed is tried until one does), 0 otherwise.

@@ -2,6 +2,7 @@
 //!
 //! This crate builds and tests without the learning code.
 
+pub mod control;
 pub mod coverage;
 pub mod driver;
 pub mod env;

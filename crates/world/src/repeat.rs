@@ -66,10 +66,6 @@ impl<E: Env> Env for ActionRepeat<E> {
     fn stats(&self) -> Vec<(&'static str, f64)> {
         self.inner.stats()
     }
-
-    fn route_steer(&self) -> Option<f64> {
-        self.inner.route_steer()
-    }
 }
 
 #[cfg(test)]

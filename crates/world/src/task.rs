@@ -38,29 +38,24 @@ pub enum EndCause {
     WrongWay,
     OffRoad,
     Stall,
-    /// The ego's centre crossed a stop line while its light was red. Only where the world
-    /// is told to end episodes on it (`WorldConfig::red_light_ends`); the paper's episodes
-    /// go on.
-    RedLight,
     /// The step budget ran out with nothing wrong: the episode succeeded.
     Success,
 }
 
 impl EndCause {
-    pub const ALL: [EndCause; 6] = [
+    pub const ALL: [EndCause; 5] = [
         EndCause::Collision,
         EndCause::WrongWay,
         EndCause::OffRoad,
         EndCause::Stall,
-        EndCause::RedLight,
         EndCause::Success,
     ];
-    /// Collisions, wrong-way driving, leaving the road and running a red light are
-    /// infractions; a stall is a failure but breaks no rule.
+    /// Collisions, wrong-way driving and leaving the road are infractions; a stall is a
+    /// failure but breaks no rule.
     pub fn is_infraction(self) -> bool {
         matches!(
             self,
-            EndCause::Collision | EndCause::WrongWay | EndCause::OffRoad | EndCause::RedLight
+            EndCause::Collision | EndCause::WrongWay | EndCause::OffRoad
         )
     }
     pub fn name(self) -> &'static str {
@@ -69,9 +64,49 @@ impl EndCause {
             EndCause::WrongWay => "wrong_way",
             EndCause::OffRoad => "off_road",
             EndCause::Stall => "stall",
-            EndCause::RedLight => "red_light",
             EndCause::Success => "success",
         }
+    }
+}
+
+/// What the world measured after a step that decides whether the episode ends there.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct EndSignals {
+    pub collided: bool,
+    pub off_road: bool,
+    /// Seconds the ego has driven against its lane beyond the wrong-way angle.
+    pub wrong_way_for: f64,
+    /// Seconds on the stall's clock (standing, or standing free where only that counts).
+    pub stalled_for: f64,
+    /// Control periods of the episode so far.
+    pub steps: u64,
+}
+
+/// The world's limits on an episode (`WorldConfig`'s).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct EndLimits {
+    pub wrong_way_seconds: f64,
+    pub stall_seconds: f64,
+    pub episode_steps: u64,
+}
+
+/// How the episode ends at this step, if it does: a collision, then leaving the road, then
+/// driving the wrong way, then a stall, each before the next; success when the step budget
+/// runs out with none of them. Clocks count in 0.1 s periods, so their limits are met to
+/// within rounding.
+pub fn episode_end(s: &EndSignals, limits: &EndLimits) -> Option<EndCause> {
+    if s.collided {
+        Some(EndCause::Collision)
+    } else if s.off_road {
+        Some(EndCause::OffRoad)
+    } else if s.wrong_way_for >= limits.wrong_way_seconds - 1e-9 {
+        Some(EndCause::WrongWay)
+    } else if s.stalled_for >= limits.stall_seconds - 1e-9 {
+        Some(EndCause::Stall)
+    } else if s.steps >= limits.episode_steps {
+        Some(EndCause::Success)
+    } else {
+        None
     }
 }
 
@@ -247,5 +282,67 @@ mod tests {
             assert_eq!(Task::parse(t.short()), Some(t));
         }
         assert!(EndCause::OffRoad.is_infraction() && !EndCause::Stall.is_infraction());
+    }
+
+    #[test]
+    fn episode_ends_by_hand() {
+        let limits = EndLimits {
+            wrong_way_seconds: 1.0,
+            stall_seconds: 60.0,
+            episode_steps: 1000,
+        };
+        let quiet = EndSignals {
+            collided: false,
+            off_road: false,
+            wrong_way_for: 0.0,
+            stalled_for: 0.0,
+            steps: 10,
+        };
+        assert_eq!(episode_end(&quiet, &limits), None);
+        // Each cause, and the earlier of two wins.
+        let end = |s: EndSignals| episode_end(&s, &limits);
+        let all = EndSignals {
+            collided: true,
+            off_road: true,
+            wrong_way_for: 1.0,
+            stalled_for: 60.0,
+            steps: 1000,
+        };
+        assert_eq!(end(all), Some(EndCause::Collision));
+        let s = EndSignals {
+            collided: false,
+            ..all
+        };
+        assert_eq!(end(s), Some(EndCause::OffRoad));
+        let s = EndSignals {
+            off_road: false,
+            ..s
+        };
+        assert_eq!(end(s), Some(EndCause::WrongWay));
+        let s = EndSignals {
+            wrong_way_for: 0.9,
+            ..s
+        };
+        assert_eq!(end(s), Some(EndCause::Stall));
+        let s = EndSignals {
+            stalled_for: 59.9,
+            ..s
+        };
+        assert_eq!(end(s), Some(EndCause::Success));
+        // Ten periods of 0.1 s add up to a little under 1 s, which still counts.
+        let ten: f64 = (0..10).map(|_| 0.1).sum();
+        assert!(ten < 1.0);
+        let s = EndSignals {
+            wrong_way_for: ten,
+            ..quiet
+        };
+        assert_eq!(end(s), Some(EndCause::WrongWay));
+        assert_eq!(
+            end(EndSignals {
+                steps: 999,
+                ..quiet
+            }),
+            None
+        );
     }
 }

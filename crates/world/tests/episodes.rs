@@ -181,53 +181,6 @@ fn the_vector_reports_the_gap_to_the_car_ahead_and_the_route_errors() {
 }
 
 #[test]
-fn the_vector_tells_the_distance_to_a_red_lights_stop_line() {
-    use indrive_world::sim::lights::LightState;
-    let mut e = env(WorldConfig {
-        stall_seconds: 1e6,
-        stop_line: true,
-        ..empty()
-    });
-    e.reset(3);
-    // A lane that ends at a light, long enough to stand 15 m (centre) before its line.
-    let g = &e.map().graph;
-    let lane = lane_to_a_light(&e, 20.0);
-    let light = e.lights().approach_of(lane).unwrap();
-    let to_line = 15.0 - 0.5 * e.cfg.vehicle.length;
-    let at = g.lanes[lane].length() - 15.0;
-    e.place_ego(lane, at, 0.0);
-    // Standing there through two whole cycles of the light (34 s each by default).
-    let mut seen = Vec::new();
-    for _ in 0..700 {
-        let s = e.step(&BRAKE).unwrap();
-        let stop = s.obs.vector[slot::STOP] as f64;
-        let state = e.lights().state(light, e.time());
-        match state {
-            LightState::Red | LightState::Yellow => assert!(
-                (stop - to_line).abs() < 1e-3,
-                "{state:?}: {stop} m to the line, standing {to_line} m before it"
-            ),
-            LightState::Green => assert_eq!(stop, GAP_RANGE, "green"),
-        }
-        if !seen.contains(&state) {
-            seen.push(state);
-        }
-    }
-    assert_eq!(seen.len(), 3, "every colour of the light: {seen:?}");
-
-    // Not asked for, the value is 0 at every colour.
-    let mut off = env(WorldConfig {
-        stall_seconds: 1e6,
-        ..empty()
-    });
-    off.reset(3);
-    off.place_ego(lane, at, 0.0);
-    for _ in 0..350 {
-        assert_eq!(off.step(&BRAKE).unwrap().obs.vector[slot::STOP], 0.0);
-    }
-}
-
-#[test]
 fn the_vector_bearing_turns_with_the_route() {
     // On a turning lane (a corner, a turn through a junction) the route 8 m on lies off the car's nose, to
     // the side the lane turns to, by the chord's angle: half the heading the arc turns
@@ -610,7 +563,6 @@ fn the_schedule_redraws_weather_and_density() {
 struct Crossing {
     ran: usize,
     end: Option<EndCause>,
-    lf: f64,
 }
 
 /// Drives through the stop line of a lit approach once its light shows `want`, in a world
@@ -648,18 +600,14 @@ fn cross_stop_line_at(want: indrive_world::sim::lights::LightState, cfg: WorldCo
         brake: 0.0,
     };
     // 2 m to the line at full throttle: well within the phase that has just begun.
-    let mut out = Crossing {
-        ran: 0,
-        end: None,
-        lf: 0.0,
-    };
+    let mut out = Crossing { ran: 0, end: None };
     let mut crossed = false;
     for _ in 0..20 {
         let s = e.step(&go).unwrap();
         out.ran += s.info.ran_red_light as usize;
         if !crossed && e.route_ahead()[0] != lane {
             crossed = true;
-            (out.end, out.lf) = (s.end, s.rewards.lf);
+            out.end = s.end;
         }
         if s.end.is_some() {
             break;
@@ -675,23 +623,6 @@ fn crossing_a_stop_line_on_red_is_reported_once_and_on_green_never() {
     let red = cross_stop_line_at(LightState::Red, empty());
     assert_eq!((red.ran, red.end), (1, None), "the paper's episodes go on");
     assert_eq!(cross_stop_line_at(LightState::Green, empty()).ran, 0);
-}
-
-#[test]
-fn a_world_told_to_end_episodes_on_red_lights_with_the_infraction_penalty() {
-    use indrive_world::sim::lights::LightState;
-    let ends = WorldConfig {
-        red_light_ends: true,
-        ..empty()
-    };
-    let red = cross_stop_line_at(LightState::Red, ends.clone());
-    assert_eq!((red.ran, red.end), (1, Some(EndCause::RedLight)));
-    // The crossing step's own reward is at most 1; the penalty takes it below -9.
-    let penalty = ends.rewards.infraction_penalty;
-    assert!(red.lf < 1.0 - penalty, "lf reward {}", red.lf);
-    let green = cross_stop_line_at(LightState::Green, ends);
-    assert_eq!((green.ran, green.end), (0, None));
-    assert!(green.lf > 0.0, "lf reward {}", green.lf);
 }
 
 #[test]

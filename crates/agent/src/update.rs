@@ -1,0 +1,325 @@
+//! One update: a batch of sequences from the replay, the world model's step, then the
+//! actor-critic in imagination from the batch's posterior states. The reward that
+//! imagination pays is put together here, in one place: exploring, the intrinsic reward
+//! (design note eq. 1 and 5); otherwise the task's reward head, with the steering
+//! penalties where they are set.
+
+use std::collections::BTreeMap;
+
+use anyhow::{Context, Result};
+use indrive_world::control::ACTION_DIM;
+use indrive_world::env::VECTOR;
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use tch::{Kind, Tensor};
+
+use crate::agent::{seed_of, Agent};
+use crate::behavior::{
+    steer_change_penalty, steering_penalty, task_head_reward, EarlierSteps, ReplayTargets,
+};
+use crate::replay::{Replay, Stored};
+use crate::world_model::{Batch, WorldModel};
+
+/// The world model's batch of sequences `seqs` [B][T] for task `task`, with the real
+/// rewards [B, T] (the batch's own differ under `model.penalty_by_continue`) and where
+/// each step is an episode's last, [B, T].
+fn batch_of(agent: &Agent, seqs: &[Vec<&Stored>], task: usize) -> (Batch, Tensor, Tensor) {
+    let (b, t) = (seqs.len(), seqs[0].len());
+    let mut ids = Vec::with_capacity(b * t * seqs[0][0].image.len());
+    let (mut vec, mut act, mut rew, mut cont, mut first) = (vec![], vec![], vec![], vec![], vec![]);
+    let mut last = Vec::with_capacity(b * t);
+    // Under `model.penalty_by_continue` the reward head learns each step's reward with
+    // the infraction penalty given back where it was charged; the replay value loss keeps
+    // the real rewards.
+    let end_penalty = agent.cfg.end_penalty();
+    let mut given_back = Vec::with_capacity(b * t);
+    for s in seqs {
+        for (j, st) in s.iter().enumerate() {
+            ids.extend_from_slice(&st.image);
+            vec.extend_from_slice(&st.vector);
+            act.extend_from_slice(&st.action);
+            rew.push(st.rewards[task]);
+            given_back.push(if st.infraction {
+                end_penalty as f32
+            } else {
+                0.0
+            });
+            cont.push(if st.terminal { 0.0 } else { 1.0 });
+            first.push(if j == 0 || st.first { 1.0f32 } else { 0.0 });
+            // An episode's last step: so marked, or followed by another episode's first.
+            let next_first = s.get(j + 1).is_some_and(|n| n.first);
+            last.push(if st.last || st.terminal || next_first {
+                1.0f32
+            } else {
+                0.0
+            });
+        }
+    }
+    let d = agent.device;
+    let (bi, ti) = (b as i64, t as i64);
+    let image = agent.images(&ids, bi * ti);
+    let sz = image.size();
+    let real_reward = Tensor::from_slice(&rew).to_device(d).reshape([bi, ti]);
+    let batch = Batch {
+        image: image
+            .reshape([bi, ti, sz[1], sz[2], sz[3]])
+            .to_kind(Kind::Float),
+        vector: Tensor::from_slice(&vec)
+            .to_device(d)
+            .reshape([bi, ti, VECTOR as i64]),
+        action: Tensor::from_slice(&act)
+            .to_device(d)
+            .reshape([bi, ti, ACTION_DIM]),
+        reward: if end_penalty > 0.0 {
+            &real_reward
+                + Tensor::from_slice(&given_back)
+                    .to_device(d)
+                    .reshape([bi, ti])
+        } else {
+            real_reward.shallow_clone()
+        },
+        cont: Tensor::from_slice(&cont).to_device(d).reshape([bi, ti]),
+        first: Tensor::from_slice(&first).to_device(d).reshape([bi, ti]),
+    };
+    let last = Tensor::from_slice(&last).to_device(d).reshape([bi, ti]);
+    (batch, real_reward, last)
+}
+
+/// One update: a batch from the replay, the world model, then the actor-critic from the
+/// batch's posterior states.
+pub(crate) fn update(
+    agent: &mut Agent,
+    replay: &Replay,
+    seed: u64,
+    k: u64,
+    task: usize,
+) -> Result<BTreeMap<String, f64>> {
+    let tc = &agent.cfg.train;
+    let (b, t) = (tc.batch as usize, tc.seq as usize);
+    let mut rng = ChaCha8Rng::seed_from_u64(seed_of(seed, 4, k) as u64);
+    tch::manual_seed(seed_of(seed, 5, k));
+    let seqs = replay
+        .sample(b, t, tc.terminal_share, tc.terminal_place, &mut rng)
+        .context("the replay holds no full sequence yet")?;
+    let (batch, real_reward, last) = batch_of(agent, &seqs, task);
+    let end_penalty = agent.cfg.end_penalty();
+    let (bi, ti) = (b as i64, t as i64);
+    // Wall-clock of each part, so a run's metrics say where its updates spend their time.
+    let clock = std::time::Instant::now();
+    let (mut m, starts) = match agent.head_opt.as_mut() {
+        Some(opt) => agent.wm.train_reward_head(&batch, opt),
+        None => agent.wm.train_step(&batch),
+    };
+    m.insert("time/world_model_ms".into(), ms_since(clock));
+    let ex = agent.cfg.explore.clone();
+    if let Some(x) = agent.explorer.as_mut() {
+        let loss = x.curiosity.train(&starts, &batch.action, bi, ti);
+        m.insert("explore/curiosity_loss".into(), loss);
+        let cur = &x.curiosity;
+        // Design note eq. 1 and 5: r = alpha r_ext + (1 - alpha) r_int + steering penalty.
+        let reward = |wm: &WorldModel, before: &Tensor, a: &Tensor, after: &Tensor| {
+            let r_int = cur.reward(before, a, after);
+            let steer = steering_penalty(a, ex.steer_delta, ex.steer_penalty);
+            let mut r = r_int * (1.0 - ex.alpha) + steer;
+            if ex.alpha > 0.0 {
+                r += task_head_reward(wm, after, end_penalty) * ex.alpha;
+            }
+            r
+        };
+        for (k, v) in x.ac.train(&agent.wm, &starts, &reward) {
+            m.insert(k.replace("ac/", "explore/"), v);
+        }
+        if !ex.task_actor_critic {
+            return Ok(m);
+        }
+    }
+    // The task's reward: the reward head, plus the steering penalty where one is set.
+    let (delta, penalty) = (
+        agent.cfg.actor_critic.steer_delta,
+        agent.cfg.actor_critic.steer_penalty,
+    );
+    let task_reward = |wm: &WorldModel, _before: &Tensor, a: &Tensor, after: &Tensor| {
+        let mut r = task_head_reward(wm, after, end_penalty);
+        if penalty > 0.0 {
+            r += steering_penalty(a, delta, penalty);
+        }
+        r
+    };
+    // The replay value loss's rewards are shaped as imagination's: the penalty of the
+    // steer that led to each step.
+    let mut replay_reward = if penalty > 0.0 {
+        &real_reward + steering_penalty(&batch.action, delta, penalty)
+    } else {
+        real_reward.shallow_clone()
+    };
+    // A shaping of each step from the one before [B, T - 1] as a reward [B, T]: none at
+    // a sequence's first step, nor at an episode's (its action is zeros, its reward is
+    // weighed away).
+    let from_before = |pen: Tensor| {
+        Tensor::cat(&[pen.narrow(1, 0, 1).zeros_like(), pen], 1) * (1.0 - &batch.first)
+    };
+    let change = agent.cfg.actor_critic.steer_change_penalty;
+    if change > 0.0 {
+        // The change from the action before.
+        let acts = batch.action.transpose(0, 1); // [T, B, A]
+        let pen =
+            steer_change_penalty(&acts.narrow(0, 1, ti - 1), &acts.get(0), change).transpose(0, 1); // [B, T - 1]
+        replay_reward += from_before(pen);
+    }
+    let mut targets = ReplayTargets {
+        reward: replay_reward,
+        terminal: 1.0 - &batch.cont,
+        last,
+        action: batch.action.shallow_clone(),
+        earlier: None,
+    };
+    // Imagination from the last states of each sequence only (`imag_last`): the starts
+    // and what the replay says about them, cut alike; the replay value loss keeps the
+    // steps before them apart, to run along the whole sequences.
+    let n = agent.cfg.actor_critic.imag_last;
+    let starts = if n > 0 && n < ti {
+        let (cut, before) = (
+            |x: &Tensor| x.narrow(1, ti - n, n),
+            |x: &Tensor| x.narrow(1, 0, ti - n),
+        );
+        let earlier = (agent.cfg.actor_critic.replay_value > 0.0).then(|| EarlierSteps {
+            feat: starts
+                .steps(bi, ti, 0, ti - n)
+                .feat()
+                .reshape([bi, ti - n, -1])
+                .detach(),
+            reward: before(&targets.reward),
+            terminal: before(&targets.terminal),
+            last: before(&targets.last),
+        });
+        targets = ReplayTargets {
+            reward: cut(&targets.reward),
+            terminal: cut(&targets.terminal),
+            last: cut(&targets.last),
+            action: cut(&targets.action),
+            earlier,
+        };
+        starts.last_steps(bi, ti, n)
+    } else {
+        starts
+    };
+    let clock = std::time::Instant::now();
+    let ac_m = agent
+        .ac
+        .train_with_replay(&agent.wm, &starts, &task_reward, Some(&targets));
+    m.extend(ac_m);
+    m.insert("time/actor_critic_ms".into(), ms_since(clock));
+    Ok(m)
+}
+
+fn ms_since(t: std::time::Instant) -> f64 {
+    t.elapsed().as_secs_f64() * 1e3
+}
+
+#[cfg(test)]
+mod tests {
+    use indrive_world::env::padded_vector;
+    use tch::Device;
+
+    use super::*;
+    use crate::config::Config;
+
+    /// One update of a tiny agent on a replay of made-up steps, with `sets` on top.
+    fn one_update(sets: &[&str]) -> BTreeMap<String, f64> {
+        let sets: Vec<String> = sets.iter().map(|s| s.to_string()).collect();
+        let cfg = Config::build("tiny", crate::config::Algo::Dreamerv3, &sets).unwrap();
+        tch::manual_seed(0);
+        let mut agent = Agent::new(&cfg, 1, 16, Device::Cpu);
+        let image_len = 16 * 16;
+        let mut replay = Replay::new(1, 1000, image_len, None).unwrap();
+        for k in 0..200u32 {
+            let x = (k % 17) as f32 / 17.0;
+            replay
+                .add(
+                    0,
+                    Stored {
+                        image: (0..image_len)
+                            .map(|i| ((i as u32 + k) % 11) as u8)
+                            .collect(),
+                        vector: padded_vector(&[
+                            x,
+                            -x,
+                            0.5,
+                            0.0,
+                            0.3 * x,
+                            -0.1,
+                            0.2,
+                            30.0 - 20.0 * x,
+                            5.0 * x,
+                        ]),
+                        action: [x * 2.0 - 1.0, 1.0 - x],
+                        rewards: [x, 0.0, x],
+                        first: k == 0,
+                        last: false,
+                        terminal: false,
+                        infraction: false,
+                    },
+                )
+                .unwrap();
+        }
+        update(&mut agent, &replay, 3, 1, 0).unwrap()
+    }
+
+    #[test]
+    fn under_penalty_by_continue_the_reward_head_learns_the_reward_without_the_penalty() {
+        let _torch = crate::torch_serial();
+        // One sequence: a drive, a crash (an infraction: reward -50 + 0.3 with the
+        // preset's penalty 50), a new episode, a stall's end (no penalty: 0.2).
+        let step = |r: f32, first: bool, terminal: bool, infraction: bool| Stored {
+            image: vec![0; 16 * 16],
+            vector: [0.0; VECTOR],
+            action: [0.0, 0.5],
+            rewards: [r, 0.0, r],
+            first,
+            last: terminal,
+            terminal,
+            infraction,
+        };
+        let steps = [
+            step(0.5, false, false, false),
+            step(-49.7, false, true, true),
+            step(0.0, true, false, false),
+            step(0.2, false, true, false),
+        ];
+        let seqs = vec![steps.iter().collect::<Vec<_>>()];
+        let rewards = |sets: &[&str]| {
+            let sets: Vec<String> = sets.iter().map(|s| s.to_string()).collect();
+            let cfg = Config::build("tiny", crate::config::Algo::Dreamerv3, &sets).unwrap();
+            let agent = Agent::new(&cfg, 1, 16, Device::Cpu);
+            let (batch, real, last) = batch_of(&agent, &seqs, 0);
+            let v = |t: &Tensor| Vec::<f32>::try_from(t.reshape([-1])).unwrap();
+            (v(&batch.reward), v(&real), v(&last))
+        };
+        let pen = "env.infraction_penalty=50";
+        let (head, real, last) = rewards(&[pen, "model.penalty_by_continue=true"]);
+        assert_eq!(real, vec![0.5, -49.7, 0.0, 0.2]);
+        // The penalty given back where it was charged, and nowhere else.
+        let want = [0.5, 0.3, 0.0, 0.2];
+        for (h, w) in head.iter().zip(want) {
+            assert!((h - w).abs() < 1e-5, "{head:?}");
+        }
+        assert_eq!(last, vec![0.0, 1.0, 0.0, 1.0]);
+        // DreamerV3's way: the head learns the real rewards.
+        let (head, real, _) = rewards(&[pen]);
+        assert_eq!(head, real);
+    }
+
+    #[test]
+    fn imagining_from_the_last_states_leaves_the_world_model_as_it_was() {
+        let _torch = crate::torch_serial();
+        let all = one_update(&[]);
+        let last = one_update(&["actor_critic.imag_last=2"]);
+        // The world model learnt from the same whole batch either way.
+        for k in ["wm/image", "wm/reward", "wm/kl_dyn", "wm/grad_norm"] {
+            assert_eq!(all[k], last[k], "{k}");
+        }
+        // Imagination started from other states: its returns differ.
+        assert!(last["ac/return"].is_finite());
+        assert_ne!(all["ac/return"], last["ac/return"]);
+    }
+}
