@@ -27,16 +27,14 @@ pub enum ActorGrad {
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum TerminalPlace {
-    /// At a uniform place in the sequence (session 22). With imagination from the last
-    /// few states only, most of those starts then lie after the crash, in the next
-    /// episode's first decisions.
+    /// At a uniform place in the sequence. With imagination from the last few states
+    /// only, most of those starts then lie after the crash, in the next episode's first
+    /// decisions.
     #[default]
     Anywhere,
     /// The sequence ends at the terminal or up to `seq - 1` steps before it, so that its
     /// last states, where imagination starts, are the decisions before the crash, and a
-    /// rollout from them can reach it. Over an hour it taught the continue head the
-    /// chance of a crash at the top speed closing in on the car ahead (0.53, really 0.55),
-    /// but the policy seldom brakes, so the model has little to learn braking from.
+    /// rollout from them can reach it.
     Ahead,
 }
 
@@ -76,11 +74,9 @@ pub struct ModelConfig {
     /// instead of the reward head: the reward head's targets leave it out (the replay
     /// flags the steps it was charged at), and imagination charges it back as
     /// penalty x (1 - continue probability) at every step. DreamerV3 (false) leaves the
-    /// -50 to the reward head, whose two-hot mean then spreads a crash's chance over the
-    /// states near the car ahead that its continue head keeps running: in session 26's
-    /// probe, braking behind it was imagined 13 below the top speed while the continue
-    /// head gave braking 94% of running 15 decisions and the top speed 49%. Both
-    /// heads then say the same about an end. A stall's end, which the world charges
+    /// -50 to the reward head, whose two-hot mean (taken in symlog space) reads a chance
+    /// p of -50 as far less than -50 p, so the two heads disagree about an end; here both
+    /// heads say the same about it. A stall's end, which the world charges
     /// nothing, is charged the penalty too (the head cannot tell it from an infraction;
     /// it is the task's other failure).
     pub penalty_by_continue: bool,
@@ -305,12 +301,9 @@ pub struct TrainConfig {
     pub replay_capacity: usize,
     /// The share of each batch's sequences that hold an episode's terminal step (a crash,
     /// leaving the road, a stall), drawn among the replay's terminals (`Replay::sample`);
-    /// the rest are uniform. 0: all uniform, as in DreamerV3. At 0.25 over the `cpu`
-    /// preset's hour the car drove worse, at the top speed throughout (2026-12-18,
-    /// `results/lf-cpu-hour-terminal-share`); with `terminal_place = "ahead"` it drove as
-    /// well as the preset's best hour and better than the preset's hour on the same
-    /// machine (2026-12-19, `results/lf-cpu-hour-terminal-ahead`), a gap within the spread
-    /// between two hours of the preset itself, so no preset sets it yet.
+    /// the rest are uniform. 0: all uniform, as in DreamerV3. An episode ends in a terminal
+    /// about once in a hundred decisions, too seldom in uniform sequences for the continue
+    /// head to learn its chance; the `cpu` preset draws a quarter around terminals.
     pub terminal_share: f64,
     /// Where those sequences hold their terminal (`TerminalPlace`).
     pub terminal_place: TerminalPlace,
@@ -358,17 +351,13 @@ pub struct EnvConfig {
     /// evaluations keep `stall_seconds`, so success rates stay comparable. Standing on a
     /// clear road is a stall in the making, but 60 s of it lie far beyond what the
     /// discount of 0.98 per decision sees (0.98^300 = 0.002), so the return of standing
-    /// was that of no reward at all (session 28: 167 standing stretches of 10 s or more
-    /// in the first 110,000 decisions, 123 of them with no car and no red light in view).
-    /// Ended sooner in training, standing shows its cost within the horizon; a red light
+    /// was that of no reward at all. Ended sooner in training, standing shows its cost within the horizon; a red light
     /// holds a car about 20 s at most (12 s green, 3 yellow, 2 all red per phase).
     pub train_stall_seconds: f64,
     /// Training worlds count only standing free towards `train_stall_seconds`: no car
     /// within 10 m ahead and no red or yellow light's stop line within 10 m
     /// (`WorldConfig::stall_free_only`), so that a short training stall charges standing
-    /// on a clear road and not waiting in a queue. Evaluations count all standing. With
-    /// stalls after 10 s (session 30, 40 minutes, `results/lf-cpu-40min-stall-free-10s`):
-    /// half the evaluation's stalls and more of the car leaving the road; not in the preset.
+    /// on a clear road and not waiting in a queue. Evaluations count all standing.
     pub train_stall_free_only: bool,
     /// Control periods (0.1 s each) one decision of the agent is held for, rewards summed.
     /// Episodes, stalls and the step budget stay counted in the world's own periods; the

@@ -2,8 +2,8 @@
 //! holding its last choice in between, in the worlds and in imagination alike.
 //!
 //! On driving, one decision of braking (0.2 s) followed by the policy's own top speed
-//! avoids no crash with a car stopped ahead (session 25: of the replay's states closing in,
-//! 58% crashed within 15 decisions after one decision of braking, 80% at the top speed),
+//! avoids no crash with a car stopped ahead (of a replay's states closing in on one, 58%
+//! crashed within 15 decisions after one decision of braking, 80% at the top speed),
 //! so REINFORCE, which judges one decision at a time, saw too little in braking to leave
 //! the top speed, though the model and the critic rated braking held for 15 decisions
 //! best. Holding the speed target for 5 decisions (1 s, in which the cruise control brings

@@ -15,10 +15,9 @@ const MARGIN_M: f64 = 40.0;
 /// The coarsest the drivable mask is drawn at, metres per pixel, whatever the sensor's
 /// resolution. The off-road check reads the car's corners from it, and a pixel is drivable
 /// where its centre is: drawn at the `cpu` preset's 1 m per pixel, a corner up to 0.7 m
-/// inside a lane's edge could read off the road and one as far outside on it (session 36:
-/// 7 of 50 evaluation episodes in town-unseen ended off the road with the car on its
-/// lane's centre, 11-13 degrees out of line, all four corners inside the lane). At 0.25 m
-/// the error is under 0.18 m.
+/// inside a lane's edge could read off the road and one as far outside on it (a car on
+/// its lane's centre, 11-13 degrees out of line, all four corners inside the lane, was
+/// judged off the road). At 0.25 m the error is under 0.18 m.
 pub const DRIVABLE_RES_M: f64 = 0.25;
 
 #[derive(Debug, Clone)]
