@@ -340,7 +340,7 @@ mod tests {
         // 6 m/s, then lateral 0.2, heading 0.1, bearing 0.3 (none of them near the limits).
         let obs = |gap: f32, closing: f32| Observation {
             bev: vec![],
-            vector: [6.0, 0.0, 0.5, 0.0, 0.2, 0.1, 0.3, gap, closing, 0.0, 0.0],
+            vector: [6.0, 0.0, 0.5, 0.0, 0.2, 0.1, 0.3, gap, closing, 0.0],
         };
         assert!(closing_in(&obs(8.0, 3.0)));
         // Too far, too slow a closing, or no car ahead (the gap's range, closing 0).

@@ -45,11 +45,15 @@ impl Stored {
     }
 }
 
-/// Version 4: vectors of `VECTOR` values.
-const MAGIC: &[u8; 8] = b"IDRPLY04";
-/// The older versions and their vectors' lengths: 4 before the driving state, 9 before
-/// the distance to a red light's stop line, 10 before the seconds stood free.
-const OLDER: [(&[u8; 8], usize); 3] = [(b"IDRPLY01", 4), (b"IDRPLY02", 9), (b"IDRPLY03", 10)];
+/// Version 5: vectors of `VECTOR` values.
+const MAGIC: &[u8; 8] = b"IDRPLY05";
+/// The older versions and the lengths of their vectors.
+const OLDER: [(&[u8; 8], usize); 4] = [
+    (b"IDRPLY01", 4),
+    (b"IDRPLY02", 9),
+    (b"IDRPLY03", 10),
+    (b"IDRPLY04", 11),
+];
 /// Floats per step after the image: vector, action (2), rewards (3).
 const FLOATS: usize = VECTOR + 5;
 /// Steps per chunk file.

@@ -26,7 +26,7 @@ use serde::{Deserialize, Serialize};
 use crate::map_cmd::{json_line, load_map};
 use crate::train_cmd::{
     evaluate_dir, finetune_config, parse_task, random_coverage, read_config, read_last_coverage,
-    stop_flag, train_on, world_config, DeviceArg, EvalSpec, Policy,
+    stop_flag, train_on, world_config, EvalSpec, Policy, RunFlags,
 };
 
 /// The experiment presets shipped with indrive.
@@ -84,13 +84,9 @@ pub struct ExperimentArgs {
     /// The town they are only evaluated in
     #[arg(long)]
     unseen: Option<String>,
-    /// Override a key of every run's configuration (repeatable)
-    #[arg(long = "set", value_name = "KEY=VALUE")]
-    sets: Vec<String>,
-    #[arg(long, value_enum, default_value = "auto")]
-    device: DeviceArg,
-    #[arg(long)]
-    json: bool,
+    /// Its --set keys override every run's configuration
+    #[command(flatten)]
+    run: RunFlags,
 }
 
 /// One evaluated agent in one town: a row of Table II.
@@ -333,7 +329,7 @@ pub fn run(a: ExperimentArgs) -> Result<()> {
     if let Some(u) = &a.unseen {
         plan.unseen = u.clone();
     }
-    plan.sets.extend(a.sets.iter().cloned());
+    plan.sets.extend(a.run.sets.iter().cloned());
     let tasks: Vec<Task> = plan
         .tasks
         .iter()
@@ -366,10 +362,10 @@ pub fn run(a: ExperimentArgs) -> Result<()> {
     let mut r = Runner {
         dir: dir.clone(),
         plan: &plan,
-        device: a.device.device()?,
+        device: a.run.device.device()?,
         stop: stop_flag(),
         timing: Timing::open(&dir),
-        quiet: a.json,
+        quiet: a.run.json,
     };
     let p = &plan;
 
@@ -525,7 +521,7 @@ pub fn run(a: ExperimentArgs) -> Result<()> {
         "seconds": t0.elapsed().as_secs_f64(),
         "rows": crate::report::read_rows(&dir)?.len(),
     });
-    if !a.json {
+    if !a.run.json {
         println!("report in {}", report.display());
     }
     json_line(&v);

@@ -57,6 +57,20 @@ impl DeviceArg {
     }
 }
 
+/// The flags every command that trains shares: overrides of its configuration, the
+/// device, and how it reports.
+#[derive(Args)]
+pub struct RunFlags {
+    /// Override a configuration key: --set model.deter=512 (repeatable)
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    pub sets: Vec<String>,
+    #[arg(long, value_enum, default_value = "auto")]
+    pub device: DeviceArg,
+    /// Print the figures as one JSON object on the last line, and no progress bar
+    #[arg(long)]
+    pub json: bool,
+}
+
 #[derive(Args)]
 pub struct TrainArgs {
     #[arg(long, value_enum, default_value = "dreamerv3")]
@@ -78,13 +92,8 @@ pub struct TrainArgs {
     /// Continue the run in --logdir (its saved configuration is used)
     #[arg(long)]
     resume: bool,
-    /// Override a configuration key: --set model.deter=512 (repeatable)
-    #[arg(long = "set", value_name = "KEY=VALUE")]
-    sets: Vec<String>,
-    #[arg(long, value_enum, default_value = "auto")]
-    device: DeviceArg,
-    #[arg(long)]
-    json: bool,
+    #[command(flatten)]
+    run: RunFlags,
 }
 
 #[derive(Args)]
@@ -275,15 +284,15 @@ pub fn run_train(a: TrainArgs) -> Result<()> {
         AlgoArg::Dreamerv3 => Algo::Dreamerv3,
         AlgoArg::Dreamerv2 => Algo::Dreamerv2,
     };
-    let cfg = Config::build(&a.preset, algo, &a.sets)?;
-    check_resume(a.resume, &a.logdir, &cfg, &a.sets)?;
-    let device = a.device.device()?;
+    let cfg = Config::build(&a.preset, algo, &a.run.sets)?;
+    check_resume(a.resume, &a.logdir, &cfg, &a.run.sets)?;
+    let device = a.run.device.device()?;
     let opts = TrainOptions {
         task,
         steps: a.steps,
         logdir: a.logdir.clone(),
         resume: a.resume,
-        progress: crate::progress::Bar::shared(!a.json),
+        progress: crate::progress::Bar::shared(!a.run.json),
         explore: false,
         init: None,
     };
@@ -294,7 +303,7 @@ pub fn run_train(a: TrainArgs) -> Result<()> {
     if let Err(e) = &curves {
         eprintln!("indrive: the run's curves were not drawn: {e:#}");
     }
-    if !a.json {
+    if !a.run.json {
         if curves.is_ok() {
             println!(
                 "curves: eval-success.png, eval-distance.png, return.png, eval.csv in {}",
@@ -573,14 +582,10 @@ pub struct FinetuneArgs {
     logdir: PathBuf,
     #[arg(long)]
     resume: bool,
-    /// Override a key of the exploration run's configuration, e.g.
+    /// Its --set keys override the exploration run's configuration, e.g.
     /// --set adapt.world_model=trained or --set adapt.offline_updates=0
-    #[arg(long = "set", value_name = "KEY=VALUE")]
-    sets: Vec<String>,
-    #[arg(long, value_enum, default_value = "auto")]
-    device: DeviceArg,
-    #[arg(long)]
-    json: bool,
+    #[command(flatten)]
+    run: RunFlags,
 }
 
 /// The configuration of an adaptation run: the exploration run's own, without its
@@ -602,19 +607,19 @@ pub fn run_finetune(a: FinetuneArgs) -> Result<()> {
             a.from.display()
         );
     }
-    let cfg = finetune_config(&a.from, &a.sets)?;
-    check_resume(a.resume, &a.logdir, &cfg, &a.sets)?;
+    let cfg = finetune_config(&a.from, &a.run.sets)?;
+    check_resume(a.resume, &a.logdir, &cfg, &a.run.sets)?;
     let opts = TrainOptions {
         task,
         steps: a.steps,
         logdir: a.logdir.clone(),
         resume: a.resume,
-        progress: crate::progress::Bar::shared(!a.json),
+        progress: crate::progress::Bar::shared(!a.run.json),
         explore: false,
         init: Some(a.from.clone()),
     };
-    let s = train_on(&cfg, &a.map, &opts, a.device.device()?, stop_flag())?;
-    if !a.json {
+    let s = train_on(&cfg, &a.map, &opts, a.run.device.device()?, stop_flag())?;
+    if !a.run.json {
         println!(
             "{} task steps ({} resumed), {} updates in {:.0} s; recent return {:.1}",
             s.env_steps, s.resumed_from_step, s.updates, s.seconds, s.recent_return
@@ -644,12 +649,8 @@ pub struct ExploreArgs {
     task: String,
     #[arg(long)]
     resume: bool,
-    #[arg(long = "set", value_name = "KEY=VALUE")]
-    sets: Vec<String>,
-    #[arg(long, value_enum, default_value = "auto")]
-    device: DeviceArg,
-    #[arg(long)]
-    json: bool,
+    #[command(flatten)]
+    run: RunFlags,
 }
 
 /// Phase 1: curiosity only. Then the same number of steps by a random driver, for the
@@ -658,10 +659,10 @@ pub fn run_explore(a: ExploreArgs) -> Result<()> {
     let task = parse_task(&a.task)?;
     // The paper's schedule: weather and traffic redrawn every 10k steps, unless set.
     let mut sets = vec!["env.schedule_every=10000".to_string()];
-    sets.extend(a.sets.iter().cloned());
+    sets.extend(a.run.sets.iter().cloned());
     let cfg = Config::build(&a.preset, Algo::Dreamerv3, &sets)?;
-    check_resume(a.resume, &a.logdir, &cfg, &a.sets)?;
-    let device = a.device.device()?;
+    check_resume(a.resume, &a.logdir, &cfg, &a.run.sets)?;
+    let device = a.run.device.device()?;
     let (run_cfg, wcfg, town) = prepare(a.resume, &a.logdir, &cfg, &a.map, device)?;
     let make_env = |purpose| -> Result<Box<dyn Env + Send>> {
         Ok(Box::new(agent_world(&town, &wcfg, &run_cfg, purpose)?))
@@ -671,7 +672,7 @@ pub fn run_explore(a: ExploreArgs) -> Result<()> {
         steps: a.steps,
         logdir: a.logdir.clone(),
         resume: a.resume,
-        progress: crate::progress::Bar::shared(!a.json),
+        progress: crate::progress::Bar::shared(!a.run.json),
         explore: true,
         init: None,
     };
@@ -690,7 +691,7 @@ pub fn run_explore(a: ExploreArgs) -> Result<()> {
         &a.logdir.join("coverage.json"),
         serde_json::to_string_pretty(&v)?.as_bytes(),
     )?;
-    if !a.json {
+    if !a.run.json {
         let share =
             |m: &serde_json::Value| m["coverage/lane_share"].as_f64().unwrap_or(f64::NAN) * 100.0;
         let turns =

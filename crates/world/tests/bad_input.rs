@@ -254,6 +254,7 @@ proptest! {
     }
 
     #[test]
+    #[cfg_attr(shared_absent, ignore = "../shared (CARLA's maps) is absent")]
     fn mutated_carla_town_never_panics(muts in prop::collection::vec(mutation(), 1..4)) {
         let Some(shared) = common::shared_dir() else { return Ok(()) };
         let text = std::fs::read_to_string(shared.join("maps/Town02.xodr")).unwrap();

@@ -22,11 +22,13 @@ fn check_town(name: &str) {
 }
 
 #[test]
+#[cfg_attr(shared_absent, ignore = "../shared (CARLA's maps) is absent")]
 fn town01_agrees_with_carla() {
     check_town("Town01");
 }
 
 #[test]
+#[cfg_attr(shared_absent, ignore = "../shared (CARLA's maps) is absent")]
 fn town02_agrees_with_carla() {
     check_town("Town02");
 }

@@ -17,6 +17,7 @@ fn town(name: &str) -> Option<(RoadMap, Reading)> {
 /// A point 0.8 m left of every CARLA waypoint outside junctions projects back onto the same
 /// lane at the same s, 0.8 m off the centre: the projection is the true foot point.
 #[test]
+#[cfg_attr(shared_absent, ignore = "../shared (CARLA's maps) is absent")]
 fn exact_projection_recovers_offset_points() {
     for name in ["Town01", "Town02"] {
         let Some((map, reading)) = town(name) else {
@@ -56,6 +57,7 @@ fn exact_projection_recovers_offset_points() {
 }
 
 #[test]
+#[cfg_attr(shared_absent, ignore = "../shared (CARLA's maps) is absent")]
 fn waypoint_xodr_matches_carla() {
     let Some((map, reading)) = town("Town01") else {
         return;
@@ -77,6 +79,7 @@ fn waypoint_xodr_matches_carla() {
 }
 
 #[test]
+#[cfg_attr(shared_absent, ignore = "../shared (CARLA's maps) is absent")]
 fn neighbours_of_a_two_way_road() {
     let Some((map, _)) = town("Town01") else {
         return;

@@ -68,6 +68,7 @@ fn fifty_cars_ten_thousand_steps_no_collision() {
 }
 
 #[test]
+#[cfg_attr(shared_absent, ignore = "../shared (CARLA's maps) is absent")]
 fn carla_town_traffic_no_collision() {
     let Some(shared) = common::shared_dir() else {
         return;

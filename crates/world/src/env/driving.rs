@@ -598,9 +598,8 @@ impl DrivingEnv {
 
     /// From the ego's front to the stop line of the next light on its route that shows red
     /// or yellow, within `GAP_RANGE` (0 with the front past the line, `GAP_RANGE` when
-    /// none). Without it the drive-off at a green light and the run through a red one
-    /// differ only in a pixel or two of a small view. The stall's `stall_free_only` reads
-    /// it too, whether or not the vector carries it (both through `Surroundings::stop`).
+    /// none). The stall's clock reads it (`stall_free_only`, `standing_clock`, through
+    /// `Surroundings::stop`): standing at a red light's line is waiting, not a stall.
     fn stop_ahead(&self) -> f64 {
         let graph = &self.town.map.graph;
         let mut to_line = -self.route.d - 0.5 * self.cfg.vehicle.length;

@@ -62,12 +62,13 @@ impl Action {
 /// lateral offset from the route's lane centre (m, positive left), heading error against
 /// it (rad), the bearing of the route `BEARING_AHEAD` metres on (rad, positive left), the
 /// gap to the car ahead in the ego's path (m, `GAP_RANGE` when none is nearer), the
-/// speed the ego closes on it at (m/s, 0 when none), a slot that stays 0 and, where `WorldConfig::standing_clock` asks for it (0 otherwise), the seconds the ego has
-/// stood free (`DrivingEnv::stood_free`). A policy that sees only the view must read a
+/// speed the ego closes on it at (m/s, 0 when none) and, where
+/// `WorldConfig::standing_clock` asks for it (0 otherwise), the seconds the ego has stood
+/// free (`DrivingEnv::stood_free`). A policy that sees only the view must read a
 /// curve's sharpness, a stopped car's distance and a light's colour off a few pixels;
 /// these say it in numbers (`WorldConfig::driving_state` = false gives zeros in their
 /// place).
-pub const VECTOR: usize = 11;
+pub const VECTOR: usize = 10;
 /// Where the vector's driving state begins.
 pub const VECTOR_STATE: usize = 4;
 
@@ -83,11 +84,11 @@ pub mod slot {
     pub const BEARING: usize = super::VECTOR_STATE + 2;
     pub const GAP: usize = super::VECTOR_STATE + 3;
     pub const CLOSING: usize = super::VECTOR_STATE + 4;
-    pub const STOP: usize = super::VECTOR_STATE + 5;
-    pub const STOOD_FREE: usize = super::VECTOR_STATE + 6;
+    pub const STOOD_FREE: usize = super::VECTOR_STATE + 5;
     const _: () = assert!(STOOD_FREE + 1 == super::VECTOR && BRAKE + 1 == super::VECTOR_STATE);
 }
-/// How far the vector's gap to the car ahead and to a red light's stop line reach, metres.
+/// How far the vector's gap to the car ahead reaches, and the stop line's distance that
+/// the stall's clock reads, metres.
 pub const GAP_RANGE: f64 = 30.0;
 /// How far along the route the vector's bearing looks, metres (about a car's stopping
 /// distance at the cruise speeds, and half a right turn's arc).
