@@ -6,35 +6,10 @@
 use tch::nn;
 use tch::{Device, Kind, Tensor};
 
-use crate::config::ModelConfig;
+use crate::config::{DisagreementConfig, ModelConfig};
 use crate::nn::layers::Mlp;
 use crate::nn::optim::Adam;
 use crate::world_model::named_params;
-
-#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
-#[serde(deny_unknown_fields, default)]
-pub struct DisagreementConfig {
-    pub members: usize,
-    pub scale: f64,
-    /// Standard deviation across members instead of variance.
-    pub use_std: bool,
-    pub lr: f64,
-    pub eps: f64,
-    pub clip: f64,
-}
-
-impl Default for DisagreementConfig {
-    fn default() -> Self {
-        DisagreementConfig {
-            members: 8,
-            scale: 1.0,
-            use_std: false,
-            lr: 1e-4,
-            eps: 1e-5,
-            clip: 100.0,
-        }
-    }
-}
 
 pub struct Disagreement {
     pub vs: nn::VarStore,

@@ -133,8 +133,9 @@ fn bench_learner(
 ) -> Result<()> {
     use indrive_agent::behavior::{head_reward, ActorCritic};
     use indrive_agent::config::Config;
+    use indrive_agent::config::DisagreementConfig;
     use indrive_agent::curiosity::Curiosity;
-    use indrive_agent::explore::{Disagreement, DisagreementConfig};
+    use indrive_agent::explore::Disagreement;
     use indrive_agent::world_model::{Batch, Shapes, WorldModel};
     if ensemble == Some(0) {
         bail!("--ensemble must be at least 1");

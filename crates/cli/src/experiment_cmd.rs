@@ -21,55 +21,13 @@ use indrive_agent::evaluate::EvalResult;
 use indrive_agent::train::TrainOptions;
 use indrive_world::env::Town;
 use indrive_world::task::Task;
-use serde::{Deserialize, Serialize};
 
+use crate::experiment_plan::{model_name, plan_of, Plan, Row};
 use crate::map_cmd::{json_line, load_map};
 use crate::train_cmd::{
     evaluate_dir, finetune_config, parse_task, random_coverage, read_config, read_last_coverage,
     stop_flag, train_on, world_config, EvalSpec, Policy, RunFlags,
 };
-
-/// The experiment presets shipped with indrive.
-pub const PLANS: [(&str, &str); 3] = [
-    (
-        "smoke",
-        include_str!("../../../presets/experiment/smoke.toml"),
-    ),
-    ("cpu", include_str!("../../../presets/experiment/cpu.toml")),
-    (
-        "paper",
-        include_str!("../../../presets/experiment/paper.toml"),
-    ),
-];
-
-/// What an experiment preset decides.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct Plan {
-    /// The experiment preset's name.
-    #[serde(default)]
-    pub name: String,
-    /// The agent preset of every run, and overrides applied to all of them.
-    pub agent_preset: String,
-    pub sets: Vec<String>,
-    pub explore_steps: u64,
-    /// Task steps of few-shot adaptation; the baselines from scratch get
-    /// explore_steps + finetune_steps.
-    pub finetune_steps: u64,
-    /// Updates in imagination on the exploration data before any task step.
-    pub offline_updates: u64,
-    pub eval_episodes: u64,
-    pub tasks: Vec<String>,
-    pub seen: String,
-    pub unseen: String,
-    pub videos: bool,
-}
-
-impl Plan {
-    pub fn scratch_steps(&self) -> u64 {
-        self.explore_steps + self.finetune_steps
-    }
-}
 
 #[derive(Args)]
 pub struct ExperimentArgs {
@@ -87,63 +45,6 @@ pub struct ExperimentArgs {
     /// Its --set keys override every run's configuration
     #[command(flatten)]
     run: RunFlags,
-}
-
-/// One evaluated agent in one town: a row of Table II.
-#[derive(Debug, Clone, Serialize, Deserialize)]
-pub struct Row {
-    pub id: String,
-    pub model: String,
-    pub task: String,
-    /// "seen" or "unseen".
-    pub town: String,
-    pub map: String,
-    /// Env steps without task reward (exploration) and with it.
-    pub explore_steps: u64,
-    pub task_steps: u64,
-    pub eval_episodes: u64,
-    pub success_rate: f64,
-    pub infraction_rate: f64,
-    pub mean_return: f64,
-    #[serde(default)]
-    pub mean_distance_m: f64,
-    /// The same episodes' mean return under every task's reward.
-    pub task_returns: BTreeMap<String, f64>,
-    pub end_causes: BTreeMap<String, u64>,
-    /// The collisions by what was hit (rows written before this was counted have none).
-    #[serde(default)]
-    pub collisions: BTreeMap<String, u64>,
-}
-
-/// The agents of Table II, in the report's order.
-pub const MODELS: [(&str, &str); 5] = [
-    (
-        "indrive-zeroshot-explore",
-        "InDRiVE zero-shot (exploration policy)",
-    ),
-    ("indrive-zeroshot", "InDRiVE zero-shot (imagination)"),
-    ("indrive-fewshot", "InDRiVE few-shot"),
-    ("dreamerv3", "DreamerV3 from scratch"),
-    ("dreamerv2", "DreamerV2 from scratch"),
-];
-
-pub fn model_name(key: &str) -> &'static str {
-    MODELS
-        .iter()
-        .find(|(k, _)| *k == key)
-        .map_or("?", |(_, n)| *n)
-}
-
-fn plan_of(name: &str) -> Result<Plan> {
-    let text = PLANS
-        .iter()
-        .find(|(n, _)| *n == name)
-        .map(|(_, t)| *t)
-        .with_context(|| format!("--preset must be smoke, cpu or paper, got '{name}'"))?;
-    let mut plan: Plan = toml::from_str(text)
-        .with_context(|| format!("presets/experiment/{name}.toml: not an experiment plan"))?;
-    plan.name = name.to_string();
-    Ok(plan)
 }
 
 /// Seconds spent per stage, over every invocation (DIR/timing.json).

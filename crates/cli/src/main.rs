@@ -3,6 +3,7 @@
 mod bench_cmd;
 mod cuda;
 mod experiment_cmd;
+mod experiment_plan;
 mod map_cmd;
 #[cfg(target_os = "linux")]
 mod memory;

@@ -10,8 +10,8 @@ use anyhow::{anyhow, Context, Result};
 use indrive_world::task::Task;
 use plotters::prelude::*;
 
-use crate::experiment_cmd::{model_name, Plan, Row, MODELS};
-use crate::train_cmd::read_config;
+use crate::experiment_plan::{model_name, Plan, Row, MODELS};
+use indrive_agent::checkpoint::read_run_config as read_config;
 
 /// DejaVu Sans Mono (Bitstream Vera licence, assets/LICENSE_DEJAVU): the curves carry their
 /// own font, since a fresh machine may have none installed.
