@@ -136,15 +136,16 @@ pub fn train(
         .map(|_| make_env(WorldUse::Training))
         .collect::<Result<_>>()?;
     let spec = envs[0].spec();
-    if spec.size != cfg.env.image || spec.frames != cfg.env.frames {
+    let bev = &cfg.env.world.bev;
+    if spec.size != bev.size || spec.frames != bev.frames {
         bail!(
             "the worlds give {}x{} views of {} frames, the configuration wants {}x{} of {}",
             spec.size,
             spec.size,
             spec.frames,
-            cfg.env.image,
-            cfg.env.image,
-            cfg.env.frames
+            bev.size,
+            bev.size,
+            bev.frames
         );
     }
     let image_len = spec.frames * spec.size * spec.size;

@@ -295,7 +295,7 @@ mod tests {
             let v = |t: &Tensor| Vec::<f32>::try_from(t.reshape([-1])).unwrap();
             (v(&batch.reward), v(&real), v(&last))
         };
-        let pen = "env.infraction_penalty=50";
+        let pen = "env.world.rewards.infraction_penalty=50";
         let (head, real, last) = rewards(&[pen, "model.penalty_by_continue=true"]);
         assert_eq!(real, vec![0.5, -49.7, 0.0, 0.2]);
         // The penalty given back where it was charged, and nowhere else.

@@ -182,18 +182,20 @@ pub fn write(dir: &Path, plan: &Plan, tasks: &[Task]) -> Result<PathBuf> {
         (
             "observation",
             format!(
-                "{0} x {0} bird's-eye view, {1} frame(s), 11 classes",
-                xcfg.env.image, xcfg.env.frames
+                "{0} x {0} bird's-eye view over {2} m, {1} frame(s), 11 classes",
+                xcfg.env.world.bev.size,
+                xcfg.env.world.bev.frames,
+                xcfg.env.world.bev.size as f64 * xcfg.env.world.bev.res
             ),
         ),
-        ("traffic density", xcfg.env.density.clone()),
+        ("traffic density", xcfg.env.world.density.name().to_string()),
         (
             "episode length (steps of 0.1 s)",
-            xcfg.env.episode_steps.to_string(),
+            xcfg.env.world.episode_steps.to_string(),
         ),
         (
             "weather / traffic redrawn every (steps)",
-            xcfg.env.schedule_every.to_string(),
+            xcfg.env.world.schedule_every.to_string(),
         ),
         ("RSSM deterministic size", m.deter.to_string()),
         (

@@ -13,10 +13,9 @@ use indrive_agent::checkpoint::read_checkpoint;
 use indrive_agent::config::{native_bf16, Algo, Config, Precision};
 use indrive_agent::evaluate::{evaluate_side_by_side, EpisodeEnd, EvalResult, EVAL_WORLDS};
 use indrive_agent::train::{train, Summary, TrainOptions, WorldUse};
-use indrive_world::env::{Density, DrivingEnv, Env, Town, WorldConfig};
+use indrive_world::env::{DrivingEnv, Env, Town, WorldConfig};
 use indrive_world::repeat::ActionRepeat;
-use indrive_world::sensor::bev::BevConfig;
-use indrive_world::task::{RewardParams, Task};
+use indrive_world::task::Task;
 use indrive_world::video::GifRecorder;
 
 use crate::map_cmd::{json_line, load_map};
@@ -157,34 +156,13 @@ pub fn parse_task(t: &str) -> Result<Task> {
     Task::parse(t).with_context(|| format!("--task must be lf, ca or lfca, got '{t}'"))
 }
 
-/// The world the learner's configuration asks for: a view of `image` pixels across 32 m.
+/// The world the learner's configuration asks for: its `[env.world]`, checked.
 pub fn world_config(cfg: &Config) -> Result<WorldConfig> {
-    let density = Density::parse(&cfg.env.density).with_context(|| {
-        format!(
-            "env.density must be empty, light, moderate or dense, got '{}'",
-            cfg.env.density
-        )
-    })?;
-    Ok(WorldConfig {
-        bev: BevConfig {
-            size: cfg.env.image,
-            res: 32.0 / cfg.env.image as f64,
-            ego_from_bottom: 12.0,
-            frames: cfg.env.frames,
-            route_width: cfg.env.route_width,
-        },
-        density,
-        episode_steps: cfg.env.episode_steps,
-        schedule_every: cfg.env.schedule_every,
-        stall_seconds: cfg.env.stall_seconds,
-        driving_state: cfg.env.driving_state,
-        standing_clock: cfg.env.standing_clock,
-        rewards: RewardParams {
-            infraction_penalty: cfg.env.infraction_penalty,
-            ..Default::default()
-        },
-        ..Default::default()
-    })
+    let world = cfg.env.world.clone();
+    world
+        .check()
+        .map_err(|e| anyhow::anyhow!("env.world: {e}"))?;
+    Ok(world)
 }
 
 /// One world of `town` as the agent of `cfg` sees it: `wcfg`'s world, each decision held
@@ -592,7 +570,7 @@ pub struct FinetuneArgs {
 /// weather schedule and without an explorer, with `sets` on top.
 pub fn finetune_config(from: &Path, sets: &[String]) -> Result<Config> {
     let base = read_config(from)?;
-    let mut all = vec!["env.schedule_every=0".to_string()];
+    let mut all = vec!["env.world.schedule_every=0".to_string()];
     all.extend(sets.iter().cloned());
     Ok(base.with_sets(&all)?)
 }
@@ -658,7 +636,7 @@ pub struct ExploreArgs {
 pub fn run_explore(a: ExploreArgs) -> Result<()> {
     let task = parse_task(&a.task)?;
     // The paper's schedule: weather and traffic redrawn every 10k steps, unless set.
-    let mut sets = vec!["env.schedule_every=10000".to_string()];
+    let mut sets = vec!["env.world.schedule_every=10000".to_string()];
     sets.extend(a.run.sets.iter().cloned());
     let cfg = Config::build(&a.preset, Algo::Dreamerv3, &sets)?;
     check_resume(a.resume, &a.logdir, &cfg, &a.run.sets)?;
@@ -769,6 +747,7 @@ pub fn read_last_coverage(path: &std::path::Path) -> serde_json::Value {
 mod tests {
     use super::*;
     use indrive_world::env::slot;
+    use indrive_world::task::RewardParams;
 
     /// The lane's turn and the car's side of it, on town-seen's road 0, whose lane -1
     /// turns right by 0.1 rad per metre of s from s 77 to 93 m.
@@ -824,7 +803,7 @@ mod tests {
             let sets: Vec<String> = sets.iter().map(|s| s.to_string()).collect();
             world_made(&sets, purpose).inner().cfg.clone()
         };
-        let both = ["env.stall_seconds=60", "env.train_stall_seconds=25"];
+        let both = ["env.world.stall_seconds=60", "env.train_stall_seconds=25"];
         assert_eq!(cfg(&both, WorldUse::Training).stall_seconds, 25.0);
         assert_eq!(cfg(&both, WorldUse::Evaluation).stall_seconds, 60.0);
         assert_eq!(cfg(&both[..1], WorldUse::Training).stall_seconds, 60.0);
@@ -842,7 +821,7 @@ mod tests {
             RewardParams::default(),
             "without the key the world keeps its own rewards"
         );
-        let sets = ["env.infraction_penalty=25".to_string()];
+        let sets = ["env.world.rewards.infraction_penalty=25".to_string()];
         let cfg = Config::build("tiny", Algo::Dreamerv3, &sets).unwrap();
         assert_eq!(world_config(&cfg).unwrap().rewards.infraction_penalty, 25.0);
     }
@@ -850,7 +829,10 @@ mod tests {
     #[test]
     fn the_driving_state_in_the_vector_follows_the_run_config() {
         for on in [true, false] {
-            let mut world = world_made(&[format!("env.driving_state={on}")], WorldUse::Training);
+            let mut world = world_made(
+                &[format!("env.world.driving_state={on}")],
+                WorldUse::Training,
+            );
             // The gap to the car ahead is never 0 m with the state on (at most 30 m, at
             // least a car's length of free road at a reset); zeros all with it off.
             let obs = world.reset(3);
@@ -860,7 +842,10 @@ mod tests {
         // The standing clock counts from the first step in a world that starts standing
         // on a clear road (so every reset seed is tried until one does), 0 otherwise.
         for on in [true, false] {
-            let mut world = world_made(&[format!("env.standing_clock={on}")], WorldUse::Evaluation);
+            let mut world = world_made(
+                &[format!("env.world.standing_clock={on}")],
+                WorldUse::Evaluation,
+            );
             let brake = indrive_world::env::Action {
                 steer: 0.0,
                 throttle: 0.0,

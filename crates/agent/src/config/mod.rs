@@ -189,7 +189,7 @@ impl Config {
     /// world's infraction penalty, or 0 where the reward head learns it.
     pub fn end_penalty(&self) -> f64 {
         if self.model.penalty_by_continue {
-            self.env.infraction_penalty
+            self.env.world.rewards.infraction_penalty
         } else {
             0.0
         }
@@ -284,8 +284,12 @@ mod tests {
         let cpu = Config::build("cpu", Algo::Dreamerv3, &[]).unwrap();
         let paper = Config::build("paper", Algo::Dreamerv3, &[]).unwrap();
         assert!(tiny.model.deter < cpu.model.deter);
-        assert_eq!(paper.env.image, 128);
-        assert_eq!(paper.env.frames, 4);
+        assert_eq!(paper.env.world.bev.size, 128);
+        assert_eq!(paper.env.world.bev.frames, 4);
+        // Every preset's view is 32 m across.
+        for c in [&tiny, &cpu, &paper] {
+            assert_eq!(c.env.world.bev.size as f64 * c.env.world.bev.res, 32.0);
+        }
         let v2 = Config::build("cpu", Algo::Dreamerv2, &[]).unwrap();
         assert!(!v2.model.twohot && !v2.model.symlog && v2.model.unimix == 0.0);
         assert_eq!(v2.model.act, Act::Elu);
@@ -298,17 +302,17 @@ mod tests {
             Algo::Dreamerv3,
             &[
                 "model.cont_scale=5".into(),
-                "env.infraction_penalty=30".into(),
+                "env.world.rewards.infraction_penalty=30".into(),
             ],
         )
         .unwrap();
         assert_eq!((c.model.cont_scale, c.model.reward_scale), (5.0, 1.0));
-        assert_eq!(c.env.infraction_penalty, 30.0);
+        assert_eq!(c.env.world.rewards.infraction_penalty, 30.0);
         for key in [
             "model.reward_scale",
             "model.cont_scale",
             "model.vector_scale",
-            "env.infraction_penalty",
+            "env.world.rewards.infraction_penalty",
         ] {
             let e = error_of(&[&format!("{key}=-1")]);
             assert!(e.contains(key), "{e}");
@@ -328,8 +332,22 @@ mod tests {
         assert!(e.contains("unknown key 'model.detr'"), "{e}");
         let e = error_of(&["model.deter=big"]);
         assert!(e.contains("deter"), "{e}");
-        let e = error_of(&["env.image=48"]);
-        assert!(e.contains("env.image must be a power of two"), "{e}");
+        let e = error_of(&["env.world.bev.size=48"]);
+        assert!(
+            e.contains("env.world.bev.size must be a power of two"),
+            "{e}"
+        );
+        // The world's own checks, named under env.world.
+        let e = error_of(&["env.world.episode_steps=0"]);
+        assert!(
+            e.contains("env.world") && e.contains("episode_steps"),
+            "{e}"
+        );
+        let e = error_of(&["env.world.density=rush"]);
+        assert!(e.contains("density") && e.contains("rush"), "{e}");
+        // The old flat keys of the world are gone: the world's settings live under it.
+        let e = error_of(&["env.image=32"]);
+        assert!(e.contains("env.image"), "{e}");
         let e = error_of(&["env.action_repeat=0"]);
         assert!(e.contains("env.action_repeat"), "{e}");
         let c = Config::build(
@@ -346,8 +364,8 @@ mod tests {
             let e = error_of(&[&set]);
             assert!(e.contains("train.terminal_share"), "{share}: {e}");
         }
-        let e = error_of(&["env.route_width=-1"]);
-        assert!(e.contains("env.route_width"), "{e}");
+        let e = error_of(&["env.world.bev.route_width=-1"]);
+        assert!(e.contains("env.world.bev.route_width"), "{e}");
         for (set, key) in [
             ("env.cruise_speed=-1", "env.cruise_speed"),
             ("env.cruise_speed=40", "env.cruise_speed"),
