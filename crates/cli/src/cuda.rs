@@ -49,21 +49,9 @@ mod tests {
     /// it is found through the rpath and mapped into the process, and libtorch answers
     /// whether a GPU is there (none here) instead of failing.
     #[test]
+    #[cfg_attr(no_torch_cuda, ignore = "this libtorch has no CUDA library")]
     fn the_wheels_cuda_library_loads() {
         let maps = || std::fs::read_to_string("/proc/self/maps").unwrap_or_default();
-        let cpu = maps()
-            .lines()
-            .find(|l| l.ends_with("libtorch_cpu.so"))
-            .and_then(|l| l.split_whitespace().last().map(String::from))
-            .expect("libtorch_cpu.so is mapped");
-        let dir = std::path::Path::new(&cpu).parent().unwrap();
-        if !dir.join("libtorch_cuda.so").exists() {
-            eprintln!(
-                "skipped: this libtorch ({}) has no CUDA library",
-                dir.display()
-            );
-            return;
-        }
         assert_eq!(load_cuda(), Ok(()));
         assert!(maps().contains("libtorch_cuda.so"));
         let _ = tch::Cuda::is_available();
