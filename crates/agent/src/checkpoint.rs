@@ -134,6 +134,12 @@ pub(crate) fn load_vars(
 /// A run's configuration: the config.toml that `train` wrote in its --logdir.
 pub fn read_run_config(dir: &Path) -> Result<Config> {
     let p = dir.join("config.toml");
+    if !p.exists() && !checkpoint_path(dir).exists() {
+        bail!(
+            "{} holds no run: neither config.toml nor checkpoint.safetensors is there (start the run without --resume)",
+            dir.display()
+        );
+    }
     let text = std::fs::read_to_string(&p).with_context(|| format!("reading {}", p.display()))?;
     let cfg: Config =
         toml::from_str(&text).with_context(|| format!("{}: not a configuration", p.display()))?;

@@ -73,6 +73,8 @@ pub struct Replay {
     capacity: usize,
     image_len: usize,
     dir: Option<PathBuf>,
+    /// What `load` could not keep (a damaged last chunk), one line each.
+    dropped: Vec<String>,
 }
 
 #[derive(Debug, thiserror::Error)]
@@ -179,6 +181,7 @@ impl Replay {
             capacity,
             image_len,
             dir,
+            dropped: Vec::new(),
         })
     }
 
@@ -188,10 +191,29 @@ impl Replay {
             .map(|d| d.join(format!("world{w:02}-{k:08}.bin")))
     }
 
-    fn tail_path(&self, w: usize) -> Option<PathBuf> {
+    /// The steps of world `w` after its chunk `k - 1`, as a checkpoint wrote them: the
+    /// start of what becomes chunk `k`, and stale once chunk `k` is written.
+    fn tail_path(&self, w: usize, k: u64) -> Option<PathBuf> {
         self.dir
             .as_ref()
-            .map(|d| d.join(format!("world{w:02}-tail.bin")))
+            .map(|d| d.join(format!("world{w:02}-tail{k:08}.bin")))
+    }
+
+    /// What `load` could not keep, one line each (a damaged last chunk of a world).
+    pub fn dropped(&self) -> &[String] {
+        &self.dropped
+    }
+
+    /// For each world, the steps it took (stored steps that begin no episode) and the
+    /// episodes it began.
+    pub fn counts(&self) -> Vec<(u64, u64)> {
+        self.streams
+            .iter()
+            .map(|s| {
+                let first = s.steps.iter().filter(|st| st.first).count() as u64;
+                (s.steps.len() as u64 - first, first)
+            })
+            .collect()
     }
 
     pub fn len(&self) -> usize {
@@ -212,6 +234,10 @@ impl Replay {
             if let Some(p) = self.chunk_path(w, k) {
                 let s = &self.streams[w];
                 write_steps(&p, &s.steps[s.saved..s.saved + CHUNK], self.image_len)?;
+            }
+            // A checkpoint's tail of these steps is now in the chunk.
+            if let Some(p) = self.tail_path(w, k).filter(|p| p.exists()) {
+                fs::remove_file(p)?;
             }
             let s = &mut self.streams[w];
             s.saved += CHUNK;
@@ -237,17 +263,27 @@ impl Replay {
         Ok(())
     }
 
-    /// Writes every stream's unsaved tail (at a checkpoint).
+    /// Writes every stream's unsaved tail (at a checkpoint), then removes the tail it
+    /// replaces: a stop at any moment leaves one readable tail or the other.
     pub fn flush(&self) -> Result<(), ReplayError> {
         for (w, s) in self.streams.iter().enumerate() {
-            if let Some(p) = self.tail_path(w) {
+            if let Some(p) = self.tail_path(w, s.next_chunk) {
                 write_steps(&p, &s.steps[s.saved..], self.image_len)?;
+            }
+            if s.next_chunk > 0 {
+                if let Some(old) = self.tail_path(w, s.next_chunk - 1).filter(|p| p.exists()) {
+                    fs::remove_file(old)?;
+                }
             }
         }
         Ok(())
     }
 
-    /// Reads back what `add` and `flush` wrote under `dir`.
+    /// Reads back what `add` and `flush` wrote under `dir`. A stop can leave a world's
+    /// newest chunk beside the tail of a checkpoint before it: that tail's steps are in
+    /// the chunk, and it is skipped. A damaged last chunk of a world (a file cut short) is
+    /// dropped, with its tail, and said in `dropped`; a damaged chunk before others is an
+    /// error, since dropping it would join steps that did not follow each other.
     pub fn load(
         worlds: usize,
         capacity: usize,
@@ -260,28 +296,54 @@ impl Replay {
             .map(|e| e.file_name().to_string_lossy().into_owned())
             .collect();
         names.sort();
+        let number = |name: &str, from: usize| -> Result<u64, ReplayError> {
+            name[from..name.len() - 4]
+                .parse()
+                .map_err(|_| ReplayError::Bad {
+                    path: dir.join(name).display().to_string(),
+                    message: "not a chunk name".into(),
+                })
+        };
         for w in 0..worlds {
             let prefix = format!("world{w:02}-");
-            for name in names.iter().filter(|n| {
-                n.starts_with(&prefix) && !n.ends_with("tail.bin") && n.ends_with(".bin")
-            }) {
-                let k: u64 =
-                    name[prefix.len()..name.len() - 4]
-                        .parse()
-                        .map_err(|_| ReplayError::Bad {
-                            path: dir.join(name).display().to_string(),
-                            message: "not a chunk name".into(),
-                        })?;
-                let steps = read_steps(&dir.join(name), image_len)?;
+            let tail_prefix = format!("world{w:02}-tail");
+            let chunks: Vec<&String> = names
+                .iter()
+                .filter(|n| {
+                    n.starts_with(&prefix) && !n.starts_with(&tail_prefix) && n.ends_with(".bin")
+                })
+                .collect();
+            let mut damaged = false;
+            for (i, name) in chunks.iter().enumerate() {
+                let k = number(name, prefix.len())?;
+                let steps = match read_steps(&dir.join(name), image_len) {
+                    Ok(steps) => steps,
+                    Err(e @ ReplayError::Bad { .. }) if i + 1 == chunks.len() => {
+                        r.dropped
+                            .push(format!("{e}: dropped, with the steps after it"));
+                        damaged = true;
+                        break;
+                    }
+                    Err(e) => return Err(e),
+                };
                 let s = &mut r.streams[w];
                 s.chunks.push_back((k, steps.len()));
                 s.steps.extend(steps);
                 s.saved = s.steps.len();
                 s.next_chunk = k + 1;
             }
-            if let Some(p) = r.tail_path(w).filter(|p| p.exists()) {
-                let steps = read_steps(&p, image_len)?;
-                r.streams[w].steps.extend(steps);
+            if damaged {
+                continue;
+            }
+            let next = r.streams[w].next_chunk;
+            for name in names
+                .iter()
+                .filter(|n| n.starts_with(&tail_prefix) && n.ends_with(".bin"))
+            {
+                if number(name, tail_prefix.len())? == next {
+                    let steps = read_steps(&dir.join(name), image_len)?;
+                    r.streams[w].steps.extend(steps);
+                }
             }
         }
         Ok(r)
@@ -521,6 +583,80 @@ mod tests {
                 );
             }
         }
+        fs::remove_dir_all(&dir).ok();
+    }
+
+    #[test]
+    fn a_stop_after_a_chunk_keeps_every_step_once() {
+        // A checkpoint's tail, then the chunk it becomes, then a stop before the next
+        // checkpoint (no flush): the tail is stale and its steps come back once.
+        let dir = std::env::temp_dir().join(format!("indrive-replay-stale-{}", std::process::id()));
+        let _ = fs::remove_dir_all(&dir);
+        let mut r = Replay::new(1, 1 << 20, 6, Some(dir.clone())).unwrap();
+        for i in 0..100 {
+            r.add(0, step(i, i == 0)).unwrap();
+        }
+        r.flush().unwrap();
+        let tail = dir.join("world00-tail00000000.bin");
+        let kept = fs::read(&tail).unwrap();
+        for i in 100..CHUNK + 10 {
+            r.add(0, step(i, false)).unwrap();
+        }
+        // The chunk took the tail's place; a stop between the two writes leaves both.
+        assert!(!tail.exists());
+        fs::write(&tail, kept).unwrap();
+        let back = Replay::load(1, 1 << 20, 6, dir.clone()).unwrap();
+        assert_eq!(
+            back.len(),
+            CHUNK,
+            "the chunk's steps, once; the unflushed 10 lost"
+        );
+        let firsts: Vec<f32> = back.streams[0].steps.iter().map(|s| s.vector[0]).collect();
+        assert_eq!(
+            firsts,
+            (0..CHUNK)
+                .map(|i| step(i, false).vector[0])
+                .collect::<Vec<_>>()
+        );
+        assert!(back.dropped().is_empty());
+        // After a checkpoint, the tail of the steps past the chunk comes back too.
+        r.flush().unwrap();
+        assert!(dir.join("world00-tail00000001.bin").exists() && !tail.exists());
+        assert_eq!(
+            Replay::load(1, 1 << 20, 6, dir.clone()).unwrap().len(),
+            CHUNK + 10
+        );
+        fs::remove_dir_all(&dir).ok();
+    }
+
+    #[test]
+    fn a_damaged_last_chunk_is_dropped_and_said() {
+        let dir = std::env::temp_dir().join(format!("indrive-replay-torn-{}", std::process::id()));
+        let _ = fs::remove_dir_all(&dir);
+        let mut r = Replay::new(1, 1 << 20, 6, Some(dir.clone())).unwrap();
+        for i in 0..2 * CHUNK + 5 {
+            r.add(0, step(i, i == 0)).unwrap();
+        }
+        r.flush().unwrap();
+        // The last chunk cut short, as a power cut could leave it.
+        let last = dir.join("world00-00000001.bin");
+        let bytes = fs::read(&last).unwrap();
+        fs::write(&last, &bytes[..bytes.len() / 2]).unwrap();
+        let back = Replay::load(1, 1 << 20, 6, dir.clone()).unwrap();
+        assert_eq!(back.len(), CHUNK, "the first chunk only");
+        assert_eq!(back.dropped().len(), 1);
+        assert!(
+            back.dropped()[0].contains("world00-00000001.bin"),
+            "{:?}",
+            back.dropped()
+        );
+        // The first chunk damaged, with one after it: an error naming it.
+        fs::write(&last, &bytes).unwrap();
+        let first = dir.join("world00-00000000.bin");
+        let b0 = fs::read(&first).unwrap();
+        fs::write(&first, &b0[..100]).unwrap();
+        let e = Replay::load(1, 1 << 20, 6, dir.clone()).err().unwrap();
+        assert!(e.to_string().contains("world00-00000000.bin"), "{e}");
         fs::remove_dir_all(&dir).ok();
     }
 

@@ -41,6 +41,9 @@ pub trait Progress: Send + Sync {
     /// A line of figures about the stage (its rate, its recent return).
     fn message(&self, _text: &str) {}
     fn finish(&self) {}
+    /// Something the person running it should know (a part of a run that could not be
+    /// kept, how a resume began).
+    fn note(&self, _text: &str) {}
     /// Adds figures of its own to a metrics row before the row is written.
     fn annotate(&self, _row: &mut serde_json::Value) {}
 }
@@ -88,6 +91,11 @@ pub struct Summary {
     pub seconds: f64,
     pub recent_return: f64,
     pub eval: Option<EvalResult>,
+    /// A stop (Ctrl-C, SIGTERM, SIGHUP) ended the run before `steps`; its checkpoint is
+    /// written, and `--resume` continues it.
+    pub stopped: bool,
+    /// Seconds the final checkpoint took to write (the replay's unwritten steps included).
+    pub checkpoint_seconds: f64,
 }
 
 /// What a world is made for: training worlds may stall sooner
@@ -116,6 +124,7 @@ pub fn train(
     stop: Arc<AtomicBool>,
 ) -> Result<Summary> {
     let t0 = Instant::now();
+    let progress = opts.progress.as_ref();
     std::fs::create_dir_all(&opts.logdir)
         .with_context(|| format!("creating {}", opts.logdir.display()))?;
     let cfg_path = opts.logdir.join("config.toml");
@@ -161,19 +170,47 @@ pub fn train(
     }
     let replay_dir = opts.logdir.join("replay");
     let (mut env_steps, mut updates, mut episodes) = (0u64, 0u64, 0u64);
+    let path = checkpoint_path(&opts.logdir);
+    // The agent goes on from a checkpoint, or starts afresh (a new run, or one stopped
+    // before its first checkpoint).
+    let from_checkpoint = opts.resume && path.exists();
     let mut replay = if opts.resume {
-        let path = checkpoint_path(&opts.logdir);
-        let named = read_checkpoint(&path).context("--resume")?;
-        agent.load_tensors(&named, &path.display().to_string())?;
-        let c = Vec::<i64>::try_from(named.get("counters").context("checkpoint lacks counters")?)?;
-        (env_steps, updates, episodes) = (c[0] as u64, c[1] as u64, c[2] as u64);
-        Replay::load(tc.envs, tc.replay_capacity, image_len, replay_dir)?
+        let replay = if replay_dir.is_dir() {
+            Replay::load(tc.envs, tc.replay_capacity, image_len, replay_dir)?
+        } else {
+            Replay::new(tc.envs, tc.replay_capacity, image_len, Some(replay_dir))?
+        };
+        for note in replay.dropped() {
+            progress.note(note);
+        }
+        if from_checkpoint {
+            let named = read_checkpoint(&path).context("--resume")?;
+            agent.load_tensors(&named, &path.display().to_string())?;
+            let c =
+                Vec::<i64>::try_from(named.get("counters").context("checkpoint lacks counters")?)?;
+            (env_steps, updates, episodes) = (c[0] as u64, c[1] as u64, c[2] as u64);
+        } else {
+            // Stopped before its first checkpoint (killed): the agent starts afresh from
+            // the run's configuration, and the steps every world had taken count as taken,
+            // so that the updates they are owed run first.
+            let counts = replay.counts();
+            let decisions = counts.iter().map(|c| c.0).min().unwrap_or(0);
+            env_steps = decisions * tc.envs as u64;
+            episodes = counts.iter().map(|c| c.1).sum();
+            progress.note(&format!(
+                "--resume: {} has no checkpoint; the agent starts afresh from its config.toml and keeps the replay's {} steps ({decisions} decisions of each of {} worlds counted)",
+                opts.logdir.display(),
+                replay.len(),
+                tc.envs
+            ));
+        }
+        replay
     } else {
         Replay::new(tc.envs, tc.replay_capacity, image_len, Some(replay_dir))?
     };
     let resumed_from = env_steps;
     let ti = task_index(opts.task);
-    if let (Some(init), false) = (&opts.init, opts.resume) {
+    if let (Some(init), false) = (&opts.init, from_checkpoint) {
         adapt_offline(&mut agent, init, ti, opts.progress.as_ref(), &stop)?;
         save_checkpoint(&agent, [0, 0, 0], &replay, &opts.logdir)?;
     }
@@ -210,7 +247,6 @@ pub fn train(
         let p = tc.prefill.max((tc.batch * tc.seq) as u64);
         (p, p)
     };
-    let progress = opts.progress.as_ref();
     progress.start("steps", opts.steps, env_steps);
     let mut next_eval = (env_steps / tc.eval_every.max(1) + 1) * tc.eval_every.max(1);
     let mut next_log = (env_steps / tc.log_every.max(1) + 1) * tc.log_every.max(1);
@@ -378,12 +414,14 @@ pub fn train(
             last_ckpt = Instant::now();
         }
     }
+    let clock = Instant::now();
     save_checkpoint(
         &agent,
         [env_steps as i64, updates as i64, episodes as i64],
         &replay,
         &opts.logdir,
     )?;
+    let checkpoint_seconds = clock.elapsed().as_secs_f64();
     progress.finish();
     let recent_return = if recent.is_empty() {
         f64::NAN
@@ -397,6 +435,8 @@ pub fn train(
         seconds: t0.elapsed().as_secs_f64(),
         recent_return,
         eval: last_eval,
+        stopped: env_steps < opts.steps,
+        checkpoint_seconds,
     })
 }
 

@@ -106,7 +106,9 @@ impl Runner<'_> {
         if done.exists() && read_steps(&done)? >= steps {
             return Ok(());
         }
-        let resume = opts.logdir.join("checkpoint.safetensors").exists();
+        // A stage that began goes on, from its checkpoint or, killed before its first,
+        // from its configuration and replay.
+        let resume = opts.logdir.join("config.toml").exists();
         self.say(&format!(
             "{name}: {} to {steps} steps in {}",
             if resume { "resuming" } else { "training" },

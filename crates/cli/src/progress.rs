@@ -50,6 +50,10 @@ impl Progress for Bar {
         self.bar.finish_and_clear();
     }
 
+    fn note(&self, text: &str) {
+        self.bar.suspend(|| eprintln!("indrive: {text}"));
+    }
+
     fn annotate(&self, row: &mut serde_json::Value) {
         if let Some((rss, peak)) = resident_memory_mb() {
             row["memory/rss_mb"] = rss.into();

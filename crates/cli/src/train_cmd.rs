@@ -190,12 +190,25 @@ pub fn agent_world(
 pub fn stop_flag() -> Arc<AtomicBool> {
     let stop = Arc::new(AtomicBool::new(false));
     let s = Arc::clone(&stop);
-    // Ctrl-C asks the loop to stop; it checkpoints before it exits.
+    // Ctrl-C, SIGTERM and SIGHUP ask the loop to stop; it checkpoints before it exits.
     let _ = ctrlc::set_handler(move || {
-        eprintln!("\nindrive: stopping after this step, writing a checkpoint");
+        eprintln!("\nindrive: stop asked for: stopping after this step, writing a checkpoint");
         s.store(true, Ordering::SeqCst);
     });
     stop
+}
+
+/// A run a stop ended early is an error that says how to go on (the exit status is then
+/// not 0); a whole run is not.
+fn stopped(s: &Summary, logdir: &Path) -> Result<()> {
+    if s.stopped {
+        bail!(
+            "stopped at {} env steps with a checkpoint; the same command with --resume continues {}",
+            s.env_steps,
+            logdir.display()
+        );
+    }
+    Ok(())
 }
 
 /// The configuration that decides the world: on resume the run's own, else `cfg`.
@@ -304,7 +317,7 @@ pub fn run_train(a: TrainArgs) -> Result<()> {
         );
     }
     json_line(&serde_json::to_value(&s)?);
-    Ok(())
+    stopped(&s, &a.logdir)
 }
 
 /// What an evaluation of a run directory is asked for.
@@ -605,7 +618,7 @@ pub fn run_finetune(a: FinetuneArgs) -> Result<()> {
         println!("checkpoint and metrics in {}", a.logdir.display());
     }
     json_line(&serde_json::to_value(&s)?);
-    Ok(())
+    stopped(&s, &a.logdir)
 }
 
 #[derive(Args)]
@@ -655,6 +668,11 @@ pub fn run_explore(a: ExploreArgs) -> Result<()> {
         init: None,
     };
     let s = train(&cfg, &make_env, &opts, device, stop_flag())?;
+    if s.stopped {
+        // The random driver's coverage comes when the exploration is whole.
+        json_line(&serde_json::to_value(&s)?);
+        return stopped(&s, &a.logdir);
+    }
     let (random, _) = random_coverage(&town, &wcfg, &run_cfg, s.env_steps, 0)?;
     let explored = read_last_coverage(&a.logdir.join("metrics.jsonl"));
     let v = serde_json::json!({

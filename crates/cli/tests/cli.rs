@@ -433,3 +433,112 @@ fn exploration_runs_on_rnd_and_icm() {
         std::fs::remove_dir_all(&dir).ok();
     }
 }
+
+/// The tiny preset's training flags into `logdir`, beside `steps` and any others.
+fn tiny_train<'a>(steps: &'a str, logdir: &'a str, more: &[&'a str]) -> Vec<&'a str> {
+    let mut args = vec![
+        "train",
+        "--steps",
+        steps,
+        "--preset",
+        "tiny",
+        "--map",
+        "town-unseen",
+        "--logdir",
+        logdir,
+        "--device",
+        "cpu",
+        "--json",
+    ];
+    args.extend(more);
+    args
+}
+
+#[test]
+#[cfg(unix)]
+fn sigterm_and_sighup_stop_a_run_with_a_checkpoint_that_resumes() {
+    for (signal, name) in [(libc::SIGTERM, "term"), (libc::SIGHUP, "hup")] {
+        let dir = std::env::temp_dir().join(format!("indrive-cli-{name}-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        let l = dir.join("run");
+        let l = l.to_str().unwrap();
+        let child = Command::new(env!("CARGO_BIN_EXE_indrive"))
+            .args(tiny_train("100000", l, &[]))
+            .stdout(std::process::Stdio::piped())
+            .stderr(std::process::Stdio::piped())
+            .spawn()
+            .unwrap();
+        // Once the run has begun (its first metrics row), the signal.
+        let metrics = dir.join("run/metrics.jsonl");
+        let t = std::time::Instant::now();
+        while std::fs::metadata(&metrics).map_or(true, |m| m.len() == 0) {
+            assert!(
+                t.elapsed().as_secs() < 120,
+                "no metrics row within 2 minutes"
+            );
+            std::thread::sleep(std::time::Duration::from_millis(100));
+        }
+        // SAFETY: a signal to the child this test started and still holds.
+        assert_eq!(unsafe { libc::kill(child.id() as i32, signal) }, 0);
+        let out = child.wait_with_output().unwrap();
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert_ne!(
+            out.status.code(),
+            Some(0),
+            "{name}: a stopped run is not a success"
+        );
+        assert!(
+            err.contains("stopped at") && err.contains("--resume"),
+            "{name}: {err}"
+        );
+        let v = last_json(&String::from_utf8_lossy(&out.stdout));
+        let at = v["env_steps"].as_u64().unwrap();
+        assert!(
+            v["stopped"].as_bool().unwrap() && at > 0 && at < 100_000,
+            "{v}"
+        );
+        assert!(dir.join("run/checkpoint.safetensors").exists());
+        let target = (at + 50).to_string();
+        let (code, out, err) = indrive(&tiny_train(&target, l, &["--resume"]));
+        assert_eq!(code, 0, "{name}: {err}");
+        let v = last_json(&out);
+        assert_eq!(v["resumed_from_step"].as_u64(), Some(at), "{v}");
+        assert!(
+            !v["stopped"].as_bool().unwrap() && v["checkpoint_seconds"].as_f64().unwrap() > 0.0
+        );
+        std::fs::remove_dir_all(&dir).ok();
+    }
+}
+
+#[test]
+fn resume_goes_on_from_the_replay_where_no_checkpoint_was_written() {
+    let dir = std::env::temp_dir().join(format!("indrive-cli-nockpt-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    let l = dir.join("run");
+    let l = l.to_str().unwrap();
+    // Neither a configuration nor a checkpoint: nothing to resume, said so.
+    let (code, _, err) = indrive(&tiny_train("300", l, &["--resume"]));
+    assert_ne!(code, 0);
+    assert!(
+        err.contains("config.toml") && err.contains("checkpoint.safetensors"),
+        "{err}"
+    );
+    // A run whose checkpoint is gone (as if killed before its first): its configuration
+    // and replay rebuild it, and the steps the replay holds count as taken.
+    let (code, _, err) = indrive(&tiny_train("1100", l, &[]));
+    assert_eq!(code, 0, "{err}");
+    std::fs::remove_file(dir.join("run/checkpoint.safetensors")).unwrap();
+    let (code, out, err) = indrive(&tiny_train("1200", l, &["--resume"]));
+    assert_eq!(code, 0, "{err}");
+    assert!(
+        err.contains("has no checkpoint") && err.contains("keeps the replay"),
+        "{err}"
+    );
+    let v = last_json(&out);
+    assert_eq!(
+        (v["resumed_from_step"].as_u64(), v["env_steps"].as_u64()),
+        (Some(1100), Some(1200)),
+        "{v}"
+    );
+    std::fs::remove_dir_all(&dir).ok();
+}

@@ -57,7 +57,7 @@ impl Default for TrainConfig {
             terminal_place: TerminalPlace::Anywhere,
             eval_every: 10_000,
             eval_episodes: 5,
-            checkpoint_minutes: 10.0,
+            checkpoint_minutes: 3.0,
             log_every: 1000,
             seed: 0,
         }
