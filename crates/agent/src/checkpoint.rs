@@ -170,9 +170,16 @@ pub(crate) fn save_checkpoint(
     named.push(("counters".into(), Tensor::from_slice(&counters)));
     let path = checkpoint_path(logdir);
     let tmp = logdir.join(".checkpoint.safetensors.tmp");
-    Tensor::write_safetensors(&named, &tmp)
-        .with_context(|| format!("writing {}", tmp.display()))?;
-    std::fs::File::open(&tmp)?.sync_all()?;
-    std::fs::rename(&tmp, &path)?;
-    Ok(())
+    let write = || -> Result<()> {
+        Tensor::write_safetensors(&named, &tmp)?;
+        std::fs::File::open(&tmp)?.sync_all()?;
+        std::fs::rename(&tmp, &path)?;
+        Ok(())
+    };
+    // A write that failed (a full disk) leaves the last checkpoint as it was and no
+    // partial temporary file.
+    write().map_err(|e| {
+        let _ = std::fs::remove_file(&tmp);
+        e.context(format!("writing {}", path.display()))
+    })
 }

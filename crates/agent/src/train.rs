@@ -214,6 +214,10 @@ pub fn train(
         adapt_offline(&mut agent, init, ti, opts.progress.as_ref(), &stop)?;
         save_checkpoint(&agent, [0, 0, 0], &replay, &opts.logdir)?;
     }
+    if opts.resume {
+        // Rows a stop left past the point the run goes on from would be written again.
+        keep_rows_up_to(&opts.logdir.join("metrics.jsonl"), env_steps)?;
+    }
     let mut metrics_file = std::fs::OpenOptions::new()
         .create(true)
         .append(true)
@@ -440,6 +444,32 @@ pub fn train(
     })
 }
 
+/// Keeps the rows of a metrics file up to `env_steps` (the point a resumed run goes on
+/// from), dropping later ones and a line a stop cut short; rewritten atomically.
+fn keep_rows_up_to(path: &Path, env_steps: u64) -> Result<()> {
+    let Ok(text) = std::fs::read_to_string(path) else {
+        return Ok(());
+    };
+    let kept: Vec<&str> = text
+        .lines()
+        .filter(|l| {
+            serde_json::from_str::<serde_json::Value>(l)
+                .ok()
+                .and_then(|v| v["env_steps"].as_u64())
+                .is_some_and(|s| s <= env_steps)
+        })
+        .collect();
+    if kept.len() == text.lines().count() {
+        return Ok(());
+    }
+    let mut out = kept.join("\n");
+    if !out.is_empty() {
+        out.push('\n');
+    }
+    indrive_world::atomic_write(path, out.as_bytes())?;
+    Ok(())
+}
+
 /// The start of adaptation: the world model of the exploration run in `init` (the task
 /// actor-critic starts afresh: exploration's own one learnt another reward), then
 /// `cfg.adapt.offline_updates` updates on that run's replay with its logged rewards of the
@@ -480,4 +510,30 @@ fn adapt_offline(
     }
     progress.finish();
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_resumed_run_keeps_its_metrics_rows_up_to_where_it_goes_on() {
+        let dir = std::env::temp_dir().join(format!("indrive-rows-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let path = dir.join("metrics.jsonl");
+        let rows =
+            "{\"env_steps\": 100, \"x\": 1}\n{\"env_steps\": 200}\n{\"env_steps\": 300}\n{\"env_st";
+        std::fs::write(&path, rows).unwrap();
+        keep_rows_up_to(&path, 200).unwrap();
+        let back = std::fs::read_to_string(&path).unwrap();
+        assert_eq!(
+            back,
+            "{\"env_steps\": 100, \"x\": 1}\n{\"env_steps\": 200}\n"
+        );
+        // Nothing past the point: the file is left as it is.
+        keep_rows_up_to(&path, 200).unwrap();
+        assert_eq!(std::fs::read_to_string(&path).unwrap(), back);
+        keep_rows_up_to(&dir.join("absent.jsonl"), 5).unwrap();
+        std::fs::remove_dir_all(&dir).ok();
+    }
 }

@@ -59,6 +59,13 @@ fn main() {
     unsafe {
         libc::signal(libc::SIGPIPE, libc::SIG_DFL);
     }
+    // A file grown past the file-size limit fails its write (an error that names the
+    // file) instead of killing the process mid-write.
+    #[cfg(unix)]
+    // SAFETY: ignoring SIGXFSZ before any thread starts.
+    unsafe {
+        libc::signal(libc::SIGXFSZ, libc::SIG_IGN);
+    }
     let cli = Cli::parse();
     #[cfg(target_os = "linux")]
     memory::watch();

@@ -542,3 +542,58 @@ fn resume_goes_on_from_the_replay_where_no_checkpoint_was_written() {
     );
     std::fs::remove_dir_all(&dir).ok();
 }
+
+#[test]
+#[cfg(unix)]
+fn a_full_disk_ends_the_run_with_an_error_and_the_last_checkpoint_resumes() {
+    use std::os::unix::process::CommandExt;
+    let dir = std::env::temp_dir().join(format!("indrive-cli-full-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    let l = dir.join("run");
+    let l = l.to_str().unwrap();
+    // Checkpoints every 3 s, so that one falls in the limited run.
+    let set = ["--set", "train.checkpoint_minutes=0.05"];
+    let (code, _, err) = indrive(&tiny_train("300", l, &set));
+    assert_eq!(code, 0, "{err}");
+    let size = std::fs::metadata(dir.join("run/checkpoint.safetensors"))
+        .unwrap()
+        .len();
+    // Files may not grow past half a checkpoint: the next checkpoint cannot be written,
+    // as on a full disk.
+    let limit = size / 2;
+    let mut cmd = Command::new(env!("CARGO_BIN_EXE_indrive"));
+    cmd.args(tiny_train("100000", l, &["--resume"]));
+    // SAFETY: only setrlimit between fork and exec, which is async-signal-safe.
+    unsafe {
+        cmd.pre_exec(move || {
+            let r = libc::rlimit {
+                rlim_cur: limit,
+                rlim_max: limit,
+            };
+            if libc::setrlimit(libc::RLIMIT_FSIZE, &r) != 0 {
+                return Err(std::io::Error::last_os_error());
+            }
+            Ok(())
+        });
+    }
+    let out = cmd.output().unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_ne!(out.status.code(), Some(0), "{err}");
+    assert!(
+        err.contains("error:") && err.contains("checkpoint") && err.contains("large"),
+        "{err}"
+    );
+    // The last checkpoint is as it was, and nothing half-written is left beside it.
+    assert_eq!(
+        std::fs::metadata(dir.join("run/checkpoint.safetensors"))
+            .unwrap()
+            .len(),
+        size
+    );
+    assert!(!dir.join("run/.checkpoint.safetensors.tmp").exists());
+    // With room again, the run goes on from its last checkpoint, whose replay reads back.
+    let (code, out, err) = indrive(&tiny_train("350", l, &["--resume"]));
+    assert_eq!(code, 0, "{err}");
+    assert_eq!(last_json(&out)["resumed_from_step"].as_u64(), Some(300));
+    std::fs::remove_dir_all(&dir).ok();
+}

@@ -34,6 +34,10 @@ pub fn atomic_write(path: &Path, bytes: &[u8]) -> std::io::Result<()> {
         drop(f);
         std::fs::rename(&tmp, path)
     };
-    // The error names the file: "No such file or directory" alone says nothing.
-    write().map_err(|e| std::io::Error::new(e.kind(), format!("writing {}: {e}", path.display())))
+    // The error names the file: "No such file or directory" alone says nothing. A write
+    // that failed (a full disk) leaves no partial temporary file behind.
+    write().map_err(|e| {
+        let _ = std::fs::remove_file(&tmp);
+        std::io::Error::new(e.kind(), format!("writing {}: {e}", path.display()))
+    })
 }
