@@ -128,10 +128,11 @@ pub fn train(
     std::fs::create_dir_all(&opts.logdir)
         .with_context(|| format!("creating {}", opts.logdir.display()))?;
     let cfg_path = opts.logdir.join("config.toml");
+    let path = checkpoint_path(&opts.logdir);
     let cfg = if opts.resume {
         read_run_config(&opts.logdir).context("--resume")?
     } else {
-        if checkpoint_path(&opts.logdir).exists() {
+        if path.exists() {
             bail!(
                 "{} holds a run already: pass --resume to continue it, or choose another --logdir",
                 opts.logdir.display()
@@ -170,16 +171,12 @@ pub fn train(
     }
     let replay_dir = opts.logdir.join("replay");
     let (mut env_steps, mut updates, mut episodes) = (0u64, 0u64, 0u64);
-    let path = checkpoint_path(&opts.logdir);
     // The agent goes on from a checkpoint, or starts afresh (a new run, or one stopped
     // before its first checkpoint).
     let from_checkpoint = opts.resume && path.exists();
     let mut replay = if opts.resume {
-        let replay = if replay_dir.is_dir() {
-            Replay::load(tc.envs, tc.replay_capacity, image_len, replay_dir)?
-        } else {
-            Replay::new(tc.envs, tc.replay_capacity, image_len, Some(replay_dir))?
-        };
+        // A run killed before it wrote a step has no replay folder yet: `load` makes it.
+        let replay = Replay::load(tc.envs, tc.replay_capacity, image_len, replay_dir)?;
         for note in replay.dropped() {
             progress.note(note);
         }
