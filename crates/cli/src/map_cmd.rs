@@ -93,24 +93,13 @@ enum MapCommand {
 
 /// Loads MAP: a built-in town by name, otherwise an .xodr path.
 pub fn load_map(spec: &str) -> Result<RoadMap> {
-    let (text, name, _) = map_text(spec)?;
-    Ok(RoadMap::from_xodr(&text, &name)?)
+    Ok(towns::load(spec)?)
 }
 
 /// The OpenDRIVE text of MAP, its name, and its path when it is a file.
 pub fn map_text(spec: &str) -> Result<(String, String, Option<PathBuf>)> {
-    if let Some(text) = towns::xodr(spec) {
-        return Ok((text, spec.to_string(), None));
-    }
-    let path = Path::new(spec);
-    if !path.exists() {
-        bail!(
-            "map '{spec}' is neither a file nor a built-in town (built-in: {})",
-            towns::NAMES.join(", ")
-        );
-    }
-    let text = std::fs::read_to_string(path).with_context(|| format!("reading {spec}"))?;
-    Ok((text, spec.to_string(), Some(path.to_path_buf())))
+    let (text, path) = towns::source(spec)?;
+    Ok((text, spec.to_string(), path))
 }
 
 /// Prints one JSON object on one line: the last line of every command given `--json`.

@@ -383,6 +383,34 @@ fn the_vector_counts_the_seconds_stood_free() {
 }
 
 #[test]
+fn route_progress_counts_the_metres_driven_since_the_start() {
+    let mut e = env(empty());
+    for seed in 0..5 {
+        e.reset(seed);
+        let (mut driven, mut last) = (0.0, 0.0);
+        for _ in 0..40 {
+            let s = e
+                .step(&Action {
+                    steer: 0.0,
+                    throttle: 0.5,
+                    brake: 0.0,
+                })
+                .unwrap();
+            driven += s.info.distance;
+            last = s.info.route_progress;
+            if s.end.is_some() {
+                break;
+            }
+        }
+        // Straight on from the spawn point, along the lane: the progress is the distance.
+        assert!(
+            driven > 5.0 && (last - driven).abs() < 0.05 * driven,
+            "{last} {driven}"
+        );
+    }
+}
+
+#[test]
 fn finishing_the_budget_is_success() {
     let cfg = WorldConfig {
         episode_steps: 30,

@@ -178,7 +178,9 @@ pub(crate) struct Route {
     pub idx: usize,
     /// Travel distance of the ego's centre along lanes[idx].
     pub d: f64,
-    /// Metres of route covered before lanes[idx].
+    /// Metres of route covered before lanes[idx], less the travel distance the episode
+    /// (or a re-planning) began at on the first lane, so that `done + d` counts metres
+    /// driven.
     pub done: f64,
 }
 
@@ -361,12 +363,14 @@ impl DrivingEnv {
 
     /// Plans a new route from the lane the ego is on, when it has left the planned one.
     fn replan_from(&mut self, lane: usize, s: f64) {
-        let gl = &self.town.map.graph.lanes[lane];
+        let d = self.town.map.graph.lanes[lane].d_at(s);
+        // The progress goes on from where it was: the new lane's first `d` metres are not
+        // driven.
         self.route = Route {
             lanes: vec![lane],
             idx: 0,
-            d: gl.d_at(s),
-            done: self.route_progress(),
+            d,
+            done: self.route_progress() - d,
         };
         self.extend_route();
     }
@@ -562,21 +566,65 @@ impl DrivingEnv {
     /// The observation, with the other cars as `around` finds them (measured once a step,
     /// for the step info and the vector both).
     fn observation(&self, around: &Surroundings) -> Observation {
-        let k = self.frames.len();
-        let mut bev = Vec::with_capacity(k * self.frames[0].len());
-        for i in 1..=k {
-            bev.extend_from_slice(&self.frames[(self.frame_head + i) % k]);
-        }
-        let a = self.last_action;
+        let mut bev = vec![0; self.frames.len() * self.frames[0].len()];
         let mut vector = [0.0; VECTOR];
+        self.write_observation(around, &mut bev, &mut vector);
+        Observation { bev, vector }
+    }
+
+    /// The observation written into `bev` (frames x size x size, oldest frame first) and
+    /// `vector` (`VECTOR` values).
+    fn write_observation(&self, around: &Surroundings, bev: &mut [u8], vector: &mut [f32]) {
+        let k = self.frames.len();
+        for (i, out) in bev.chunks_exact_mut(self.frames[0].len()).enumerate() {
+            out.copy_from_slice(&self.frames[(self.frame_head + 1 + i) % k]);
+        }
+        let vector: &mut [f32; VECTOR] = vector.try_into().expect("VECTOR values");
+        vector.fill(0.0);
+        let a = self.last_action;
         vector[slot::SPEED] = self.ego.speed as f32;
         vector[slot::STEER] = a.steer as f32;
         vector[slot::THROTTLE] = a.throttle as f32;
         vector[slot::BRAKE] = a.brake as f32;
         if self.cfg.driving_state {
-            self.write_driving_state(around, &mut vector);
+            self.write_driving_state(around, vector);
         }
-        Observation { bev, vector }
+    }
+
+    /// Bytes of an observation's view: frames x size x size.
+    pub fn view_len(&self) -> usize {
+        self.frames.len() * self.frames[0].len()
+    }
+
+    /// `Env::reset` with the first observation written into the caller's buffers (`bev`
+    /// of `view_len` bytes, `vector` of `VECTOR` values) rather than returned.
+    pub fn reset_into(&mut self, seed: u64, bev: &mut [u8], vector: &mut [f32]) {
+        self.check_buffers(bev, vector);
+        let around = self.begin(seed);
+        self.write_observation(&around, bev, vector);
+    }
+
+    /// `Env::step` with the observation written into the caller's buffers, as
+    /// `reset_into`: for bindings that fill arrays they own, one copy from the frames.
+    pub fn step_into(
+        &mut self,
+        action: &Action,
+        bev: &mut [u8],
+        vector: &mut [f32],
+    ) -> Result<Outcome, EnvError> {
+        self.check_buffers(bev, vector);
+        let (outcome, around) = self.advance(action)?;
+        self.write_observation(&around, bev, vector);
+        Ok(outcome)
+    }
+
+    fn check_buffers(&self, bev: &[u8], vector: &[f32]) {
+        assert_eq!(
+            bev.len(),
+            self.view_len(),
+            "view buffer of frames x size x size"
+        );
+        assert_eq!(vector.len(), VECTOR, "vector buffer of VECTOR values");
     }
 
     /// The vector's driving state (see `VECTOR`), measured where the ego now is.
@@ -656,7 +704,7 @@ impl DrivingEnv {
             lanes: vec![lane],
             idx: 0,
             d,
-            done: 0.0,
+            done: -d,
         };
         self.extend_route();
         self.render_frame();
@@ -683,6 +731,29 @@ impl Env for DrivingEnv {
     }
 
     fn reset(&mut self, seed: u64) -> Observation {
+        let around = self.begin(seed);
+        self.observation(&around)
+    }
+
+    fn step(&mut self, action: &Action) -> Result<Step, EnvError> {
+        let (outcome, around) = self.advance(action)?;
+        Ok(outcome.with_obs(self.observation(&around)))
+    }
+
+    fn stats(&self) -> Vec<(&'static str, f64)> {
+        let (turns, all) = self.coverage.turns();
+        vec![
+            ("coverage/lane_share", self.coverage.share()),
+            ("coverage/junction_turns", turns as f64),
+            ("coverage/junction_turns_all", all as f64),
+        ]
+    }
+}
+
+impl DrivingEnv {
+    /// Starts an episode from `seed`: weather and density where the schedule redraws them,
+    /// lights, traffic, the ego's place and route, the first frames.
+    fn begin(&mut self, seed: u64) -> Surroundings {
         self.rng = ChaCha8Rng::seed_from_u64(seed);
         let every = self.cfg.schedule_every;
         if every > 0 && self.total_steps >= self.last_schedule + every {
@@ -709,7 +780,7 @@ impl Env for DrivingEnv {
             lanes: vec![lane],
             idx: 0,
             d,
-            done: 0.0,
+            done: -d,
         };
         self.extend_route();
         self.time = 0.0;
@@ -724,10 +795,12 @@ impl Env for DrivingEnv {
         for _ in 0..self.frames.len() {
             self.render_frame();
         }
-        self.observation(&self.surroundings())
+        self.surroundings()
     }
 
-    fn step(&mut self, action: &Action) -> Result<Step, EnvError> {
+    /// One control period under `action`: the ego, the traffic, the frame, the ends and
+    /// the rewards; the other cars as measured after it, for the observation.
+    fn advance(&mut self, action: &Action) -> Result<(Outcome, Surroundings), EnvError> {
         if self.done {
             return Err(EnvError::EpisodeOver);
         }
@@ -864,23 +937,14 @@ impl Env for DrivingEnv {
             collision: hit.map(|(_, with)| with),
             ran_red_light,
         };
-        Ok(Step {
-            obs: self.observation(&around),
+        let outcome = Outcome {
             rewards: rw,
             terminated: end.is_some_and(|e| e != EndCause::Success),
             truncated: end == Some(EndCause::Success),
             end,
             info,
-        })
-    }
-
-    fn stats(&self) -> Vec<(&'static str, f64)> {
-        let (turns, all) = self.coverage.turns();
-        vec![
-            ("coverage/lane_share", self.coverage.share()),
-            ("coverage/junction_turns", turns as f64),
-            ("coverage/junction_turns_all", all as f64),
-        ]
+        };
+        Ok((outcome, around))
     }
 }
 

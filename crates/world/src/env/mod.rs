@@ -9,7 +9,7 @@ mod driving;
 mod vectorised;
 
 pub use driving::{Density, DrivingEnv, Town, WorldConfig, BLOCKED_WITHIN};
-pub use vectorised::{VecEnv, Vectored};
+pub use vectorised::{Autoreset, Slot, VecEnv, Vectored};
 
 use serde::{Deserialize, Serialize};
 
@@ -85,6 +85,19 @@ pub mod slot {
     pub const GAP: usize = super::VECTOR_STATE + 3;
     pub const CLOSING: usize = super::VECTOR_STATE + 4;
     pub const STOOD_FREE: usize = super::VECTOR_STATE + 5;
+    /// Each slot's name, in order (for bindings and reports).
+    pub const NAMES: [&str; super::VECTOR] = [
+        "speed",
+        "steer",
+        "throttle",
+        "brake",
+        "lateral_offset",
+        "heading_error",
+        "route_bearing",
+        "gap_ahead",
+        "closing_speed",
+        "stood_free",
+    ];
     const _: () = assert!(STOOD_FREE + 1 == super::VECTOR && BRAKE + 1 == super::VECTOR_STATE);
 }
 /// How far the vector's gap to the car ahead reaches, and the stop line's distance that
@@ -199,6 +212,30 @@ pub struct Step {
     pub truncated: bool,
     pub end: Option<EndCause>,
     pub info: StepInfo,
+}
+
+/// A step's outcome apart from its observation, which `DrivingEnv::step_into` writes into
+/// the caller's buffers.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Outcome {
+    pub rewards: TaskRewards,
+    pub terminated: bool,
+    pub truncated: bool,
+    pub end: Option<EndCause>,
+    pub info: StepInfo,
+}
+
+impl Outcome {
+    pub fn with_obs(self, obs: Observation) -> Step {
+        Step {
+            obs,
+            rewards: self.rewards,
+            terminated: self.terminated,
+            truncated: self.truncated,
+            end: self.end,
+            info: self.info,
+        }
+    }
 }
 
 /// The environment interface. A CARLA bridge later implements the same trait.

@@ -1,4 +1,7 @@
-//! Many driving worlds side by side, stepped in parallel threads.
+//! Many driving worlds side by side, stepped in parallel threads: `step` hands back each
+//! world's step (a finished episode starts the next at once); `step_into` writes the
+//! observations into the caller's arrays, restarting finished worlds on the same step or
+//! on the next, as a binding's conventions ask.
 
 use std::sync::Arc;
 
@@ -12,6 +15,32 @@ pub struct VecEnv {
     pub envs: Vec<DrivingEnv>,
     seed: u64,
     episodes: u64,
+    /// Worlds whose last `step_into` ended an episode under `Autoreset::NextStep`.
+    ended: Vec<bool>,
+}
+
+/// When `VecEnv::step_into` starts a finished world's next episode.
+pub enum Autoreset<'a> {
+    /// On the step after the one that ended it, in place of stepping (Gymnasium's
+    /// default): that step's observation is the new episode's first.
+    NextStep,
+    /// On the step that ended it: its observation is the new episode's first, and the
+    /// last observation of the one that ended is written into these arrays, laid out as
+    /// the observation's (Stable-Baselines3's convention; Gymnasium's `SAME_STEP`).
+    SameStep {
+        view: &'a mut [u8],
+        vector: &'a mut [f32],
+    },
+}
+
+/// What `VecEnv::step_into` did with one world.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Slot {
+    /// The world stepped under its action. Under `Autoreset::SameStep` a step that ended
+    /// the episode also started the next.
+    Stepped(Outcome),
+    /// The world started its next episode in place of a step (`Autoreset::NextStep`).
+    Restarted,
 }
 
 #[derive(Debug, Clone, PartialEq)]
@@ -27,6 +56,7 @@ impl VecEnv {
             .map(|_| DrivingEnv::new(Arc::clone(&town), cfg.clone()))
             .collect::<Result<_, _>>()?;
         Ok(VecEnv {
+            ended: vec![false; n],
             envs,
             seed: 0,
             episodes: 0,
@@ -38,17 +68,114 @@ impl VecEnv {
         self.seed.wrapping_mul(1_000_003).wrapping_add(k)
     }
 
-    pub fn reset(&mut self, seed: u64) -> Vec<Observation> {
+    /// The seed of the next episode to start, counted over all worlds.
+    fn next_seed(&mut self) -> u64 {
+        let s = self.episode_seed(self.episodes);
+        self.episodes += 1;
+        s
+    }
+
+    /// Starts every world afresh from base seed `seed`: world i's first episode is the
+    /// i-th; later episodes take the next in the order the worlds finish them (by index
+    /// within a step).
+    fn restart(&mut self, seed: u64) -> Vec<u64> {
         self.seed = seed;
-        self.episodes = self.envs.len() as u64;
-        let seeds: Vec<u64> = (0..self.envs.len() as u64)
-            .map(|k| self.episode_seed(k))
-            .collect();
+        self.episodes = 0;
+        self.ended.fill(false);
+        (0..self.envs.len()).map(|_| self.next_seed()).collect()
+    }
+
+    pub fn reset(&mut self, seed: u64) -> Vec<Observation> {
+        let seeds = self.restart(seed);
         self.envs
             .par_iter_mut()
             .zip(seeds)
             .map(|(e, s)| e.reset(s))
             .collect()
+    }
+
+    /// `reset` with the observations written into `view` (worlds x frames x size x size)
+    /// and `vector` (worlds x `VECTOR`).
+    pub fn reset_into(&mut self, seed: u64, view: &mut [u8], vector: &mut [f32]) {
+        let len = self.view_len();
+        let seeds = self.restart(seed);
+        self.envs
+            .par_iter_mut()
+            .zip(view.par_chunks_exact_mut(len))
+            .zip(vector.par_chunks_exact_mut(VECTOR))
+            .zip(seeds)
+            .for_each(|(((e, b), v), s)| e.reset_into(s, b, v));
+    }
+
+    /// Bytes of one world's view.
+    pub fn view_len(&self) -> usize {
+        self.envs.first().map_or(0, DrivingEnv::view_len)
+    }
+
+    /// Steps every world in parallel with its action, the observations written into
+    /// `view` and `vector` as `reset_into` lays them out, finished worlds restarted as
+    /// `autoreset` says. A NaN in any action is an error before any world steps.
+    pub fn step_into(
+        &mut self,
+        actions: &[Action],
+        view: &mut [u8],
+        vector: &mut [f32],
+        autoreset: Autoreset,
+    ) -> Result<Vec<Slot>, EnvError> {
+        assert_eq!(actions.len(), self.envs.len(), "one action per world");
+        for a in actions {
+            a.clipped()?;
+        }
+        let len = self.view_len();
+        let restarting = std::mem::replace(&mut self.ended, vec![false; self.envs.len()]);
+        let seeds: Vec<Option<u64>> = restarting
+            .iter()
+            .map(|&r| r.then(|| self.next_seed()))
+            .collect();
+        let slots: Vec<Result<Slot, EnvError>> = self
+            .envs
+            .par_iter_mut()
+            .zip(view.par_chunks_exact_mut(len))
+            .zip(vector.par_chunks_exact_mut(VECTOR))
+            .zip(actions.par_iter().zip(seeds))
+            .map(|(((e, b), v), (a, seed))| match seed {
+                Some(s) => {
+                    e.reset_into(s, b, v);
+                    Ok(Slot::Restarted)
+                }
+                None => e.step_into(a, b, v).map(Slot::Stepped),
+            })
+            .collect();
+        let slots = slots.into_iter().collect::<Result<Vec<Slot>, EnvError>>()?;
+        let ended: Vec<bool> = slots
+            .iter()
+            .map(|s| matches!(s, Slot::Stepped(o) if o.end.is_some()))
+            .collect();
+        match autoreset {
+            Autoreset::NextStep => self.ended = ended,
+            Autoreset::SameStep {
+                view: last_view,
+                vector: last_vector,
+            } => {
+                let seeds: Vec<Option<u64>> =
+                    ended.iter().map(|&e| e.then(|| self.next_seed())).collect();
+                self.envs
+                    .par_iter_mut()
+                    .zip(view.par_chunks_exact_mut(len))
+                    .zip(vector.par_chunks_exact_mut(VECTOR))
+                    .zip(last_view.par_chunks_exact_mut(len))
+                    .zip(last_vector.par_chunks_exact_mut(VECTOR))
+                    .zip(seeds)
+                    .for_each(|(((((e, b), v), lb), lv), seed)| {
+                        if let Some(s) = seed {
+                            lb.copy_from_slice(b);
+                            lv.copy_from_slice(v);
+                            e.reset_into(s, b, v);
+                        }
+                    });
+            }
+        }
+        Ok(slots)
     }
 
     pub fn step(&mut self, actions: &[Action]) -> Result<Vec<Vectored>, EnvError> {
@@ -75,8 +202,7 @@ impl VecEnv {
         for (i, r) in results.into_iter().enumerate() {
             let step = r?;
             let reset_obs = if step.end.is_some() {
-                let s = self.episode_seed(self.episodes);
-                self.episodes += 1;
+                let s = self.next_seed();
                 Some(self.envs[i].reset(s))
             } else {
                 None
@@ -84,5 +210,132 @@ impl VecEnv {
             out.push(Vectored { step, reset_obs });
         }
         Ok(out)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::map::towns;
+
+    /// Worlds whose episodes end every 5 steps, with a small view.
+    fn worlds(n: usize) -> VecEnv {
+        let town = Town::new(towns::load("town-unseen").unwrap(), 0.5);
+        let mut cfg = WorldConfig {
+            episode_steps: 5,
+            ..WorldConfig::default()
+        };
+        cfg.bev.size = 16;
+        cfg.bev.res = 0.5;
+        cfg.bev.frames = 2;
+        VecEnv::new(town, cfg, n).unwrap()
+    }
+
+    fn actions(t: usize, n: usize) -> Vec<Action> {
+        (0..n)
+            .map(|i| Action {
+                steer: 0.3 * ((t + i) as f64).sin(),
+                throttle: 0.6,
+                brake: 0.0,
+            })
+            .collect()
+    }
+
+    fn flatten(obs: &[Observation]) -> (Vec<u8>, Vec<f32>) {
+        (
+            obs.iter().flat_map(|o| o.bev.clone()).collect(),
+            obs.iter().flat_map(|o| o.vector).collect(),
+        )
+    }
+
+    #[test]
+    fn into_arrays_same_step_is_step_with_the_observations_laid_out() {
+        let (n, mut a, mut b) = (3, worlds(3), worlds(3));
+        let len = a.view_len();
+        let (mut view, mut vector) = (vec![0; n * len], vec![0.0; n * VECTOR]);
+        let (mut last_view, mut last_vector) = (vec![0; n * len], vec![0.0; n * VECTOR]);
+        assert_eq!(flatten(&a.reset(11)), {
+            b.reset_into(11, &mut view, &mut vector);
+            (view.clone(), vector.clone())
+        });
+        for t in 0..12 {
+            let steps = a.step(&actions(t, n)).unwrap();
+            let autoreset = Autoreset::SameStep {
+                view: &mut last_view,
+                vector: &mut last_vector,
+            };
+            let slots = b
+                .step_into(&actions(t, n), &mut view, &mut vector, autoreset)
+                .unwrap();
+            let next: Vec<Observation> = steps
+                .iter()
+                .map(|s| s.reset_obs.clone().unwrap_or_else(|| s.step.obs.clone()))
+                .collect();
+            assert_eq!(flatten(&next), (view.clone(), vector.clone()), "step {t}");
+            for (i, (s, slot)) in steps.iter().zip(&slots).enumerate() {
+                let Slot::Stepped(o) = slot else {
+                    panic!("same-step worlds always step")
+                };
+                assert_eq!(
+                    (o.rewards, o.end, o.info),
+                    (s.step.rewards, s.step.end, s.step.info)
+                );
+                if s.reset_obs.is_some() {
+                    assert_eq!(&last_view[i * len..(i + 1) * len], &s.step.obs.bev[..]);
+                    assert_eq!(
+                        &last_vector[i * VECTOR..(i + 1) * VECTOR],
+                        &s.step.obs.vector
+                    );
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn next_step_restarts_a_finished_world_one_step_later_with_the_same_episode() {
+        let (n, mut same, mut next) = (2, worlds(2), worlds(2));
+        let len = same.view_len();
+        let buffers = || (vec![0u8; n * len], vec![0f32; n * VECTOR]);
+        let ((mut sv, mut sx), (mut lv, mut lx), (mut nv, mut nx)) =
+            (buffers(), buffers(), buffers());
+        same.reset_into(5, &mut sv, &mut sx);
+        next.reset_into(5, &mut nv, &mut nx);
+        // Episodes last 5 steps: both end on step 5 (t = 4); under NextStep step 6 restarts
+        // them, showing the first observation that SameStep showed after step 5.
+        for t in 0..5 {
+            let autoreset = Autoreset::SameStep {
+                view: &mut lv,
+                vector: &mut lx,
+            };
+            same.step_into(&actions(t, n), &mut sv, &mut sx, autoreset)
+                .unwrap();
+            let slots = next
+                .step_into(&actions(t, n), &mut nv, &mut nx, Autoreset::NextStep)
+                .unwrap();
+            assert!(slots.iter().all(|s| matches!(s, Slot::Stepped(_))));
+        }
+        assert_eq!((&lv, &lx), (&nv, &nx), "the last observations agree");
+        let slots = next
+            .step_into(&actions(5, n), &mut nv, &mut nx, Autoreset::NextStep)
+            .unwrap();
+        assert_eq!(slots, vec![Slot::Restarted; n]);
+        assert_eq!(
+            (&sv, &sx),
+            (&nv, &nx),
+            "the new episodes' first observations agree"
+        );
+    }
+
+    #[test]
+    fn a_nan_in_any_action_steps_no_world() {
+        let (n, mut w) = (2, worlds(2));
+        let len = w.view_len();
+        let (mut view, mut vector) = (vec![0; n * len], vec![0.0; n * VECTOR]);
+        w.reset_into(1, &mut view, &mut vector);
+        let mut acts = actions(0, n);
+        acts[1].steer = f64::NAN;
+        let e = w.step_into(&acts, &mut view, &mut vector, Autoreset::NextStep);
+        assert_eq!(e, Err(EnvError::NanAction("steer")));
+        assert!(w.envs.iter().all(|e| e.steps == 0));
     }
 }

@@ -1,4 +1,7 @@
-//! The built-in towns: generated from fixed parameters, so they need no files.
+//! The built-in towns: generated from fixed parameters, so they need no files; and MAP, the
+//! argument that names either one of them or an .xodr file.
+
+use std::path::{Path, PathBuf};
 
 use super::error::MapError;
 use super::generate::{generate_xodr, TownParams};
@@ -46,9 +49,59 @@ pub fn builtin(name: &str) -> Option<Result<RoadMap, MapError>> {
     xodr(name).map(|text| RoadMap::from_xodr(&text, name))
 }
 
+/// The OpenDRIVE text of MAP (a built-in town's name, else an .xodr path) and its path when
+/// it is a file. The error names MAP and the built-in towns, or the file and why it could not
+/// be read.
+pub fn source(spec: &str) -> Result<(String, Option<PathBuf>), MapError> {
+    if let Some(text) = xodr(spec) {
+        return Ok((text, None));
+    }
+    let path = Path::new(spec);
+    if !path.exists() {
+        return Err(MapError::new(
+            spec,
+            None,
+            "",
+            format!(
+                "neither a file nor a built-in town (built-in: {})",
+                NAMES.join(", ")
+            ),
+        ));
+    }
+    let text = std::fs::read_to_string(path)
+        .map_err(|e| MapError::new(spec, None, "", format!("cannot be read: {e}")))?;
+    Ok((text, Some(path.to_path_buf())))
+}
+
+/// MAP loaded: a built-in town by name, otherwise an .xodr file.
+pub fn load(spec: &str) -> Result<RoadMap, MapError> {
+    let (text, _) = source(spec)?;
+    RoadMap::from_xodr(&text, spec)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn map_names_a_town_or_a_readable_file() {
+        assert_eq!(load("town-seen").unwrap().source, "town-seen");
+        let e = load("town-nowhere").unwrap_err().to_string();
+        assert!(
+            e.starts_with("town-nowhere: neither a file nor a built-in town")
+                && e.contains("town-seen, town-unseen"),
+            "{e}"
+        );
+        let dir = std::env::temp_dir().join(format!("indrive-towns-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let e = load(dir.to_str().unwrap()).unwrap_err().to_string();
+        assert!(e.contains("cannot be read"), "{e}");
+        let bad = dir.join("bad.xodr");
+        std::fs::write(&bad, "<OpenDRIVE><road").unwrap();
+        let e = load(bad.to_str().unwrap()).unwrap_err().to_string();
+        assert!(e.starts_with(bad.to_str().unwrap()), "{e}");
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
 
     #[test]
     fn builtin_towns_have_the_promised_size() {
