@@ -7,7 +7,7 @@ import numpy as np
 from gymnasium.error import ResetNeeded
 
 from . import _indrive
-from .spaces import action_space, as_actions, check_render_mode, observation_space
+from .spaces import action_space, as_actions, check_render_mode, check_seed, observation_space
 
 
 class DrivingEnv(gym.Env):
@@ -91,6 +91,7 @@ class DrivingEnv(gym.Env):
         self._ended = True
 
     def reset(self, *, seed: Optional[int] = None, options: Optional[dict] = None):
+        seed = check_seed(seed)
         super().reset(seed=seed)
         world_seed = seed if seed is not None else int(self.np_random.integers(0, 2**63))
         view = np.empty(self._view_shape, np.uint8)

@@ -39,3 +39,12 @@ def as_actions(action, shape) -> np.ndarray:
 def check_render_mode(render_mode, modes):
     if render_mode is not None and render_mode not in modes:
         raise ValueError(f"render_mode must be one of {modes} or None, got {render_mode!r}")
+
+
+def check_seed(seed):
+    """None, or a non-negative int that fits the world's 64-bit seed."""
+    if seed is None:
+        return None
+    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or not 0 <= seed < 2**64:
+        raise ValueError(f"seed must be a non-negative int under 2**64 or None, got {seed!r}")
+    return int(seed)

@@ -8,7 +8,7 @@ from gymnasium.vector import VectorEnv
 from gymnasium.vector.utils import batch_space
 
 from . import _indrive
-from .spaces import action_space, as_actions, check_render_mode, observation_space
+from .spaces import action_space, as_actions, check_render_mode, check_seed, observation_space
 
 try:  # Gymnasium 1.1 on
     from gymnasium.vector import AutoresetMode
@@ -95,11 +95,10 @@ class DrivingVectorEnv(VectorEnv):
         self._same_step = autoreset_mode == SAME_STEP
 
     def reset(self, *, seed: Optional[int] = None, options: Optional[dict] = None):
+        seed = check_seed(seed)
         if seed is not None:
-            if not isinstance(seed, (int, np.integer)) or seed < 0:
-                raise ValueError(f"seed must be a non-negative int, got {seed!r}")
-            self._np_random, self._np_random_seed = seeding.np_random(int(seed))
-        base = int(seed) if seed is not None else int(self.np_random.integers(0, 2**63))
+            self._np_random, self._np_random_seed = seeding.np_random(seed)
+        base = seed if seed is not None else int(self.np_random.integers(0, 2**63))
         self._worlds.reset(base)
         return self._observation(), {"base_seed": base}
 
