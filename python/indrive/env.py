@@ -13,7 +13,8 @@ from .spaces import action_space, as_actions, check_render_mode, check_seed, obs
 class DrivingEnv(gym.Env):
     """A car in a town with traffic, lights and weather, seen from above.
 
-    Keyword arguments:
+    Keyword arguments (the world's, checked in Rust: an unknown one, or one of the wrong
+    type, is a ValueError):
 
     - ``map``: a built-in town (``indrive.TOWNS``: ``town-seen``, ``town-unseen``) or the
       path of an OpenDRIVE (.xodr) file, CARLA's towns among them.
@@ -56,38 +57,14 @@ class DrivingEnv(gym.Env):
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 10}
 
-    def __init__(
-        self,
-        map: str = "town-seen",
-        task: str = "lf",
-        density: str = "moderate",
-        weather: str = "clear",
-        image: int = 128,
-        frames: int = 4,
-        meters_per_pixel: float = 0.25,
-        episode_steps: int = 1000,
-        cruise_speed: float = 0.0,
-        cars: Optional[int] = None,
-        render_mode: Optional[str] = None,
-    ):
+    def __init__(self, render_mode: Optional[str] = None, **world):
         check_render_mode(render_mode, self.metadata["render_modes"])
-        self._world = _indrive.World(
-            map=str(map),
-            task=task,
-            density=density,
-            weather=weather,
-            image=image,
-            frames=frames,
-            meters_per_pixel=meters_per_pixel,
-            episode_steps=episode_steps,
-            cruise_speed=cruise_speed,
-            cars=cars,
-        )
+        self._world = _indrive.World(**world)
         self.render_mode = render_mode
-        self.task = task
-        self.observation_space = observation_space(frames, image)
+        self.task = world.get("task", "lf")
+        self._view_shape = self._world.view_shape
+        self.observation_space = observation_space(*self._view_shape[:2])
         self.action_space = action_space()
-        self._view_shape = (frames, image, image)
         self._ended = True
 
     def reset(self, *, seed: Optional[int] = None, options: Optional[dict] = None):

@@ -23,7 +23,7 @@ PALETTE = np.array(_indrive.PALETTE, np.uint8)
 
 class DrivingVectorEnv(VectorEnv):
     """``num_envs`` driving worlds, each as ``indrive.DrivingEnv`` (the same keyword
-    arguments), stepped together in Rust threads with the GIL released.
+    arguments, ``**world``), stepped together in Rust threads with the GIL released.
 
     Observations are written by the worlds straight into arrays the environment owns;
     with ``copy=True`` (the default) a step returns copies of them, with ``copy=False``
@@ -49,45 +49,24 @@ class DrivingVectorEnv(VectorEnv):
     def __init__(
         self,
         num_envs: int = 8,
-        map: str = "town-seen",
-        task: str = "lf",
-        density: str = "moderate",
-        weather: str = "clear",
-        image: int = 128,
-        frames: int = 4,
-        meters_per_pixel: float = 0.25,
-        episode_steps: int = 1000,
-        cruise_speed: float = 0.0,
-        cars: Optional[int] = None,
         render_mode: Optional[str] = None,
         autoreset_mode=NEXT_STEP,
         copy: bool = True,
+        **world,
     ):
         check_render_mode(render_mode, self.metadata["render_modes"])
         if autoreset_mode not in (NEXT_STEP, SAME_STEP):
             raise ValueError(
                 f"autoreset_mode must be next-step or same-step, got {autoreset_mode!r}"
             )
-        self._worlds = _indrive.Worlds(
-            num_envs,
-            map=str(map),
-            task=task,
-            density=density,
-            weather=weather,
-            image=image,
-            frames=frames,
-            meters_per_pixel=meters_per_pixel,
-            episode_steps=episode_steps,
-            cruise_speed=cruise_speed,
-            cars=cars,
-            same_step=autoreset_mode == SAME_STEP,
-        )
+        self._worlds = _indrive.Worlds(num_envs, same_step=autoreset_mode == SAME_STEP, **world)
         self._arrays = dict(self._worlds.arrays())
         self.num_envs = num_envs
         self.render_mode = render_mode
-        self.task = task
+        self.task = world.get("task", "lf")
         self.copy = copy
         self.metadata = dict(self.metadata, autoreset_mode=autoreset_mode)
+        frames, image, _ = self._worlds.view_shape
         self.single_observation_space = observation_space(frames, image)
         self.single_action_space = action_space()
         self.observation_space = batch_space(self.single_observation_space, num_envs)

@@ -10,9 +10,10 @@ use indrive_world::map::towns;
 use indrive_world::sim::weather::Weather;
 use indrive_world::task::Task;
 use pyo3::exceptions::PyValueError;
-use pyo3::PyResult;
+use pyo3::prelude::*;
+use pyo3::types::PyDict;
 
-/// What an environment is made of, as its keyword arguments give it.
+/// What an environment is made of, as its keyword arguments give it (`from_kwargs`).
 #[derive(Debug, Clone)]
 pub struct Options {
     pub map: String,
@@ -34,6 +35,88 @@ pub struct Built {
     pub task: Task,
     pub controls: Controls,
     pub town: Arc<Town>,
+}
+
+impl Default for Options {
+    fn default() -> Self {
+        Options {
+            map: "town-seen".into(),
+            task: "lf".into(),
+            density: "moderate".into(),
+            weather: "clear".into(),
+            image: 128,
+            frames: 4,
+            meters_per_pixel: 0.25,
+            episode_steps: 1000,
+            cruise_speed: 0.0,
+            cars: None,
+        }
+    }
+}
+
+/// The keywords `Options::from_kwargs` takes.
+pub const KEYWORDS: [&str; 10] = [
+    "map",
+    "task",
+    "density",
+    "weather",
+    "image",
+    "frames",
+    "meters_per_pixel",
+    "episode_steps",
+    "cruise_speed",
+    "cars",
+];
+
+/// `value` as a `T`, or a ValueError naming the keyword and the type it takes.
+fn keyword<'py, T: FromPyObjectOwned<'py>>(
+    key: &str,
+    value: &Bound<'py, PyAny>,
+    takes: &str,
+) -> PyResult<T> {
+    value.extract().map_err(|_| {
+        let given = value
+            .get_type()
+            .name()
+            .map_or_else(|_| "?".to_string(), |n| n.to_string());
+        PyValueError::new_err(format!("{key} must be {takes}, got {given}: {value}"))
+    })
+}
+
+impl Options {
+    /// The defaults, overridden by `kwargs`; an unknown keyword or a value of the wrong
+    /// type is a ValueError that names it.
+    pub fn from_kwargs(kwargs: Option<&Bound<'_, PyDict>>) -> PyResult<Options> {
+        let mut o = Options::default();
+        let Some(kwargs) = kwargs else {
+            return Ok(o);
+        };
+        for (k, v) in kwargs.iter() {
+            let key: String = k.extract()?;
+            match key.as_str() {
+                "map" => {
+                    let path: std::path::PathBuf = keyword(&key, &v, "a town's name or a path")?;
+                    o.map = path.to_string_lossy().into_owned();
+                }
+                "task" => o.task = keyword(&key, &v, "a str")?,
+                "density" => o.density = keyword(&key, &v, "a str")?,
+                "weather" => o.weather = keyword(&key, &v, "a str")?,
+                "image" => o.image = keyword(&key, &v, "a non-negative int")?,
+                "frames" => o.frames = keyword(&key, &v, "a non-negative int")?,
+                "meters_per_pixel" => o.meters_per_pixel = keyword(&key, &v, "a float")?,
+                "episode_steps" => o.episode_steps = keyword(&key, &v, "a non-negative int")?,
+                "cruise_speed" => o.cruise_speed = keyword(&key, &v, "a float")?,
+                "cars" => o.cars = keyword(&key, &v, "a non-negative int or None")?,
+                _ => {
+                    return bad(format!(
+                        "unknown keyword '{key}' (the world takes: {})",
+                        KEYWORDS.join(", ")
+                    ))
+                }
+            }
+        }
+        Ok(o)
+    }
 }
 
 fn bad<T>(message: String) -> PyResult<T> {

@@ -37,7 +37,7 @@ pub fn contiguous<'a, T>(
 }
 
 /// `values` must hold exactly `len` elements.
-pub fn sized<'a, T>(what: &str, values: &'a mut [T], len: usize) -> PyResult<&'a mut [T]> {
+fn sized<'a, T>(what: &str, values: &'a mut [T], len: usize) -> PyResult<&'a mut [T]> {
     if values.len() != len {
         return Err(PyValueError::new_err(format!(
             "{what} holds {} values, expected {len}",
@@ -47,38 +47,32 @@ pub fn sized<'a, T>(what: &str, values: &'a mut [T], len: usize) -> PyResult<&'a
     Ok(values)
 }
 
+/// The caller's view and vector arrays as the world's buffers, checked.
+fn buffers<'a>(
+    env: &DrivingEnv,
+    view: &'a mut PyReadwriteArrayDyn<'_, u8>,
+    vector: &'a mut PyReadwriteArray1<'_, f32>,
+) -> PyResult<(&'a mut [u8], &'a mut [f32])> {
+    let view = sized(
+        "view",
+        contiguous("view", view.as_slice_mut())?,
+        env.view_len(),
+    )?;
+    let vector = sized(
+        "vector",
+        contiguous("vector", vector.as_slice_mut())?,
+        VECTOR,
+    )?;
+    Ok((view, vector))
+}
+
 #[pymethods]
 impl World {
+    /// A world of the keyword arguments `Options::from_kwargs` takes.
     #[new]
-    #[pyo3(signature = (map = "town-seen".to_string(), task = "lf".to_string(),
-        density = "moderate".to_string(), weather = "clear".to_string(), image = 128,
-        frames = 4, meters_per_pixel = 0.25, episode_steps = 1000, cruise_speed = 0.0, cars = None))]
-    #[allow(clippy::too_many_arguments)]
-    fn new(
-        map: String,
-        task: String,
-        density: String,
-        weather: String,
-        image: usize,
-        frames: usize,
-        meters_per_pixel: f64,
-        episode_steps: u64,
-        cruise_speed: f64,
-        cars: Option<usize>,
-    ) -> PyResult<Self> {
-        let built = Options {
-            map,
-            task,
-            density,
-            weather,
-            image,
-            frames,
-            meters_per_pixel,
-            episode_steps,
-            cruise_speed,
-            cars,
-        }
-        .build()?;
+    #[pyo3(signature = (**kwargs))]
+    fn new(kwargs: Option<&Bound<'_, PyDict>>) -> PyResult<Self> {
+        let built = Options::from_kwargs(kwargs)?.build()?;
         let env = DrivingEnv::new(built.town, built.cfg).map_err(env_error)?;
         Ok(World {
             env,
@@ -109,13 +103,7 @@ impl World {
         mut view: PyReadwriteArrayDyn<'_, u8>,
         mut vector: PyReadwriteArray1<'_, f32>,
     ) -> PyResult<()> {
-        let len = self.env.view_len();
-        let view = sized("view", contiguous("view", view.as_slice_mut())?, len)?;
-        let vector = sized(
-            "vector",
-            contiguous("vector", vector.as_slice_mut())?,
-            VECTOR,
-        )?;
+        let (view, vector) = buffers(&self.env, &mut view, &mut vector)?;
         let env = &mut self.env;
         py.detach(|| env.reset_into(seed, view, vector));
         Ok(())
@@ -131,13 +119,7 @@ impl World {
         mut view: PyReadwriteArrayDyn<'_, u8>,
         mut vector: PyReadwriteArray1<'_, f32>,
     ) -> PyResult<(f64, bool, bool, Bound<'py, PyDict>)> {
-        let len = self.env.view_len();
-        let view = sized("view", contiguous("view", view.as_slice_mut())?, len)?;
-        let vector = sized(
-            "vector",
-            contiguous("vector", vector.as_slice_mut())?,
-            VECTOR,
-        )?;
+        let (view, vector) = buffers(&self.env, &mut view, &mut vector)?;
         let action = self
             .controls
             .action_at(&[steer, acceleration], self.env.ego.speed as f32 as f64);

@@ -8,6 +8,7 @@ use indrive_world::task::Task;
 use numpy::{PyArray1, PyArray2, PyArray4, PyArrayMethods, PyReadonlyArray2};
 use pyo3::exceptions::PyValueError;
 use pyo3::prelude::*;
+use pyo3::types::PyDict;
 
 use crate::info::{collider_code, end_code, numbers, NUMBERS};
 use crate::options::Options;
@@ -45,43 +46,21 @@ pub struct Worlds {
 
 #[pymethods]
 impl Worlds {
+    /// `num_envs` worlds of the keyword arguments `Options::from_kwargs` takes;
+    /// `same_step`: a finished world restarts on the step that ended it (else on the next).
     #[new]
-    #[pyo3(signature = (num_envs, map = "town-seen".to_string(), task = "lf".to_string(),
-        density = "moderate".to_string(), weather = "clear".to_string(), image = 128,
-        frames = 4, meters_per_pixel = 0.25, episode_steps = 1000, cruise_speed = 0.0, cars = None,
-        same_step = false))]
-    #[allow(clippy::too_many_arguments)]
+    #[pyo3(signature = (num_envs, same_step = false, **kwargs))]
     fn new(
         py: Python<'_>,
         num_envs: usize,
-        map: String,
-        task: String,
-        density: String,
-        weather: String,
-        image: usize,
-        frames: usize,
-        meters_per_pixel: f64,
-        episode_steps: u64,
-        cruise_speed: f64,
-        cars: Option<usize>,
         same_step: bool,
+        kwargs: Option<&Bound<'_, PyDict>>,
     ) -> PyResult<Self> {
         if num_envs == 0 {
             return Err(PyValueError::new_err("num_envs must be at least 1"));
         }
-        let built = Options {
-            map,
-            task,
-            density,
-            weather,
-            image,
-            frames,
-            meters_per_pixel,
-            episode_steps,
-            cruise_speed,
-            cars,
-        }
-        .build()?;
+        let built = Options::from_kwargs(kwargs)?.build()?;
+        let (frames, image) = (built.cfg.bev.frames, built.cfg.bev.size);
         let shape = [num_envs, frames, image, image];
         let n = num_envs;
         let arrays = Arrays {
@@ -111,6 +90,13 @@ impl Worlds {
     #[getter]
     fn num_envs(&self) -> usize {
         self.worlds.envs.len()
+    }
+
+    /// (frames, image, image): one world's view.
+    #[getter]
+    fn view_shape(&self) -> (usize, usize, usize) {
+        let b = &self.worlds.envs[0].cfg.bev;
+        (b.frames, b.size, b.size)
     }
 
     /// The arrays every call writes, by name: view, vector, final_view, final_vector,

@@ -23,6 +23,10 @@ SMALL = dict(image=32, frames=2, meters_per_pixel=0.5)
         (dict(episode_steps=0), "episode_steps must be at least 1"),
         (dict(cruise_speed=-1.0), "cruise_speed must be 0 (pedals) or a positive speed"),
         (dict(render_mode="human"), "render_mode must be one of ['rgb_array'] or None"),
+        (dict(maps="town-seen"), "unknown keyword 'maps' (the world takes: map, task,"),
+        (dict(image="big"), "image must be a non-negative int, got str: big"),
+        (dict(frames=-2), "frames must be a non-negative int, got int: -2"),
+        (dict(map=42), "map must be a town's name or a path, got int: 42"),
     ],
 )
 def test_bad_keywords_raise_value_error_saying_what(make, kwargs, message):
@@ -103,5 +107,5 @@ def test_seeds_must_be_non_negative_ints():
             envs.reset(seed=seed)
         with pytest.raises(ValueError, match="non-negative int"):
             indrive.DrivingEnv(**SMALL).reset(seed=seed)
-    with pytest.raises(ValueError):
+    with pytest.raises(ValueError, match="map must be"):
         gym.make("indrive/Driving-v0", map=42)

@@ -24,7 +24,7 @@ def carla_map(name: str) -> Path:
 
 @pytest.mark.parametrize("name", ["Town01.xodr", "Town02.xodr", "Town06.xodr"])
 def test_a_carla_town_loads_and_steps(name):
-    env = indrive.DrivingEnv(map=str(carla_map(name)), image=64, frames=2)
+    env = indrive.DrivingEnv(map=carla_map(name), image=64, frames=2)
     obs, _ = env.reset(seed=0)
     assert env._world.town == name
     for _ in range(50):

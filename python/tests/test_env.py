@@ -32,7 +32,8 @@ def same(a, b):
 
 
 def test_gymnasium_check_env_passes():
-    check_env(indrive.DrivingEnv(render_mode="rgb_array", **SMALL), skip_render_check=False)
+    env = gym.make("indrive/Driving-v0", render_mode="rgb_array", **SMALL)
+    check_env(env.unwrapped, skip_render_check=False)
 
 
 def test_the_registered_id_makes_the_environment_with_its_keywords():
@@ -98,6 +99,14 @@ def test_the_reward_is_the_tasks_and_info_carries_every_tasks(task):
     assert info["speed"] > 0 and info["step"] == 30
     # The route's progress is the metres driven since the start, on a straight start.
     assert 0 < info["route_progress"] < 30 * 0.1 * info["speed"] + 1
+
+
+def test_a_map_given_as_a_path_is_read_and_its_errors_name_it():
+    from pathlib import Path
+
+    not_a_map = Path(__file__).parent.joinpath("data", "trace.json")
+    with pytest.raises(ValueError, match="trace.json"):
+        indrive.DrivingEnv(map=not_a_map, **SMALL)
 
 
 def test_the_rgb_view_is_the_latest_frame_in_the_palette():
