@@ -4,7 +4,7 @@ policy, episode i from world seed `seed * 1_000_033 + i`, a success being an epi
 spends its 1,000-step budget without an infraction or a stall).
 
     pip install ./python stable-baselines3
-    python python/examples/ppo_lane_following.py [--steps 300000] [--seed 0]
+    python python/examples/ppo_lane_following.py [--steps 1000000] [--seed 0]
 
 The policy sees the observation's vector (speed, last controls, the offset and heading
 against the route's lane, the route's bearing ahead, the gap to the car ahead and the
@@ -27,7 +27,7 @@ from indrive.sb3 import IndriveVecEnv
 
 def main():
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--steps", type=int, default=300_000, help="environment steps to train for")
+    p.add_argument("--steps", type=int, default=1_000_000, help="environment steps to train for")
     p.add_argument("--num-envs", type=int, default=8)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--map", default="town-seen")
