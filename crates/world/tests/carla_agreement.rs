@@ -1,9 +1,11 @@
-//! Our reading of CARLA's Town01 and Town02 against CARLA 0.9.16's own.
+//! Our reading of CARLA's Town01 and Town02 against CARLA 0.9.16's own; the built-in
+//! `carla-town01` and `carla-town02` are those very files.
 
 mod common;
 
 use indrive_world::map::agreement::compare;
 use indrive_world::map::reading::Reading;
+use indrive_world::map::towns;
 use indrive_world::RoadMap;
 
 fn check_town(name: &str) {
@@ -19,6 +21,12 @@ fn check_town(name: &str) {
     assert!(a.passes(), "{name} disagrees with CARLA:\n{}", a.summary());
     assert_eq!(a.missing_ours + a.extra_ours, 0, "waypoint sets differ");
     assert!(a.waypoints > 1000 && a.edges_theirs > 50 && a.projections == 500);
+    let builtin = format!("carla-town{}", &name[4..]);
+    let file = std::fs::read_to_string(maps.join(format!("{name}.xodr"))).unwrap();
+    assert!(
+        towns::xodr(&builtin).unwrap() == file,
+        "{builtin} is not CARLA's {name}.xodr as ../shared/maps holds it"
+    );
 }
 
 #[test]

@@ -46,7 +46,7 @@ fn ring_with_reversed_road_agrees() {
 
 #[test]
 fn builtin_towns_agree_and_are_what_the_files_hold() {
-    for name in towns::NAMES {
+    for name in towns::GENERATED {
         // The committed file is exactly the built-in town, so CARLA's reading is of it.
         let file =
             std::fs::read_to_string(common::data_dir().join(format!("{name}.xodr"))).unwrap();

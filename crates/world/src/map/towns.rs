@@ -8,11 +8,25 @@ use super::generate::{generate_xodr, TownParams};
 use super::RoadMap;
 
 /// Names `indrive` accepts for MAP, with what each is for.
-pub const NAMES: [&str; 2] = ["town-seen", "town-unseen"];
-pub const ABOUT: [&str; 2] = [
+pub const NAMES: [&str; 4] = ["town-seen", "town-unseen", "carla-town01", "carla-town02"];
+pub const ABOUT: [&str; 4] = [
     "training town, like CARLA's Town01: about 400 m across, 5 x 4 grid, T- and X-junctions",
     "evaluation town, like CARLA's Town02: smaller, 4 x 4 grid of shorter blocks, another layout",
+    "CARLA's Town01 (CC-BY, CARLA team), the paper's training town: 12 T-junctions",
+    "CARLA's Town02 (CC-BY, CARLA team), the paper's evaluation town: 8 T-junctions",
 ];
+/// The built-in towns this project generates (the others are CARLA's own files).
+pub const GENERATED: [&str; 2] = ["town-seen", "town-unseen"];
+
+/// CARLA's OpenDRIVE files of the towns it names `carla-town01` and `carla-town02`, as
+/// CARLA ships them (maps/carla/README.md gives their licence).
+fn carla_xodr(name: &str) -> Option<&'static str> {
+    match name {
+        "carla-town01" => Some(include_str!("../../maps/carla/Town01.xodr")),
+        "carla-town02" => Some(include_str!("../../maps/carla/Town02.xodr")),
+        _ => None,
+    }
+}
 
 /// The parameters of a built-in town.
 pub fn params(name: &str) -> Option<TownParams> {
@@ -41,6 +55,9 @@ pub fn params(name: &str) -> Option<TownParams> {
 
 /// OpenDRIVE text of a built-in town.
 pub fn xodr(name: &str) -> Option<String> {
+    if let Some(text) = carla_xodr(name) {
+        return Some(text.to_string());
+    }
     params(name).map(|p| generate_xodr(&p, name))
 }
 
@@ -89,7 +106,7 @@ mod tests {
         let e = load("town-nowhere").unwrap_err().to_string();
         assert!(
             e.starts_with("town-nowhere: neither a file nor a built-in town")
-                && e.contains("town-seen, town-unseen"),
+                && e.contains("town-seen, town-unseen, carla-town01, carla-town02"),
             "{e}"
         );
         let dir = std::env::temp_dir().join(format!("indrive-towns-{}", std::process::id()));
