@@ -40,3 +40,39 @@ fn town01_agrees_with_carla() {
 fn town02_agrees_with_carla() {
     check_town("Town02");
 }
+
+/// Town06's many-lane highways: every waypoint and every topology edge agree, the edge of
+/// road 48's lane -3 that ends without a successor among them. Its projections agree on
+/// 88% of CARLA's points, short of the 99% of Town01 and Town02 (projections onto roads
+/// of many lanes are not yet CARLA's), so that share is held here as a floor only.
+#[test]
+#[cfg_attr(shared_absent, ignore = "../shared (CARLA's maps) is absent")]
+fn town06_waypoints_and_topology_agree_with_carla() {
+    let Some(shared) = common::shared_dir() else {
+        return;
+    };
+    let maps = shared.join("maps");
+    let map = RoadMap::load(&maps.join("Town06.xodr")).expect("loads");
+    let text = std::fs::read_to_string(maps.join("Town06.carla-waypoints.json")).unwrap();
+    let reading: Reading = serde_json::from_str(&text).unwrap();
+    let a = compare(&map, &reading);
+    assert_eq!(
+        a.missing_ours + a.extra_ours + a.unmatched,
+        0,
+        "waypoint sets differ"
+    );
+    assert_eq!(
+        a.position_failures + a.heading_failures + a.width_failures,
+        0,
+        "{}",
+        a.summary()
+    );
+    assert!(
+        a.edges_missing.is_empty() && a.edges_extra.is_empty(),
+        "topology differs: missing {:?}, extra {:?}",
+        a.edges_missing,
+        a.edges_extra
+    );
+    assert_eq!((a.edges_theirs, a.waypoints), (484, 12958));
+    assert!(a.projection_share >= 0.88, "{}", a.summary());
+}

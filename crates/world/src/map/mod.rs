@@ -244,13 +244,17 @@ impl RoadMap {
     }
 
     /// Lane-graph edges: from the start of each driving lane to the start of each lane
-    /// that follows it, like CARLA's `get_topology`. As CARLA 0.9.16 does (seen in its
-    /// readings of our test maps), a left lane (positive id) that leads nowhere gives one
-    /// edge from its own start to its own end, and a right lane that leads nowhere none.
+    /// that follows it, like CARLA's `get_topology`. A lane that leads nowhere gives one
+    /// edge from its own start to its own end where CARLA 0.9.16 finds that end: it asks
+    /// for the waypoint 10 x its epsilon before the end, with s rounded to f32, and none
+    /// is there when the rounding lands at or past the road's length. So a left lane
+    /// (positive id, whose end is near s = 0) always has the edge, and a right lane on a
+    /// road's last section has it only where the length rounds down (Town06's road 48,
+    /// not our test maps' roads of 40.04 or 130 m).
     pub fn topology(&self) -> Vec<(Waypoint, Waypoint)> {
         let mut out = Vec::new();
         for (li, gl) in self.graph.lanes.iter().enumerate() {
-            if gl.successors.is_empty() && gl.lane > 0 {
+            if gl.successors.is_empty() && self.carla_finds_the_end(gl) {
                 let exit = if gl.lane < 0 { gl.s_end } else { gl.s_start };
                 out.push((
                     self.waypoint_on(li, gl.entry_s()),
@@ -266,6 +270,25 @@ impl RoadMap {
             }
         }
         out
+    }
+
+    /// Whether CARLA's `GetWaypoint(road, lane, s)` answers at the end of `gl` as its
+    /// topology asks for it: s = the end less 10 x (10 x f64::EPSILON) (plus that for a
+    /// left lane, from its start), rounded to f32, within [0, the road's length) and on a
+    /// section of the road that has the lane.
+    fn carla_finds_the_end(&self, gl: &graph::GraphLane) -> bool {
+        const EPS: f64 = 10.0 * 10.0 * f64::EPSILON;
+        let s = if gl.lane < 0 {
+            gl.s_end - EPS
+        } else {
+            gl.s_start + EPS
+        } as f32 as f64;
+        let road = &self.roads[gl.road];
+        (0.0..road.length).contains(&s)
+            && road
+                .sections
+                .iter()
+                .any(|sec| (sec.s..=sec.end).contains(&s) && sec.lane(gl.lane).is_some())
     }
 
     /// The nearest point on the centre of a driving lane, like CARLA's
