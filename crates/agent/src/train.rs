@@ -224,7 +224,11 @@ pub fn train(
     let mut obs: Vec<Observation> = envs
         .iter_mut()
         .enumerate()
-        .map(|(i, e)| e.reset(seed_of(tc.seed, 1, episodes + i as u64) as u64))
+        .map(|(i, e)| {
+            // The schedule of weather and traffic counts the steps of all the worlds.
+            e.set_clock(env_steps);
+            e.reset(seed_of(tc.seed, 1, episodes + i as u64) as u64)
+        })
         .collect();
     episodes += n as u64;
     for (i, o) in obs.iter().enumerate() {
@@ -304,6 +308,7 @@ pub fn train(
                     recent.remove(0);
                 }
                 running[i] = 0.0;
+                envs[i].set_clock(env_steps + n as u64);
                 obs[i] = envs[i].reset(seed_of(tc.seed, 1, episodes) as u64);
                 episodes += 1;
                 let o = &obs[i];

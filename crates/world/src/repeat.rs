@@ -63,6 +63,10 @@ impl<E: Env> Env for ActionRepeat<E> {
         }
     }
 
+    fn set_clock(&mut self, steps: u64) {
+        self.inner.set_clock(steps);
+    }
+
     fn stats(&self) -> Vec<(&'static str, f64)> {
         self.inner.stats()
     }

@@ -74,7 +74,9 @@ pub struct WorldConfig {
     pub parked: Option<usize>,
     pub weather: Weather,
     /// Every this many steps (over all episodes) the next reset draws weather and density
-    /// afresh; 0 keeps them fixed. The paper: 10,000.
+    /// afresh; 0 keeps them fixed. The paper: 10,000. The steps are those of all the worlds
+    /// a run steps together where it tells the world (`Env::set_clock`, as training and
+    /// `VecEnv` do), else the world's own control periods.
     pub schedule_every: u64,
     pub episode_steps: u64,
     /// An episode ends when the ego is under 1 km/h this long, seconds (paper: 60).
@@ -215,6 +217,9 @@ pub struct DrivingEnv {
     pub time: f64,
     pub steps: u64,
     total_steps: u64,
+    /// The steps of all the worlds stepped with this one, as `Env::set_clock` last told
+    /// them; the schedule reads these in place of `total_steps` once told.
+    clock: Option<u64>,
     last_schedule: u64,
     pub weather: Weather,
     pub density: Density,
@@ -256,6 +261,7 @@ impl DrivingEnv {
             time: 0.0,
             steps: 0,
             total_steps: 0,
+            clock: None,
             last_schedule: 0,
             weather: cfg.weather,
             density: cfg.density,
@@ -740,6 +746,10 @@ impl Env for DrivingEnv {
         Ok(outcome.with_obs(self.observation(&around)))
     }
 
+    fn set_clock(&mut self, steps: u64) {
+        self.clock = Some(steps);
+    }
+
     fn stats(&self) -> Vec<(&'static str, f64)> {
         let (turns, all) = self.coverage.turns();
         vec![
@@ -756,8 +766,9 @@ impl DrivingEnv {
     fn begin(&mut self, seed: u64) -> Surroundings {
         self.rng = ChaCha8Rng::seed_from_u64(seed);
         let every = self.cfg.schedule_every;
-        if every > 0 && self.total_steps >= self.last_schedule + every {
-            self.last_schedule = self.total_steps;
+        let now = self.clock.unwrap_or(self.total_steps);
+        if every > 0 && now >= self.last_schedule + every {
+            self.last_schedule = now;
             self.weather = Weather::ALL[self.rng.gen_range(0..Weather::ALL.len())];
             self.density = Density::ALL[self.rng.gen_range(1..Density::ALL.len())];
         }

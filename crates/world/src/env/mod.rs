@@ -247,6 +247,10 @@ pub trait Env {
     fn stats(&self) -> Vec<(&'static str, f64)> {
         Vec::new()
     }
+    /// The steps of all the worlds a run steps together so far, told before a reset: the
+    /// schedule that redraws weather and traffic (`WorldConfig::schedule_every`) counts
+    /// these rather than the world's own steps. A world never told counts its own.
+    fn set_clock(&mut self, _steps: u64) {}
 }
 
 #[cfg(test)]

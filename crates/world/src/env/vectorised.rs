@@ -17,6 +17,8 @@ pub struct VecEnv {
     episodes: u64,
     /// Worlds whose last `step_into` ended an episode under `Autoreset::NextStep`.
     ended: Vec<bool>,
+    /// Steps of all the worlds together since `new`: the schedule's clock (`Env::set_clock`).
+    steps: u64,
 }
 
 /// When `VecEnv::step_into` starts a finished world's next episode.
@@ -57,6 +59,7 @@ impl VecEnv {
             .collect::<Result<_, _>>()?;
         Ok(VecEnv {
             ended: vec![false; n],
+            steps: 0,
             envs,
             seed: 0,
             episodes: 0,
@@ -82,6 +85,9 @@ impl VecEnv {
         self.seed = seed;
         self.episodes = 0;
         self.ended.fill(false);
+        for e in &mut self.envs {
+            e.set_clock(self.steps);
+        }
         (0..self.envs.len()).map(|_| self.next_seed()).collect()
     }
 
@@ -132,6 +138,8 @@ impl VecEnv {
             .iter()
             .map(|&r| r.then(|| self.next_seed()))
             .collect();
+        let clock = self.steps;
+        self.steps += self.envs.len() as u64;
         let slots: Vec<Result<Slot, EnvError>> = self
             .envs
             .par_iter_mut()
@@ -140,6 +148,7 @@ impl VecEnv {
             .zip(actions.par_iter().zip(seeds))
             .map(|(((e, b), v), (a, seed))| match seed {
                 Some(s) => {
+                    e.set_clock(clock);
                     e.reset_into(s, b, v);
                     Ok(Slot::Restarted)
                 }
@@ -159,6 +168,7 @@ impl VecEnv {
             } => {
                 let seeds: Vec<Option<u64>> =
                     ended.iter().map(|&e| e.then(|| self.next_seed())).collect();
+                let clock = self.steps;
                 self.envs
                     .par_iter_mut()
                     .zip(view.par_chunks_exact_mut(len))
@@ -170,6 +180,7 @@ impl VecEnv {
                         if let Some(s) = seed {
                             lb.copy_from_slice(b);
                             lv.copy_from_slice(v);
+                            e.set_clock(clock);
                             e.reset_into(s, b, v);
                         }
                     });
@@ -198,11 +209,13 @@ impl VecEnv {
                 e.step(&a)
             })
             .collect();
+        self.steps += self.envs.len() as u64;
         let mut out = Vec::with_capacity(results.len());
         for (i, r) in results.into_iter().enumerate() {
             let step = r?;
             let reset_obs = if step.end.is_some() {
                 let s = self.next_seed();
+                self.envs[i].set_clock(self.steps);
                 Some(self.envs[i].reset(s))
             } else {
                 None
@@ -323,6 +336,49 @@ mod tests {
             (&sv, &sx),
             (&nv, &nx),
             "the new episodes' first observations agree"
+        );
+    }
+
+    #[test]
+    fn the_schedule_counts_the_steps_of_all_the_worlds() {
+        use crate::sim::weather::Weather;
+        // Four worlds, episodes of 5 steps, a redraw due every 40 steps: 10 rounds of all
+        // four worlds make 40, where one world alone would need 40 rounds.
+        let town = Town::new(towns::load("town-unseen").unwrap(), 0.5);
+        let mut cfg = WorldConfig {
+            episode_steps: 5,
+            schedule_every: 40,
+            density: Density::Empty,
+            ..WorldConfig::default()
+        };
+        cfg.bev.size = 16;
+        cfg.bev.res = 0.5;
+        let n = 4;
+        let mut w = VecEnv::new(town, cfg, n).unwrap();
+        let len = w.view_len();
+        let (mut view, mut vector) = (vec![0; n * len], vec![0.0; n * VECTOR]);
+        w.reset_into(3, &mut view, &mut vector);
+        let drawn = |w: &VecEnv| {
+            w.envs
+                .iter()
+                .filter(|e| (e.weather, e.density) != (Weather::Clear, Density::Empty))
+                .count()
+        };
+        for t in 0..20 {
+            w.step_into(
+                &[Action::default(); 4],
+                &mut view,
+                &mut vector,
+                Autoreset::NextStep,
+            )
+            .unwrap();
+            if t < 10 {
+                assert_eq!(drawn(&w), 0, "nothing is due before 40 steps (round {t})");
+            }
+        }
+        assert!(
+            drawn(&w) > 0,
+            "the restarts after 40 steps of all worlds redrew"
         );
     }
 
