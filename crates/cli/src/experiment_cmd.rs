@@ -42,6 +42,10 @@ pub struct ExperimentArgs {
     /// The town they are only evaluated in
     #[arg(long)]
     unseen: Option<String>,
+    /// The seed of every training run (`train.seed`); each seed is an experiment of its
+    /// own folder, and every seed's agents meet the same evaluation episodes
+    #[arg(long)]
+    seed: Option<u64>,
     /// Its --set keys override every run's configuration
     #[command(flatten)]
     run: RunFlags,
@@ -224,7 +228,8 @@ fn read_steps(done: &Path) -> Result<u64> {
     Ok(v["env_steps"].as_u64().unwrap_or(0))
 }
 
-pub fn run(a: ExperimentArgs) -> Result<()> {
+/// The preset's plan with the command line's towns, seed and `--set` keys.
+fn plan_for(a: &ExperimentArgs) -> Result<Plan> {
     let mut plan = plan_of(&a.preset)?;
     if let Some(s) = &a.seen {
         plan.seen = s.clone();
@@ -233,6 +238,17 @@ pub fn run(a: ExperimentArgs) -> Result<()> {
         plan.unseen = u.clone();
     }
     plan.sets.extend(a.run.sets.iter().cloned());
+    if let Some(seed) = a.seed {
+        if let Some(set) = plan.sets.iter().find(|s| s.starts_with("train.seed=")) {
+            bail!("--seed {seed} and --set {set} both set the seed: give one");
+        }
+        plan.sets.push(format!("train.seed={seed}"));
+    }
+    Ok(plan)
+}
+
+pub fn run(a: ExperimentArgs) -> Result<()> {
+    let plan = plan_for(&a)?;
     let tasks: Vec<Task> = plan
         .tasks
         .iter()
@@ -442,4 +458,32 @@ fn copy_run(from: &Path, to: &Path) -> Result<()> {
         std::fs::rename(&tmp, to.join(name))?;
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use clap::Parser;
+
+    #[derive(Parser)]
+    struct Cli {
+        #[command(flatten)]
+        args: ExperimentArgs,
+    }
+
+    fn plan(args: &[&str]) -> Result<Plan> {
+        let cli = Cli::try_parse_from(["experiment", "--logdir", "x"].iter().chain(args))?;
+        plan_for(&cli.args)
+    }
+
+    #[test]
+    fn the_seed_sets_every_runs_seed_and_only_once() {
+        let base = plan(&["--preset", "smoke"]).unwrap();
+        let seeded = plan(&["--preset", "smoke", "--seed", "3"]).unwrap();
+        assert_eq!(seeded.sets.last().unwrap(), "train.seed=3");
+        assert_eq!(seeded.sets.len(), base.sets.len() + 1);
+        assert_ne!(seeded, base, "a folder of one seed refuses another");
+        let e = plan(&["--seed", "3", "--set", "train.seed=4"]).unwrap_err();
+        assert!(e.to_string().contains("both set the seed"), "{e}");
+    }
 }
