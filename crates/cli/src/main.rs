@@ -69,7 +69,14 @@ fn main() {
     let cli = Cli::parse();
     #[cfg(target_os = "linux")]
     memory::watch();
-    let result = match cli.command {
+    // The command runs on a thread of rayon's pool (with the main thread's 8 MiB of
+    // stack), so that the worlds' parallel steps start on a busy worker, which keeps half
+    // the work, rather than waking sleeping ones from outside the pool: 4 worlds on 2
+    // threads stepped 1.80-2.03x as fast as one thread this way, 1.53-1.84x from outside.
+    let _ = rayon::ThreadPoolBuilder::new()
+        .stack_size(8 << 20)
+        .build_global();
+    let result = rayon::scope(|_| match cli.command {
         Command::Map(args) => map_cmd::run(args),
         Command::Sim(args) => sim_cmd::run(args),
         Command::Train(args) => train_cmd::run_train(args),
@@ -79,7 +86,7 @@ fn main() {
         Command::Experiment(args) => experiment_cmd::run(args),
         Command::Bench(args) => bench_cmd::run(args),
         Command::Plot(args) => run_curves::run(args),
-    };
+    });
     if let Err(e) = result {
         eprintln!("error: {e:#}");
         std::process::exit(1);
