@@ -199,29 +199,33 @@ impl Worlds {
         let mut end = a.end.bind(py).readwrite();
         let mut collision = a.collision.bind(py).readwrite();
         let mut restarted = a.restarted.bind(py).readwrite();
-        let numbers_out = numbers_out.as_slice_mut()?;
+        let (reward, terminated, truncated) = (
+            reward.as_slice_mut()?,
+            terminated.as_slice_mut()?,
+            truncated.as_slice_mut()?,
+        );
+        let (numbers_out, end, collision, restarted) = (
+            numbers_out.as_slice_mut()?,
+            end.as_slice_mut()?,
+            collision.as_slice_mut()?,
+            restarted.as_slice_mut()?,
+        );
         for (i, slot) in slots.iter().enumerate() {
             let row = &mut numbers_out[i * NUMBERS.len()..(i + 1) * NUMBERS.len()];
-            match slot {
-                Slot::Stepped(o) => {
-                    reward.as_slice_mut()?[i] = o.rewards.get(self.task);
-                    terminated.as_slice_mut()?[i] = o.terminated;
-                    truncated.as_slice_mut()?[i] = o.truncated;
-                    row.copy_from_slice(&numbers(o));
-                    end.as_slice_mut()?[i] = end_code(o.end);
-                    collision.as_slice_mut()?[i] = collider_code(o.info.collision);
-                    restarted.as_slice_mut()?[i] = false;
-                }
-                Slot::Restarted => {
-                    reward.as_slice_mut()?[i] = 0.0;
-                    terminated.as_slice_mut()?[i] = false;
-                    truncated.as_slice_mut()?[i] = false;
-                    row.fill(0.0);
-                    end.as_slice_mut()?[i] = -1;
-                    collision.as_slice_mut()?[i] = -1;
-                    restarted.as_slice_mut()?[i] = true;
-                }
+            let outcome = match slot {
+                Slot::Stepped(o) => Some(o),
+                Slot::Restarted => None,
+            };
+            reward[i] = outcome.map_or(0.0, |o| o.rewards.get(self.task));
+            terminated[i] = outcome.is_some_and(|o| o.terminated);
+            truncated[i] = outcome.is_some_and(|o| o.truncated);
+            match outcome {
+                Some(o) => row.copy_from_slice(&numbers(o)),
+                None => row.fill(0.0),
             }
+            end[i] = end_code(outcome.and_then(|o| o.end));
+            collision[i] = collider_code(outcome.and_then(|o| o.info.collision));
+            restarted[i] = outcome.is_none();
         }
         Ok(())
     }
