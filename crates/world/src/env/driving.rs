@@ -572,7 +572,7 @@ impl DrivingEnv {
     /// The observation, with the other cars as `around` finds them (measured once a step,
     /// for the step info and the vector both).
     fn observation(&self, around: &Surroundings) -> Observation {
-        let mut bev = vec![0; self.frames.len() * self.frames[0].len()];
+        let mut bev = vec![0; self.view_len()];
         let mut vector = [0.0; VECTOR];
         self.write_observation(around, &mut bev, &mut vector);
         Observation { bev, vector }
