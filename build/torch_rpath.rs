@@ -18,7 +18,8 @@ fn torch_lib_dir() -> Option<String> {
     None
 }
 
-fn main() {
+/// Records libtorch's folder as the binaries' rpath; returns that folder where found.
+fn link_torch() -> Option<String> {
     println!("cargo:rerun-if-env-changed=LIBTORCH");
     println!("cargo:rerun-if-env-changed=PATH");
     println!("cargo:rerun-if-changed=build.rs");
@@ -26,13 +27,15 @@ fn main() {
     // `no_torch_cuda`: this libtorch has no CUDA library, and the tests that load it are
     // listed as ignored.
     println!("cargo::rustc-check-cfg=cfg(no_torch_cuda)");
-    match torch_lib_dir() {
+    let dir = torch_lib_dir();
+    match &dir {
         Some(dir) => {
             println!("cargo:rustc-link-arg=-Wl,-rpath,{dir}");
-            if !std::path::Path::new(&dir).join("libtorch_cuda.so").exists() {
+            if !std::path::Path::new(dir).join("libtorch_cuda.so").exists() {
                 println!("cargo:rustc-cfg=no_torch_cuda");
             }
         }
         None => println!("cargo:warning=libtorch not found: run through ./indrive or scripts/test, which set up the Python environment"),
     }
+    dir
 }

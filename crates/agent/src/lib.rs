@@ -12,6 +12,7 @@ pub mod explore;
 pub mod hold;
 pub mod nn;
 pub mod probe;
+pub mod profile;
 pub mod replay;
 pub mod tb;
 pub mod toy;

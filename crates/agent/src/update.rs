@@ -17,6 +17,7 @@ use crate::agent::{seed_of, Agent};
 use crate::behavior::{
     steer_change_penalty, steering_penalty, task_head_reward, EarlierSteps, ReplayTargets,
 };
+use crate::profile::part;
 use crate::replay::{Replay, Stored};
 use crate::world_model::{Batch, WorldModel};
 
@@ -87,7 +88,7 @@ fn batch_of(agent: &Agent, seqs: &[Vec<&Stored>], task: usize) -> (Batch, Tensor
 
 /// One update: a batch from the replay, the world model, then the actor-critic from the
 /// batch's posterior states.
-pub(crate) fn update(
+pub fn update(
     agent: &mut Agent,
     replay: &Replay,
     seed: u64,
@@ -98,22 +99,26 @@ pub(crate) fn update(
     let (b, t) = (tc.batch as usize, tc.seq as usize);
     let mut rng = ChaCha8Rng::seed_from_u64(seed_of(seed, 4, k) as u64);
     tch::manual_seed(seed_of(seed, 5, k));
-    let seqs = replay
-        .sample(b, t, tc.terminal_share, tc.terminal_place, &mut rng)
-        .context("the replay holds no full sequence yet")?;
-    let (batch, real_reward, last) = batch_of(agent, &seqs, task);
+    // Wall-clock of each part, so a run's metrics say where its updates spend their time.
+    let mut m = BTreeMap::new();
+    let (batch, real_reward, last) = part("batch", &mut m, || -> Result<_> {
+        let seqs = replay
+            .sample(b, t, tc.terminal_share, tc.terminal_place, &mut rng)
+            .context("the replay holds no full sequence yet")?;
+        Ok(batch_of(agent, &seqs, task))
+    })?;
     let end_penalty = agent.cfg.end_penalty();
     let (bi, ti) = (b as i64, t as i64);
-    // Wall-clock of each part, so a run's metrics say where its updates spend their time.
-    let clock = std::time::Instant::now();
-    let (mut m, starts) = match agent.head_opt.as_mut() {
+    let (wm_m, starts) = part("world_model", &mut m, || match agent.head_opt.as_mut() {
         Some(opt) => agent.wm.train_reward_head(&batch, opt),
         None => agent.wm.train_step(&batch),
-    };
-    m.insert("time/world_model_ms".into(), ms_since(clock));
+    });
+    m.extend(wm_m);
     let ex = agent.cfg.explore.clone();
     if let Some(x) = agent.explorer.as_mut() {
-        let loss = x.curiosity.train(&starts, &batch.action, bi, ti);
+        let loss = part("curiosity", &mut m, || {
+            x.curiosity.train(&starts, &batch.action, bi, ti)
+        });
         m.insert("explore/curiosity_loss".into(), loss);
         let cur = &x.curiosity;
         // Design note eq. 1 and 5: r = alpha r_ext + (1 - alpha) r_int + steering penalty.
@@ -126,7 +131,10 @@ pub(crate) fn update(
             }
             r
         };
-        for (k, v) in x.ac.train(&agent.wm, &starts, &reward) {
+        let ac_m = part("explore_actor_critic", &mut m, || {
+            x.ac.train(&agent.wm, &starts, &reward)
+        });
+        for (k, v) in ac_m {
             m.insert(k.replace("ac/", "explore/"), v);
         }
         if !ex.task_actor_critic {
@@ -203,17 +211,13 @@ pub(crate) fn update(
     } else {
         starts
     };
-    let clock = std::time::Instant::now();
-    let ac_m = agent
-        .ac
-        .train_with_replay(&agent.wm, &starts, &task_reward, Some(&targets));
+    let ac_m = part("actor_critic", &mut m, || {
+        agent
+            .ac
+            .train_with_replay(&agent.wm, &starts, &task_reward, Some(&targets))
+    });
     m.extend(ac_m);
-    m.insert("time/actor_critic_ms".into(), ms_since(clock));
     Ok(m)
-}
-
-fn ms_since(t: std::time::Instant) -> f64 {
-    t.elapsed().as_secs_f64() * 1e3
 }
 
 #[cfg(test)]

@@ -39,10 +39,18 @@ enum BenchCommand {
         json: bool,
     },
     /// One whole learner update (world model and actor-critic) on random 64 x 64 data, at
-    /// the sizes of shared/bench/README.md, beside sheeprl when it is installed
+    /// the sizes of shared/bench/README.md, beside sheeprl when it is installed; or, with
+    /// --preset, of a preset as training runs it, part by part, with its operation counts
     Learner {
         #[arg(long, value_enum, default_value = "small")]
         size: LearnerSize,
+        /// A preset (cpu, tiny, paper, or a TOML file): its update as training runs it,
+        /// each part's time, libtorch operations and floating-point work
+        #[arg(long, conflicts_with_all = ["sheeprl_python", "bf16", "bf16_activations"])]
+        preset: Option<String>,
+        /// Overrides of the preset's configuration (KEY=VALUE, as `indrive train --set`)
+        #[arg(long = "set", requires = "preset")]
+        sets: Vec<String>,
         /// Updates to time (after two to warm up); the median is reported
         #[arg(long, default_value_t = 8)]
         updates: usize,
@@ -96,6 +104,22 @@ pub fn run(args: BenchArgs) -> Result<()> {
             json,
         } => bench_map(&map, repeats.max(1), queries.max(1), carla_python, json),
         BenchCommand::Learner {
+            preset: Some(preset),
+            sets,
+            updates,
+            ensemble,
+            device,
+            json,
+            ..
+        } => crate::bench_preset::run(crate::bench_preset::PresetBench {
+            preset: &preset,
+            sets: &sets,
+            ensemble,
+            updates: updates.max(1),
+            device: device.device()?,
+            json,
+        }),
+        BenchCommand::Learner {
             size,
             updates,
             ensemble,
@@ -104,6 +128,7 @@ pub fn run(args: BenchArgs) -> Result<()> {
             bf16_activations,
             device,
             json,
+            ..
         } => bench_learner(
             size,
             updates.max(1),

@@ -1,6 +1,7 @@
 //! The `indrive` command line: argument parsing, progress and output; glue only.
 
 mod bench_cmd;
+mod bench_preset;
 mod cuda;
 mod experiment_cmd;
 mod experiment_plan;
