@@ -1,9 +1,15 @@
-//! The learner's numbers on fixed batches: two updates of small agents (the `cpu` preset's
-//! settings with an exploration ensemble; DreamerV2 on the `tiny` preset) must give the
-//! losses, returns and gradient norms in `tests/data/update_numbers.json` to float
-//! tolerance. A change that is meant to compute the same update faster keeps this test
-//! green; one that changes what the learner computes rewrites the file on purpose
+//! The learner's numbers on a fixed batch: the first update of small agents (the `cpu`
+//! preset's settings with an exploration ensemble; DreamerV2 on the `tiny` preset) must
+//! give the losses, returns and gradient norms in `tests/data/update_numbers.json` to
+//! float tolerance. A change that is meant to compute the same update faster keeps this
+//! test green; one that changes what the learner computes rewrites the file on purpose
 //! (`INDRIVE_BLESS=1 cargo test -p indrive-agent --test update_numbers`).
+//!
+//! Only numbers computed before any weight changes in a way that a sample depends on are
+//! compared: a weight that differs in its last bit can turn a categorical draw to another
+//! class, after which the numbers part by percents. So the world model's numbers come from
+//! an update of a learning world model, and the actor-critics' from one of a frozen world
+//! model (whose reward head alone learns, which no draw depends on).
 
 use std::collections::BTreeMap;
 use std::path::PathBuf;
@@ -55,6 +61,7 @@ fn numbers(
     algo: Algo,
     sets: &[&str],
     explore: bool,
+    frozen: bool,
 ) -> BTreeMap<String, f64> {
     let sets: Vec<String> = sets.iter().map(|s| s.to_string()).collect();
     let cfg = Config::build(preset, algo, &sets).unwrap();
@@ -64,14 +71,21 @@ fn numbers(
     if explore {
         agent = agent.with_explorer();
     }
+    if frozen {
+        agent.freeze_world_model();
+    }
     let replay = replay(bev.frames * bev.size * bev.size);
-    let mut out = BTreeMap::new();
-    for k in 0..2 {
-        let m: BTreeMap<String, f64> = update(&mut agent, &replay, 11, k, 0).unwrap();
-        for (key, v) in m.into_iter().filter(|(k, _)| !k.starts_with("time/")) {
-            assert!(v.is_finite(), "{name}: {key} = {v}");
-            out.insert(format!("{k} {key}"), v);
+    let m: BTreeMap<String, f64> = update(&mut agent, &replay, 11, 0, 0).unwrap();
+    let keep = |k: &str| {
+        if frozen {
+            !k.starts_with("wm/") || k.starts_with("wm/reward")
+        } else {
+            k.starts_with("wm/")
         }
+    };
+    let out: BTreeMap<String, f64> = m.into_iter().filter(|(k, _)| keep(k)).collect();
+    for (key, v) in &out {
+        assert!(v.is_finite(), "{name}: {key} = {v}");
     }
     out
 }
@@ -94,14 +108,29 @@ fn updates_compute_the_recorded_numbers() {
         "explore.task_actor_critic=true",
     ];
     let mut got = BTreeMap::new();
-    got.insert(
-        "cpu_explore",
-        numbers("cpu_explore", "cpu", Algo::Dreamerv3, &small, true),
-    );
-    got.insert(
-        "tiny_dreamerv2",
-        numbers("tiny_dreamerv2", "tiny", Algo::Dreamerv2, &[], false),
-    );
+    for (name, preset, algo, sets, frozen) in [
+        ("cpu_world_model", "cpu", Algo::Dreamerv3, &small[..], false),
+        ("cpu_behaviour", "cpu", Algo::Dreamerv3, &small[..], true),
+        (
+            "dreamerv2_world_model",
+            "tiny",
+            Algo::Dreamerv2,
+            &[][..],
+            false,
+        ),
+        (
+            "dreamerv2_behaviour",
+            "tiny",
+            Algo::Dreamerv2,
+            &[][..],
+            true,
+        ),
+    ] {
+        got.insert(
+            name,
+            numbers(name, preset, algo, sets, preset == "cpu", frozen),
+        );
+    }
     let path = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("tests/data/update_numbers.json");
     if std::env::var("INDRIVE_BLESS").is_ok_and(|v| v == "1") {
         std::fs::create_dir_all(path.parent().unwrap()).unwrap();
@@ -114,9 +143,15 @@ fn updates_compute_the_recorded_numbers() {
         let w = &want[*name];
         let (keys, recorded): (Vec<_>, Vec<_>) = (values.keys().collect(), w.keys().collect());
         assert_eq!(keys, recorded, "{name}: the metrics");
+        if std::env::var("INDRIVE_SHOW").is_ok() {
+            for (key, a) in values {
+                let b = w[key];
+                eprintln!("{name} {key}: {:.2e}", (a - b).abs() / b.abs().max(1e-2));
+            }
+        }
         for (key, a) in values {
             let b = w[key];
-            let tol = 2e-3 * b.abs().max(1e-2);
+            let tol = 1e-4 * b.abs().max(1e-2);
             assert!((a - b).abs() <= tol, "{name}: {key} is {a}, recorded {b}");
         }
     }
