@@ -9,7 +9,9 @@
 //! compared: a weight that differs in its last bit can turn a categorical draw to another
 //! class, after which the numbers part by percents. So the world model's numbers come from
 //! an update of a learning world model, and the actor-critics' from one of a frozen world
-//! model (whose reward head alone learns, which no draw depends on).
+//! model (whose reward head alone learns, which no draw depends on). Every optimiser's
+//! epsilon is raised to 1e-3 here: Adam's first step is about the sign of each gradient
+//! element, and where an element is within float rounding of 0 its sign is noise.
 
 use std::collections::BTreeMap;
 use std::path::PathBuf;
@@ -63,7 +65,13 @@ fn numbers(
     explore: bool,
     frozen: bool,
 ) -> BTreeMap<String, f64> {
-    let sets: Vec<String> = sets.iter().map(|s| s.to_string()).collect();
+    let eps = [
+        "optim.model_eps=1e-3",
+        "optim.actor_eps=1e-3",
+        "optim.critic_eps=1e-3",
+        "explore.ensemble.eps=1e-3",
+    ];
+    let sets: Vec<String> = sets.iter().chain(&eps).map(|s| s.to_string()).collect();
     let cfg = Config::build(preset, algo, &sets).unwrap();
     let bev = cfg.env.world.bev;
     tch::manual_seed(0);
@@ -77,7 +85,9 @@ fn numbers(
     let replay = replay(bev.frames * bev.size * bev.size);
     let m: BTreeMap<String, f64> = update(&mut agent, &replay, 11, 0, 0).unwrap();
     let keep = |k: &str| {
-        if frozen {
+        if k.starts_with("time/") {
+            false
+        } else if frozen {
             !k.starts_with("wm/") || k.starts_with("wm/reward")
         } else {
             k.starts_with("wm/")
