@@ -8,6 +8,29 @@
 
 use tch::{Kind, Tensor};
 
+/// A tensor as tch holds it: a pointer to libtorch's `at::Tensor`.
+type TensorPtr = *const std::ffi::c_void;
+
+extern "C" {
+    /// `csrc/adam.cpp`: the clip by the global norm and one fused Adam step over the
+    /// lists; returns the norm before clipping, or -1 with the error written.
+    fn indrive_adam_step(
+        params: *const TensorPtr,
+        grads: *const TensorPtr,
+        m: *const TensorPtr,
+        v: *const TensorPtr,
+        n: usize,
+        step: i64,
+        lr: f64,
+        beta1: f64,
+        beta2: f64,
+        eps: f64,
+        clip: f64,
+        error: *mut u8,
+        error_len: usize,
+    ) -> f64;
+}
+
 #[derive(Debug)]
 pub struct Adam {
     pub names: Vec<String>,
@@ -60,33 +83,48 @@ impl Adam {
     }
 
     /// One update from given gradients; returns their global norm before clipping.
-    pub fn apply(&mut self, mut grads: Vec<Tensor>) -> f64 {
+    pub fn apply(&mut self, grads: Vec<Tensor>) -> f64 {
         let _guard = tch::no_grad_guard();
-        let norm = global_norm(&grads);
-        if norm > self.clip {
-            let scale = self.clip / (norm + 1e-6);
-            for g in &mut grads {
-                *g = &*g * scale;
-            }
-        }
         self.steps += 1;
-        let (b1, b2) = (self.beta1, self.beta2);
-        let c1 = 1.0 - b1.powi(self.steps as i32);
-        let c2 = 1.0 - b2.powi(self.steps as i32);
-        for ((p, g), (m, v)) in self
-            .params
-            .iter_mut()
-            .zip(&grads)
-            .zip(self.m.iter_mut().zip(self.v.iter_mut()))
-        {
-            // In place, as PyTorch's Adam: m = b1 m + (1 - b1) g, v = b2 v + (1 - b2) g^2,
-            // p -= lr (m / c1) / (sqrt(v / c2) + eps). Three temporaries per tensor instead
-            // of nine, and five fewer passes over the parameters.
-            let _ = m.lerp_(g, 1.0 - b1);
-            let _ = v.g_mul_scalar_(b2).addcmul_(&(g * (1.0 - b2)), g);
-            let mut denom = &*v / c2;
-            let _ = denom.sqrt_().g_add_scalar_(self.eps);
-            let _ = p.addcdiv_(&(&*m * (-self.lr / c1)), &denom);
+        let ptrs = |v: &[Tensor]| {
+            v.iter()
+                .map(|t| t.as_ptr() as TensorPtr)
+                .collect::<Vec<_>>()
+        };
+        let (p, g, m, v) = (
+            ptrs(&self.params),
+            ptrs(&grads),
+            ptrs(&self.m),
+            ptrs(&self.v),
+        );
+        let mut error = [0u8; 512];
+        // SAFETY: four arrays of `n` live tensors (held by `self` and `grads` for the
+        // call), which the step changes in place; the error buffer's length is passed.
+        let norm = unsafe {
+            indrive_adam_step(
+                p.as_ptr(),
+                g.as_ptr(),
+                m.as_ptr(),
+                v.as_ptr(),
+                p.len(),
+                self.steps,
+                self.lr,
+                self.beta1,
+                self.beta2,
+                self.eps,
+                self.clip,
+                error.as_mut_ptr(),
+                error.len(),
+            )
+        };
+        if norm < 0.0 {
+            let end = error.iter().position(|&b| b == 0).unwrap_or(error.len());
+            // The parameters are tensors this optimiser made or was given alike; libtorch
+            // refuses only what this code got wrong.
+            panic!(
+                "the Adam step failed: {}",
+                String::from_utf8_lossy(&error[..end])
+            );
         }
         norm
     }
@@ -150,6 +188,30 @@ mod tests {
 
     fn param(v: &[f32]) -> Tensor {
         Tensor::from_slice(v).set_requires_grad(true)
+    }
+
+    #[test]
+    fn a_gradient_laid_out_transposed_steps_as_a_contiguous_one() {
+        let _torch = crate::torch_serial();
+        // One parameter [2, 3] with the gradient [[1, -2, 3], [-4, 5, -6]], once contiguous,
+        // once as the transpose of a [3, 2] tensor (as autograd hands over the weight of
+        // a batched product).
+        let g = Tensor::from_slice(&[1.0f32, -2.0, 3.0, -4.0, 5.0, -6.0]).reshape([2, 3]);
+        let transposed = g.t_copy().contiguous().tr();
+        assert!(!transposed.is_contiguous() && transposed.equal(&g));
+        let step = |grad: Tensor| {
+            let p = Tensor::zeros([2, 3], (Kind::Float, tch::Device::Cpu)).set_requires_grad(true);
+            let mut opt = Adam::new(vec![("p".into(), p.shallow_clone())], 0.1, 1e-8, 100.0);
+            opt.apply(vec![grad]);
+            Vec::<f32>::try_from(p.detach().flatten(0, -1)).unwrap()
+        };
+        // Adam's first step is -lr times each element's sign.
+        let want = [-0.1f32, 0.1, -0.1, 0.1, -0.1, 0.1];
+        for got in [step(transposed), step(g)] {
+            for (v, w) in got.iter().zip(want) {
+                assert!((v - w).abs() < 1e-6, "{got:?}");
+            }
+        }
     }
 
     #[test]
