@@ -80,15 +80,9 @@ impl Disagreement {
         )
     }
 
+    /// Every member's prediction [K, ..., O], as one stacked computation.
     fn predict_all(&self, x: &Tensor) -> Tensor {
-        Tensor::stack(
-            &self
-                .members
-                .iter()
-                .map(|m| m.forward(x))
-                .collect::<Vec<_>>(),
-            0,
-        )
+        Mlp::forward_stacked(&self.members, x)
     }
 
     /// One update on inputs [N, I] toward targets [N, O] (both detached here): the mean

@@ -257,6 +257,9 @@ pub fn train(
     let mut next_log = (env_steps / tc.log_every.max(1) + 1) * tc.log_every.max(1);
     let (mut log_steps, mut log_t) = (env_steps, Instant::now());
     let mut log_updates = updates;
+    // The wall-clock since the last log row spent in updates and in evaluations: the rest
+    // is acting, stepping the worlds and writing the replay.
+    let (mut log_update_s, mut log_eval_s) = (0.0f64, 0.0f64);
     // The training steps since the last log row, counted as evaluations count theirs: how
     // the episodes ended and the red lights run, what the policy does wrong as it learns.
     let mut log_tally = Tally::default();
@@ -334,13 +337,16 @@ pub fn train(
             let due = ((env_steps - prefill) as f64 * tc.train_ratio / per_update) as u64 + 1;
             // Ctrl-C is heard between updates too: a chunk's updates can take minutes. The
             // updates left over run after the first step of the resumed run.
+            let clock = Instant::now();
             while updates < due && !stop.load(Ordering::SeqCst) {
                 last_metrics = update(&mut agent, &replay, tc.seed, updates, ti)?;
                 updates += 1;
             }
+            log_update_s += clock.elapsed().as_secs_f64();
         }
         if env_steps >= next_eval && tc.eval_episodes > 0 {
             next_eval += tc.eval_every.max(1);
+            let clock = Instant::now();
             let mut eval_envs = (0..tc.eval_episodes.min(EVAL_WORLDS))
                 .map(|_| make_env(WorldUse::Evaluation))
                 .collect::<Result<Vec<_>>>()?;
@@ -367,6 +373,7 @@ pub fn train(
                 serde_json::json!({"env_steps": env_steps, "eval": res})
             )?;
             last_eval = Some(res);
+            log_eval_s += clock.elapsed().as_secs_f64();
         }
         if env_steps >= next_log {
             next_log += tc.log_every.max(1);
@@ -379,7 +386,10 @@ pub fn train(
             } else {
                 recent.iter().sum::<f64>() / recent.len() as f64
             };
-            let mut row = serde_json::json!({"env_steps": env_steps, "updates": updates, "episodes": episodes, "steps_per_s": fps, "updates_per_s": ups, "return": ret});
+            let mut row = serde_json::json!({"env_steps": env_steps, "updates": updates, "episodes": episodes, "steps_per_s": fps, "updates_per_s": ups, "return": ret,
+                "time/update_share": log_update_s / dt, "time/eval_share": log_eval_s / dt,
+                "time/other_share": 1.0 - (log_update_s + log_eval_s) / dt});
+            (log_update_s, log_eval_s) = (0.0, 0.0);
             progress.annotate(&mut row);
             for (k, v) in &last_metrics {
                 row[k] = (*v).into();

@@ -248,9 +248,12 @@ impl WorldModel {
 
     /// The recurrent half of a step: the next deterministic state from `s` and `action`.
     fn recur(&self, s: &State, action: &Tensor) -> Tensor {
-        // Actions are divided by max(1, |a|): bounded inputs whatever the policy emits.
-        let a = action / action.abs().clamp_min(1.0).detach();
-        let x = self.img_in.forward(&Tensor::cat(&[&s.z, &a], -1));
+        self.recur_bounded(s, &bounded(action))
+    }
+
+    /// `recur` with the action already through `bounded`.
+    fn recur_bounded(&self, s: &State, action: &Tensor) -> Tensor {
+        let x = self.img_in.forward(&Tensor::cat(&[&s.z, action], -1));
         self.gru.forward(&x, &s.h)
     }
 
@@ -270,7 +273,13 @@ impl WorldModel {
     ) -> (State, Tensor) {
         let init = self.initial(first.size()[0]);
         let embed = self.project_embed(embed);
-        self.obs_step_with(s, action, &embed, first, &init)
+        let m = first.unsqueeze(-1);
+        let keep = 1.0 - &m;
+        let restart = State {
+            h: &init.h * &m,
+            z: &init.z * &m,
+        };
+        self.obs_step_with(s, &bounded(&(action * &keep)), &embed, &keep, &restart)
     }
 
     /// The embedding's share of the posterior's first product ([..., E] -> [..., units]).
@@ -278,29 +287,28 @@ impl WorldModel {
         self.post.project_tail(embed, self.cfg.deter)
     }
 
-    /// `obs_step` with the initial state of the batch given, and the embedding already
-    /// through its share of the posterior's first product (`project_embed`): a sequence
-    /// computes both once, the state because it is deterministic, the projection as one
-    /// product over all its steps instead of a small one per step. Returns the posterior
-    /// state and logits; the prior's logits depend on the deterministic state alone and
-    /// nothing of the next step needs them, so a sequence computes them for all its steps
-    /// at once (and draws no prior sample, which the posterior step would discard).
+    /// `obs_step` with what does not depend on the recurrent state computed beforehand,
+    /// as a sequence computes it once for all its steps: the action masked where an
+    /// episode begins and through `bounded`; `keep` [N, 1], 0 where an episode begins;
+    /// `restart`, the initial state where one begins and 0 elsewhere; the embedding through
+    /// its share of the posterior's first product (`project_embed`), one product over all
+    /// steps instead of a small one per step. Returns the posterior state and logits; the
+    /// prior's logits depend on the deterministic state alone and nothing of the next step
+    /// needs them, so a sequence computes them for all its steps at once (and draws no
+    /// prior sample, which the posterior step would discard).
     fn obs_step_with(
         &self,
         s: &State,
         action: &Tensor,
         embed_projected: &Tensor,
-        first: &Tensor,
-        init: &State,
+        keep: &Tensor,
+        restart: &State,
     ) -> (State, Tensor) {
-        let m = first.unsqueeze(-1);
-        let keep = 1.0 - &m;
         let s = State {
-            h: &s.h * &keep + &init.h * &m,
-            z: &s.z * &keep + &init.z * &m,
+            h: &s.h * keep + &restart.h,
+            z: &s.z * keep + &restart.z,
         };
-        let action = action * &keep;
-        let h = self.recur(&s, &action);
+        let h = self.recur_bounded(&s, action);
         let post_logits = self.groups(&self.post.forward_split(&h, embed_projected));
         let z = self.flat_z(&OneHot::new(&post_logits, self.cfg.unimix).sample());
         (State { h, z }, post_logits)
@@ -330,15 +338,26 @@ impl WorldModel {
         let (b, t) = (embed.size()[0], embed.size()[1]);
         let init = self.initial(b);
         let mut s = start.unwrap_or_else(|| init.copy());
+        // What does not depend on the recurrent state, for all steps at once.
         let embed = self.project_embed(embed);
+        let m = first.unsqueeze(-1);
+        let keep = 1.0 - &m;
+        let action = bounded(&(action * &keep));
+        let restart = State {
+            h: init.h.unsqueeze(1) * &m,
+            z: init.z.unsqueeze(1) * &m,
+        };
         let (mut hs, mut zs, mut posts) = (vec![], vec![], vec![]);
         for k in 0..t {
             let (ns, post) = self.obs_step_with(
                 &s,
                 &action.select(1, k),
                 &embed.select(1, k),
-                &first.select(1, k),
-                &init,
+                &keep.select(1, k),
+                &State {
+                    h: restart.h.select(1, k),
+                    z: restart.z.select(1, k),
+                },
             );
             hs.push(ns.h.shallow_clone());
             zs.push(ns.z.shallow_clone());
@@ -487,6 +506,12 @@ impl WorldModel {
         };
         (m, starts)
     }
+}
+
+/// Actions divided by max(1, |a|): bounded inputs to the dynamics whatever the policy
+/// emits.
+fn bounded(action: &Tensor) -> Tensor {
+    action / action.abs().clamp_min(1.0).detach()
 }
 
 /// Trainable variables of a store, sorted by name (a fixed order for optimiser state).

@@ -296,6 +296,103 @@ impl Mlp {
             None => y,
         }
     }
+
+    /// The outputs [K, ..., O] of `members` (K MLPs built alike, with an output layer) on
+    /// one input [..., I]: the first layers as one product of their weights side by side,
+    /// every later layer as one batched product, where each member alone would make K
+    /// small products (and K norms) per layer. The same values as each member's
+    /// `forward`, to float rounding; gradients reach each member's weights.
+    pub fn forward_stacked(members: &[Mlp], x: &Tensor) -> Tensor {
+        let k = members.len() as i64;
+        let size = x.size();
+        let (lead, input) = (&size[..size.len() - 1], size[size.len() - 1]);
+        let x = x.reshape([-1, input]);
+        let n = x.size()[0];
+        let first: Vec<&Dense> = members.iter().map(|m| &m.blocks[0]).collect();
+        let w = Tensor::cat(&first.iter().map(|d| &d.lin.ws).collect::<Vec<_>>(), 0);
+        let b = first[0].lin.bs.as_ref().map(|_| {
+            Tensor::cat(
+                &first
+                    .iter()
+                    .map(|d| d.lin.bs.as_ref().expect("members are built alike"))
+                    .collect::<Vec<_>>(),
+                0,
+            )
+        });
+        let y = hidden(in_precision(&x).linear(&in_precision(&w), b.as_ref().map(in_precision)));
+        // [N, K * U] -> [K, N, U]
+        let mut y = Dense::finish_stacked(&first, y.reshape([n, k, -1]).transpose(0, 1));
+        for l in 1..members[0].blocks.len() {
+            let layer: Vec<&Dense> = members.iter().map(|m| &m.blocks[l]).collect();
+            let lins: Vec<&nn::Linear> = layer.iter().map(|d| &d.lin).collect();
+            y = Dense::finish_stacked(&layer, stacked_product(&lins, &y));
+        }
+        let outs: Vec<&nn::Linear> = members
+            .iter()
+            .map(|m| {
+                m.out
+                    .as_ref()
+                    .expect("stacked members have an output layer")
+            })
+            .collect();
+        let y = output(stacked_product(&outs, &y));
+        let o = y.size()[2];
+        y.reshape([&[k][..], lead, &[o][..]].concat())
+    }
+}
+
+/// K linear layers built alike applied to their own inputs [K, N, I] -> [K, N, O], as one
+/// batched product.
+fn stacked_product(lins: &[&nn::Linear], x: &Tensor) -> Tensor {
+    let w = Tensor::stack(&lins.iter().map(|l| &l.ws).collect::<Vec<_>>(), 0); // [K, O, I]
+    let y = in_precision(x).bmm(&in_precision(&w).transpose(1, 2));
+    let y = match lins[0].bs.as_ref() {
+        Some(_) => {
+            let b = Tensor::stack(
+                &lins
+                    .iter()
+                    .map(|l| l.bs.as_ref().expect("layers are built alike"))
+                    .collect::<Vec<_>>(),
+                0,
+            );
+            y + in_precision(&b).unsqueeze(1)
+        }
+        None => y,
+    };
+    hidden(y)
+}
+
+impl Dense {
+    /// `finish` of K blocks built alike on their own hidden values [K, N, U]: one norm
+    /// over all, each member's scale and shift, the activation.
+    fn finish_stacked(blocks: &[&Dense], y: Tensor) -> Tensor {
+        let y = match &blocks[0].norm {
+            Some(_) => {
+                let u = y.size()[2];
+                let kind = y.kind();
+                let stack = |get: fn(&nn::LayerNorm) -> Option<&Tensor>| {
+                    let parts: Option<Vec<&Tensor>> = blocks
+                        .iter()
+                        .map(|d| d.norm.as_ref().and_then(get))
+                        .collect();
+                    parts.map(|p| Tensor::stack(&p, 0).unsqueeze(1)) // [K, 1, U]
+                };
+                // tch's default epsilon, which every LayerNorm here is built with.
+                let z = y.layer_norm([u], None::<Tensor>, None::<Tensor>, 1e-5, false);
+                let z = match stack(|n| n.ws.as_ref()) {
+                    Some(w) => z * w,
+                    None => z,
+                };
+                let z = match stack(|n| n.bs.as_ref()) {
+                    Some(b) => z + b,
+                    None => z,
+                };
+                z.to_kind(kind)
+            }
+            None => y,
+        };
+        blocks[0].act.apply(&y)
+    }
 }
 
 /// GRU cell with LayerNorm on the 3 x deter gate projection and update-gate bias -1
@@ -573,6 +670,59 @@ mod tests {
         for (name, v) in vs.variables() {
             assert_eq!(v.kind(), Kind::Float, "{name}");
             assert!(v.grad().defined(), "{name} has no gradient");
+        }
+    }
+
+    #[test]
+    fn stacked_members_compute_what_each_computes_alone() {
+        let _torch = crate::torch_serial();
+        for (layers, norm) in [(1, true), (2, true), (2, false)] {
+            tch::manual_seed(23);
+            let vs = nn::VarStore::new(Device::Cpu);
+            let members: Vec<Mlp> = (0..3)
+                .map(|k| {
+                    Mlp::new(
+                        vs.root() / format!("m{k}"),
+                        10,
+                        16,
+                        layers,
+                        Some(6),
+                        norm,
+                        Act::Silu,
+                        false,
+                    )
+                })
+                .collect();
+            let x = Tensor::randn([4, 5, 10], (Kind::Float, Device::Cpu));
+            let alone = Tensor::stack(
+                &members.iter().map(|m| m.forward(&x)).collect::<Vec<_>>(),
+                0,
+            );
+            let stacked = Mlp::forward_stacked(&members, &x);
+            assert_eq!(stacked.size(), [3, 4, 5, 6]);
+            let dv = f64::try_from((&alone - &stacked).abs().max()).unwrap();
+            assert!(dv < 1e-5, "{layers} {norm}: values differ by {dv}");
+            // Each member's weights get the gradient they get alone.
+            let grads = |y: &Tensor| {
+                let vars: Vec<Tensor> = {
+                    let v = vs.variables();
+                    let mut names: Vec<_> = v.keys().cloned().collect();
+                    names.sort();
+                    names.into_iter().map(|n| v[&n].shallow_clone()).collect()
+                };
+                let loss = (y * y.ones_like().cumsum(-1, Kind::Float))
+                    .square()
+                    .sum(Kind::Float);
+                Tensor::run_backward(&[loss], &vars.iter().collect::<Vec<_>>(), false, false)
+            };
+            for (a, b) in grads(&alone).iter().zip(grads(&stacked)) {
+                let scale = f64::try_from(a.abs().max()).unwrap().max(1e-6);
+                let d = f64::try_from((a - b).abs().max()).unwrap();
+                assert!(
+                    d < 1e-4 * scale.max(1.0),
+                    "{layers} {norm}: gradients differ by {d} of {scale}"
+                );
+            }
         }
     }
 
