@@ -597,3 +597,48 @@ fn a_full_disk_ends_the_run_with_an_error_and_the_last_checkpoint_resumes() {
     assert_eq!(last_json(&out)["resumed_from_step"].as_u64(), Some(300));
     std::fs::remove_dir_all(&dir).ok();
 }
+
+#[test]
+fn bench_learner_times_a_presets_update_part_by_part() {
+    let (code, out, err) = indrive(&[
+        "bench",
+        "learner",
+        "--preset",
+        "tiny",
+        "--ensemble",
+        "2",
+        "--updates",
+        "1",
+        "--json",
+    ]);
+    assert_eq!(code, 0, "{err}");
+    let v = last_json(&out);
+    let parts: Vec<&str> = v["parts"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|p| p["part"].as_str().unwrap())
+        .collect();
+    assert_eq!(
+        parts,
+        [
+            "batch",
+            "world_model",
+            "curiosity",
+            "explore_actor_critic",
+            "actor_critic"
+        ]
+    );
+    // Every part that learns dispatches operations, runs backward nodes and does work.
+    for p in &v["parts"].as_array().unwrap()[1..] {
+        assert!(p["forward_ops"].as_i64().unwrap() > 10, "{p}");
+        assert!(p["backward_nodes"].as_i64().unwrap() > 0, "{p}");
+        assert!(p["gflop"].as_f64().unwrap() > 0.0, "{p}");
+    }
+    assert!(v["matmul_gflops_f32"].as_f64().unwrap() > 0.1);
+    assert!(v["update_over_floor"].as_f64().unwrap() > 1.0);
+    // A preset that does not exist is named in the error.
+    let (code, _, err) = indrive(&["bench", "learner", "--preset", "no-such", "--updates", "1"]);
+    assert_ne!(code, 0);
+    assert!(err.contains("no-such"), "{err}");
+}
