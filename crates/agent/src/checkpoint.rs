@@ -161,7 +161,7 @@ pub(crate) fn checkpoint_path(logdir: &Path) -> PathBuf {
 
 pub(crate) fn save_checkpoint(
     agent: &Agent,
-    counters: [i64; 3],
+    counters: [i64; 4],
     replay: &Replay,
     logdir: &Path,
 ) -> Result<()> {

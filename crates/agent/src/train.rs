@@ -96,6 +96,10 @@ pub struct Summary {
     pub stopped: bool,
     /// Seconds the final checkpoint took to write (the replay's unwritten steps included).
     pub checkpoint_seconds: f64,
+    /// Decisions after the random prefill whose stored action was not the acting policy's
+    /// own sample, over the whole run (resumes included): 0 unless something other than
+    /// the policy acted.
+    pub overridden_decisions: u64,
 }
 
 /// What a world is made for: training worlds may stall sooner
@@ -108,6 +112,18 @@ pub enum WorldUse {
 
 /// A factory of worlds: the learner knows the Env trait, not what is behind it.
 pub type MakeEnv<'a> = dyn Fn(WorldUse) -> Result<Box<dyn Env + Send>> + Sync + 'a;
+
+/// How many of the decisions in `policy` and `stored` (the same worlds' actions, laid out
+/// world by world) were stored as other than the policy sampled them.
+pub fn overridden(policy: &[f32], stored: &[f32]) -> u64 {
+    let dim = ACTION_DIM as usize;
+    policy
+        .chunks(dim)
+        .zip(stored.chunks(dim))
+        .filter(|(p, s)| p != s)
+        .count() as u64
+        + (policy.len().abs_diff(stored.len()) / dim) as u64
+}
 
 /// The random actions of the prefill for `n` worlds, uniform in [-1, 1] (DreamerV3's
 /// prefill): torch's draw, seeded by the step.
@@ -171,6 +187,7 @@ pub fn train(
     }
     let replay_dir = opts.logdir.join("replay");
     let (mut env_steps, mut updates, mut episodes) = (0u64, 0u64, 0u64);
+    let mut overridden_decisions = 0u64;
     // The agent goes on from a checkpoint, or starts afresh (a new run, or one stopped
     // before its first checkpoint).
     let from_checkpoint = opts.resume && path.exists();
@@ -186,6 +203,7 @@ pub fn train(
             let c =
                 Vec::<i64>::try_from(named.get("counters").context("checkpoint lacks counters")?)?;
             (env_steps, updates, episodes) = (c[0] as u64, c[1] as u64, c[2] as u64);
+            overridden_decisions = c.get(3).copied().unwrap_or(0) as u64;
         } else {
             // Stopped before its first checkpoint (killed): the agent starts afresh from
             // the run's configuration, and the steps every world had taken count as taken,
@@ -209,7 +227,7 @@ pub fn train(
     let ti = task_index(opts.task);
     if let (Some(init), false) = (&opts.init, from_checkpoint) {
         adapt_offline(&mut agent, init, ti, opts.progress.as_ref(), &stop)?;
-        save_checkpoint(&agent, [0, 0, 0], &replay, &opts.logdir)?;
+        save_checkpoint(&agent, [0, 0, 0, 0], &replay, &opts.logdir)?;
     }
     if opts.resume {
         // Rows a stop left past the point the run goes on from would be written again.
@@ -268,12 +286,18 @@ pub fn train(
         // Every world's decisions so far: the counter of the action holds.
         let decision = env_steps / n as u64;
         let (s, mut a) = agent.act(&state, &prev, &obs, &first, false, decision);
+        let sampled = (env_steps >= random_steps)
+            .then(|| Vec::<f32>::try_from(a.flatten(0, -1).to_device(Device::Cpu)))
+            .transpose()?;
         if env_steps < random_steps {
             // Drawn uniformly, then moved onto the policy's values when it is binned, so
             // the model learns from the actions the policy can take.
             a = agent.acting().snap(&prefill_actions(n, device));
         }
         let av = Vec::<f32>::try_from(a.flatten(0, -1).to_device(Device::Cpu))?;
+        if let Some(p) = &sampled {
+            overridden_decisions += overridden(p, &av);
+        }
         let actions: Vec<Action> = av
             .chunks(ACTION_DIM as usize)
             .zip(&obs)
@@ -387,6 +411,7 @@ pub fn train(
                 recent.iter().sum::<f64>() / recent.len() as f64
             };
             let mut row = serde_json::json!({"env_steps": env_steps, "updates": updates, "episodes": episodes, "steps_per_s": fps, "updates_per_s": ups, "return": ret,
+                "overridden_decisions": overridden_decisions,
                 "time/update_share": log_update_s / dt, "time/eval_share": log_eval_s / dt,
                 "time/other_share": 1.0 - (log_update_s + log_eval_s) / dt});
             (log_update_s, log_eval_s) = (0.0, 0.0);
@@ -423,7 +448,12 @@ pub fn train(
         if last_ckpt.elapsed().as_secs_f64() > tc.checkpoint_minutes * 60.0 {
             save_checkpoint(
                 &agent,
-                [env_steps as i64, updates as i64, episodes as i64],
+                [
+                    env_steps as i64,
+                    updates as i64,
+                    episodes as i64,
+                    overridden_decisions as i64,
+                ],
                 &replay,
                 &opts.logdir,
             )?;
@@ -433,7 +463,12 @@ pub fn train(
     let clock = Instant::now();
     save_checkpoint(
         &agent,
-        [env_steps as i64, updates as i64, episodes as i64],
+        [
+            env_steps as i64,
+            updates as i64,
+            episodes as i64,
+            overridden_decisions as i64,
+        ],
         &replay,
         &opts.logdir,
     )?;
@@ -453,6 +488,7 @@ pub fn train(
         eval: last_eval,
         stopped: env_steps < opts.steps,
         checkpoint_seconds,
+        overridden_decisions,
     })
 }
 
@@ -526,6 +562,16 @@ fn adapt_offline(
 
 #[cfg(test)]
 mod tests {
+    #[test]
+    fn a_decision_counts_as_overridden_where_any_of_its_values_differs() {
+        // Three worlds' two-dimensional actions: the second world's steer was replaced.
+        let policy = [0.1f32, 0.5, -0.4, 1.0, 0.0, -1.0];
+        let stored = [0.1f32, 0.5, 0.57, 1.0, 0.0, -1.0];
+        assert_eq!(super::overridden(&policy, &policy), 0);
+        assert_eq!(super::overridden(&policy, &stored), 1);
+        assert_eq!(super::overridden(&policy, &[0.0; 6]), 3);
+    }
+
     use super::*;
 
     #[test]

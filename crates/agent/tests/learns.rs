@@ -381,3 +381,48 @@ fn training_and_evaluation_worlds_are_asked_for_as_such() {
     );
     std::fs::remove_dir_all(&dir).ok();
 }
+
+#[test]
+fn after_the_prefill_every_exploration_decision_is_the_policys_own() {
+    let _turn = serial();
+    tch::set_num_threads(2);
+    let c = cfg(&[
+        "train.envs=2",
+        "train.eval_episodes=0",
+        "train.prefill=200",
+        "train.log_every=100",
+    ]);
+    let dir = logdir("own-decisions");
+    let run = |steps: u64, resume: bool| {
+        let opts = TrainOptions {
+            task: Task::LaneFollowing,
+            steps,
+            logdir: dir.clone(),
+            resume,
+            progress: Silent::shared(),
+            explore: true,
+            init: None,
+        };
+        train(
+            &c,
+            &make,
+            &opts,
+            Device::Cpu,
+            Arc::new(AtomicBool::new(false)),
+        )
+        .unwrap()
+    };
+    // Stopped after the prefill and resumed: the count goes on from the checkpoint.
+    assert_eq!(run(300, false).overridden_decisions, 0);
+    let s = run(500, true);
+    assert_eq!((s.env_steps, s.overridden_decisions), (500, 0));
+    // Every log row says so, from the first.
+    let text = std::fs::read_to_string(dir.join("metrics.jsonl")).unwrap();
+    let counts: Vec<u64> = text
+        .lines()
+        .filter_map(|l| serde_json::from_str::<serde_json::Value>(l).ok())
+        .filter_map(|r| r["overridden_decisions"].as_u64())
+        .collect();
+    assert_eq!(counts, vec![0; 5]);
+    std::fs::remove_dir_all(&dir).ok();
+}

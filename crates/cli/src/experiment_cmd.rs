@@ -211,6 +211,7 @@ impl Runner<'_> {
                 task_returns: r.task_returns,
                 end_causes: r.end_causes,
                 collisions: r.collisions,
+                overridden_decisions: self.overridden_behind(model, run)?,
             };
             indrive_world::atomic_write(&path, serde_json::to_string_pretty(&row)?.as_bytes())?;
             self.timing.add("evaluation", t.elapsed().as_secs_f64())?;
@@ -220,12 +221,38 @@ impl Runner<'_> {
     }
 }
 
-fn read_steps(done: &Path) -> Result<u64> {
-    let v: serde_json::Value = serde_json::from_str(
+impl Runner<'_> {
+    /// `overridden_decisions` summed over the training runs behind the agent of `run`:
+    /// itself (a zero-shot copy counts as the run it copies) and, for InDRiVE, the
+    /// exploration it started from.
+    fn overridden_behind(&self, model: &str, run: &str) -> Result<u64> {
+        let own = run.strip_suffix("-zeroshot").unwrap_or(run);
+        let mut runs = vec![own];
+        if model.starts_with("indrive") && own != "explore" {
+            runs.push("explore");
+        }
+        let mut n = 0;
+        for r in runs {
+            let done = self.dir.join(r).join("done.json");
+            if done.exists() {
+                n += read_done(&done)?["overridden_decisions"]
+                    .as_u64()
+                    .unwrap_or(0);
+            }
+        }
+        Ok(n)
+    }
+}
+
+fn read_done(done: &Path) -> Result<serde_json::Value> {
+    serde_json::from_str(
         &std::fs::read_to_string(done).with_context(|| format!("reading {}", done.display()))?,
     )
-    .with_context(|| format!("{}: not JSON", done.display()))?;
-    Ok(v["env_steps"].as_u64().unwrap_or(0))
+    .with_context(|| format!("{}: not JSON", done.display()))
+}
+
+fn read_steps(done: &Path) -> Result<u64> {
+    Ok(read_done(done)?["env_steps"].as_u64().unwrap_or(0))
 }
 
 /// The preset's plan with the command line's towns, seed and `--set` keys.

@@ -73,6 +73,11 @@ pub struct Row {
     /// The collisions by what was hit (rows written before this was counted have none).
     #[serde(default)]
     pub collisions: BTreeMap<String, u64>,
+    /// Decisions after the random prefill, in every training run behind this agent
+    /// (exploration and adaptation for InDRiVE), whose action was not the acting policy's
+    /// own sample.
+    #[serde(default)]
+    pub overridden_decisions: u64,
 }
 
 /// The agents of Table II, in the report's order.

@@ -243,6 +243,16 @@ pub fn write(dir: &Path, plan: &Plan, tasks: &[Task]) -> Result<PathBuf> {
     for (k, v) in table {
         writeln!(md, "| {k} | {v} |")?;
     }
+    writeln!(
+        md,
+        "\nWhat phase 1 learns from: after the {} random steps of the prefill, every action is \
+         the exploration policy's own sample (the `overridden` column of Table II counts any \
+         other). The exploration actor is paid the intrinsic reward and the steering penalty \
+         only (alpha = {}). The world model's reward head learns the logged lane-following \
+         reward during exploration, as in Plan2Explore; zero-shot in imagination and few-shot \
+         adaptation start from it.",
+        tc.prefill, x.alpha
+    )?;
 
     // Table II.
     writeln!(md, "\n## Table II: success and infraction rates\n")?;
@@ -251,15 +261,19 @@ pub fn write(dir: &Path, plan: &Plan, tasks: &[Task]) -> Result<PathBuf> {
         "SR: episodes that reach their step budget with no infraction (%); IR: episodes ended by \
          a collision, wrong-way driving or leaving the road (%); stalls end an episode too and \
          count in neither. Return: mean episode return under the task's reward; m driven: mean \
-         distance per episode.\n"
+         distance per episode. Overridden: decisions after the random prefill, in the training \
+         runs behind the agent, whose action was not its policy's own sample.\n"
     )?;
     for &task in tasks {
         writeln!(md, "### {}\n", task_title(task))?;
         writeln!(
             md,
-            "| model | exploration steps | task steps | eval episodes | SR seen | IR seen | return seen | m driven seen | SR unseen | IR unseen | return unseen | m driven unseen | end causes (seen; unseen) |"
+            "| model | exploration steps | task steps | eval episodes | SR seen | IR seen | return seen | m driven seen | SR unseen | IR unseen | return unseen | m driven unseen | overridden | end causes (seen; unseen) |"
         )?;
-        writeln!(md, "|---|---|---|---|---|---|---|---|---|---|---|---|---|")?;
+        writeln!(
+            md,
+            "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"
+        )?;
         for (key, name) in MODELS {
             let get = |town: &str| {
                 rows.iter()
@@ -282,7 +296,7 @@ pub fn write(dir: &Path, plan: &Plan, tasks: &[Task]) -> Result<PathBuf> {
             };
             writeln!(
                 md,
-                "| {name} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {}; {} |",
+                "| {name} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {}; {} |",
                 any.explore_steps,
                 any.task_steps,
                 any.eval_episodes,
@@ -294,6 +308,7 @@ pub fn write(dir: &Path, plan: &Plan, tasks: &[Task]) -> Result<PathBuf> {
                 cell(u, |r| pct(r.infraction_rate)),
                 cell(u, |r| format!("{:.1}", r.mean_return)),
                 cell(u, |r| format!("{:.0}", r.mean_distance_m)),
+                any.overridden_decisions,
                 cell(s, causes),
                 cell(u, causes),
             )?;
@@ -406,7 +421,7 @@ pub fn write(dir: &Path, plan: &Plan, tasks: &[Task]) -> Result<PathBuf> {
 
     // Every number as CSV.
     let mut csv = String::from(
-        "model,task,town,map,explore_steps,task_steps,eval_episodes,success_rate,infraction_rate,mean_return,mean_distance_m,end_causes\n",
+        "model,task,town,map,explore_steps,task_steps,eval_episodes,success_rate,infraction_rate,mean_return,mean_distance_m,overridden_decisions,end_causes\n",
     );
     for r in &rows {
         let causes: Vec<String> = r
@@ -416,7 +431,7 @@ pub fn write(dir: &Path, plan: &Plan, tasks: &[Task]) -> Result<PathBuf> {
             .collect();
         writeln!(
             csv,
-            "{},{},{},{},{},{},{},{},{},{},{},{}",
+            "{},{},{},{},{},{},{},{},{},{},{},{},{}",
             r.model,
             r.task,
             r.town,
@@ -428,6 +443,7 @@ pub fn write(dir: &Path, plan: &Plan, tasks: &[Task]) -> Result<PathBuf> {
             r.infraction_rate,
             r.mean_return,
             r.mean_distance_m,
+            r.overridden_decisions,
             causes.join(";")
         )?;
     }

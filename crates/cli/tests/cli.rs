@@ -312,6 +312,21 @@ fn experiment_smoke_writes_the_report_and_resumes() {
     }
     let csv = std::fs::read_to_string(dir.join("results.csv")).unwrap();
     assert_eq!(csv.lines().count(), 31);
+    // No rule-based action entered any run after its prefill: every row says 0.
+    let header: Vec<&str> = csv.lines().next().unwrap().split(',').collect();
+    let col = header
+        .iter()
+        .position(|h| *h == "overridden_decisions")
+        .unwrap();
+    assert!(csv
+        .lines()
+        .skip(1)
+        .all(|l| l.split(',').nth(col) == Some("0")));
+    let done: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("explore/done.json")).unwrap())
+            .unwrap();
+    assert_eq!(done["overridden_decisions"].as_u64(), Some(0));
+    assert!(md.contains("| overridden |"));
     let curves = std::fs::read_to_string(dir.join("curves.csv")).unwrap();
     assert!(curves.lines().any(|l| l.starts_with("dreamerv2-ca,ca,")));
     assert!(dir.join("videos/indrive-fewshot-lf-seen.gif").exists());
