@@ -16,8 +16,9 @@ class DrivingEnv(gym.Env):
     Keyword arguments (the world's, checked in Rust: an unknown one, or one of the wrong
     type, is a ValueError):
 
-    - ``map``: a built-in town (``indrive.TOWNS``: ``town-seen``, ``town-unseen``) or the
-      path of an OpenDRIVE (.xodr) file, CARLA's towns among them.
+    - ``map``: a built-in town (``indrive.TOWNS``: ``town-seen``, ``town-unseen``,
+      ``town-val``, ``carla-town01``, ``carla-town02``) or the path of an OpenDRIVE (.xodr)
+      file, CARLA's towns among them.
     - ``task``: the reward: ``lf`` (lane following), ``ca`` (collision avoidance) or
       ``lfca`` (their sum). Every task's reward is in ``info`` whatever the task.
     - ``density``: traffic, ``empty``, ``light``, ``moderate`` or ``dense``; ``cars``

@@ -8,15 +8,22 @@ use super::generate::{generate_xodr, TownParams};
 use super::RoadMap;
 
 /// Names `indrive` accepts for MAP, with what each is for.
-pub const NAMES: [&str; 4] = ["town-seen", "town-unseen", "carla-town01", "carla-town02"];
-pub const ABOUT: [&str; 4] = [
+pub const NAMES: [&str; 5] = [
+    "town-seen",
+    "town-unseen",
+    "town-val",
+    "carla-town01",
+    "carla-town02",
+];
+pub const ABOUT: [&str; 5] = [
     "training town, like CARLA's Town01: about 400 m across, 5 x 4 grid, T- and X-junctions",
     "evaluation town, like CARLA's Town02: smaller, 4 x 4 grid of shorter blocks, another layout",
+    "validation town, for choosing settings: 4 x 5 grid of 85 m blocks, a third layout",
     "CARLA's Town01 (CC-BY, CARLA team), the paper's training town: 12 T-junctions",
     "CARLA's Town02 (CC-BY, CARLA team), the paper's evaluation town: 8 T-junctions",
 ];
 /// The built-in towns this project generates (the others are CARLA's own files).
-pub const GENERATED: [&str; 2] = ["town-seen", "town-unseen"];
+pub const GENERATED: [&str; 3] = ["town-seen", "town-unseen", "town-val"];
 
 /// CARLA's OpenDRIVE files of the towns it names `carla-town01` and `carla-town02`, as
 /// CARLA ships them (maps/carla/README.md gives their licence).
@@ -47,6 +54,17 @@ pub fn params(name: &str) -> Option<TownParams> {
             block: 62.0,
             jitter: 0.1,
             drop: 0.15,
+            ..Default::default()
+        }),
+        // Settings are chosen on town-seen and here; town-unseen and CARLA's Town02 are
+        // for the final evaluation only.
+        "town-val" => Some(TownParams {
+            seed: 3,
+            cols: 4,
+            rows: 5,
+            block: 85.0,
+            jitter: 0.15,
+            drop: 0.12,
             ..Default::default()
         }),
         _ => None,
@@ -106,7 +124,7 @@ mod tests {
         let e = load("town-nowhere").unwrap_err().to_string();
         assert!(
             e.starts_with("town-nowhere: neither a file nor a built-in town")
-                && e.contains("town-seen, town-unseen, carla-town01, carla-town02"),
+                && e.contains("town-seen, town-unseen, town-val, carla-town01, carla-town02"),
             "{e}"
         );
         let dir = std::env::temp_dir().join(format!("indrive-towns-{}", std::process::id()));
@@ -134,6 +152,14 @@ mod tests {
         assert!(unseen.width_m.max(unseen.height_m) < seen.width_m.max(seen.height_m) * 0.7);
         assert!((6..=12).contains(&unseen.junctions));
         assert!(seen.traffic_lights >= 3 * seen.junctions);
+        let val = builtin("town-val").unwrap().unwrap().info();
+        eprintln!("{val:?}");
+        assert!((280.0..=420.0).contains(&val.width_m.max(val.height_m)));
+        assert!(
+            (8..=14).contains(&val.junctions),
+            "{} junctions",
+            val.junctions
+        );
         assert!(builtin("Town99").is_none());
     }
 }
