@@ -155,7 +155,8 @@ pub fn write(dir: &Path, plan: &Plan, tasks: &[Task]) -> Result<PathBuf> {
     writeln!(md, "# InDRiVE experiment: `{}` preset\n", plan.name)?;
     writeln!(
         md,
-        "Seen town (training): `{}`; unseen town (evaluation only): `{}`. Exploration: {} env \
+        "Seen town (training): `{}`; unseen town (evaluation only; settings are chosen in \
+         `town-seen` and `town-val`): `{}`. Exploration: {} env \
          steps without task reward; few-shot adaptation: {} task steps after {} updates in \
          imagination on the exploration data; DreamerV3 and DreamerV2 from scratch: {} task \
          steps (the same total). Every agent is evaluated greedily on the same {} episodes \
