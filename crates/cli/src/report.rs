@@ -329,7 +329,15 @@ pub fn write(dir: &Path, plan: &Plan, tasks: &[Task]) -> Result<PathBuf> {
     let turns = |v: &serde_json::Value| v["coverage/junction_turns"].as_f64().unwrap_or(f64::NAN);
     writeln!(
         md,
-        "| driver | steps | lane length driven (%) | distinct junction turns |\n|---|---|---|---|"
+        "Both drivers are measured alike: in {} worlds side by side, each taking its share of \
+         the steps, the figures averaged over the worlds. A 5 m stretch of lane counts once a \
+         car drove into it within an episode; where an episode puts a car down does not count, \
+         so a driver that crashes and respawns covers only what it drove.\n",
+        xcfg.train.envs
+    )?;
+    writeln!(
+        md,
+        "| driver | steps | lane length driven per world (%) | distinct junction turns per world |\n|---|---|---|---|"
     )?;
     writeln!(
         md,

@@ -698,12 +698,12 @@ pub fn run_explore(a: ExploreArgs) -> Result<()> {
             s.env_steps, s.updates, s.seconds
         );
         println!(
-            "coverage, curiosity: {:.1}% of lane length, {:.0} junction turns",
+            "coverage per world, curiosity: {:.1}% of lane length, {:.0} junction turns",
             share(&explored),
             turns(&explored)
         );
         println!(
-            "coverage, random:    {:.1}% of lane length, {:.0} junction turns",
+            "coverage per world, random:    {:.1}% of lane length, {:.0} junction turns",
             share(&rv),
             turns(&rv)
         );
@@ -714,7 +714,8 @@ pub fn run_explore(a: ExploreArgs) -> Result<()> {
 
 /// The random driver's coverage after `steps` decisions in `town` under `wcfg` (the same
 /// schedule as exploration's), each held for `cfg`'s action repeat as the explorer's are,
-/// and every `every` decisions on the way (0: only the end).
+/// and every `every` decisions on the way (0: only the end): in as many worlds as the
+/// exploration ran, each taking its share of the steps, averaged over the worlds.
 pub type CoverageCurve = Vec<(u64, BTreeMap<&'static str, f64>)>;
 pub fn random_coverage(
     town: &Arc<Town>,
@@ -723,23 +724,49 @@ pub fn random_coverage(
     steps: u64,
     every: u64,
 ) -> Result<(BTreeMap<&'static str, f64>, CoverageCurve)> {
+    // As exploration measures it: the training run's worlds side by side, each taking its
+    // share of the steps, the figures averaged over the worlds.
+    let n = cfg.train.envs.max(1);
     let seed = cfg.train.seed;
-    let mut env = agent_world(town, wcfg, cfg, WorldUse::Training)?;
+    let mut envs = (0..n)
+        .map(|_| agent_world(town, wcfg, cfg, WorldUse::Training))
+        .collect::<Result<Vec<_>>>()?;
     let mut rng = <rand_chacha::ChaCha8Rng as rand::SeedableRng>::seed_from_u64(seed);
-    let mut ep = 0;
-    env.reset(ep);
+    let mut episodes = 0u64;
+    for e in envs.iter_mut() {
+        e.reset(episodes);
+        episodes += 1;
+    }
     let mut curve = Vec::new();
-    for k in 1..=steps {
-        let act = indrive_world::driver::random_action(&mut rng);
-        if env.step(&act)?.end.is_some() {
-            ep += 1;
-            env.reset(ep);
+    let per_world = steps / n as u64;
+    for j in 1..=per_world {
+        let total = j * n as u64;
+        for e in envs.iter_mut() {
+            let act = indrive_world::driver::random_action(&mut rng);
+            if e.step(&act)?.end.is_some() {
+                // The worlds' steps together drive the weather and traffic schedule, as in
+                // training.
+                e.set_clock(total);
+                e.reset(episodes);
+                episodes += 1;
+            }
         }
-        if every > 0 && k % every == 0 {
-            curve.push((k, env.stats().into_iter().collect()));
+        if every > 0 && total % every < n as u64 {
+            curve.push((total, mean(&envs)));
         }
     }
-    Ok((env.stats().into_iter().collect(), curve))
+    Ok((mean(&envs), curve))
+}
+
+/// Each world's figures (`Env::stats`) averaged over the worlds.
+fn mean<E: Env>(envs: &[E]) -> BTreeMap<&'static str, f64> {
+    let mut m: BTreeMap<&'static str, f64> = BTreeMap::new();
+    for e in envs {
+        for (k, v) in e.stats() {
+            *m.entry(k).or_default() += v / envs.len() as f64;
+        }
+    }
+    m
 }
 
 /// The last coverage figures the training loop logged.

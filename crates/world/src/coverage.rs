@@ -1,6 +1,8 @@
 //! How much of a town a driver has covered: the share of driving-lane length driven (in
 //! 5 m bins of every lane) and the distinct junction turns taken (entering a junction
-//! lane from a given lane).
+//! lane from a given lane). A bin counts once the car has driven into it from another bin
+//! of the same episode: where an episode puts the car down is not covered by being put
+//! there, so a driver that crashes and respawns covers no more than it drove.
 
 use std::collections::HashSet;
 
@@ -18,6 +20,8 @@ pub struct Coverage {
     turns: HashSet<(usize, usize)>,
     all_turns: usize,
     last: Option<usize>,
+    /// The lane and bin of the episode's last visit.
+    last_bin: Option<(usize, usize)>,
 }
 
 impl Coverage {
@@ -49,6 +53,7 @@ impl Coverage {
             turns: HashSet::new(),
             all_turns,
             last: None,
+            last_bin: None,
         }
     }
 
@@ -56,11 +61,13 @@ impl Coverage {
     pub fn visit(&mut self, map: &RoadMap, lane: usize, d: f64) {
         let bins = &mut self.visited[lane];
         let k = ((d.max(0.0) / BIN_M) as usize).min(bins.len() - 1);
-        if !bins[k] {
+        let entered = self.last_bin.is_some_and(|b| b != (lane, k));
+        if entered && !bins[k] {
             bins[k] = true;
             let len = self.lengths[lane];
             self.driven += BIN_M.min(len - k as f64 * BIN_M);
         }
+        self.last_bin = Some((lane, k));
         if let Some(prev) = self.last {
             if prev != lane
                 && map.graph.lanes[lane].junction.is_some()
@@ -72,9 +79,10 @@ impl Coverage {
         self.last = Some(lane);
     }
 
-    /// A new episode: the next visit starts no turn.
+    /// A new episode: the next visit starts no turn and covers no bin.
     pub fn restart(&mut self) {
         self.last = None;
+        self.last_bin = None;
     }
 
     /// Share of the town's driving-lane length driven, in [0, 1].
@@ -111,7 +119,9 @@ mod tests {
             d += 1.0;
         }
         let total: f64 = map.graph.lanes.iter().map(|l| l.length()).sum();
-        assert!((c.share() - len / total).abs() < 1e-9);
+        // The first bin was where the drive began: not entered, not covered.
+        let first = BIN_M.min(len);
+        assert!((c.share() - (len - first) / total).abs() < 1e-9);
         // Into the junction: one turn.
         let next = map.graph.lanes[lane].successors[0];
         c.visit(&map, next, 0.5);
@@ -122,5 +132,18 @@ mod tests {
         c.visit(&map, lane, len - 1.0);
         c.visit(&map, next, 0.5);
         assert_eq!(c.turns().0, 1);
+        // Put down somewhere new, again and again, without driving: nothing more covered.
+        let before = c.share();
+        for other in (0..map.graph.lanes.len()).filter(|&i| i != lane).take(20) {
+            c.restart();
+            c.visit(&map, other, 2.0);
+            c.visit(&map, other, 2.5);
+        }
+        assert_eq!(c.share(), before);
+        // Driving back into the first bin from the second covers it.
+        c.restart();
+        c.visit(&map, lane, BIN_M + 1.0);
+        c.visit(&map, lane, 1.0);
+        assert!((c.share() - (before + first / total)).abs() < 1e-9);
     }
 }
