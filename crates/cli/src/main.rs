@@ -11,6 +11,7 @@ mod memory;
 mod progress;
 mod report;
 mod run_curves;
+mod seeds_report;
 mod sim_cmd;
 mod train_cmd;
 
@@ -45,6 +46,9 @@ enum Command {
     /// The paper's protocol end to end, with a report: exploration, zero-shot and few-shot
     /// adaptation, DreamerV3 / DreamerV2 from scratch, evaluation in a seen and an unseen town
     Experiment(experiment_cmd::ExperimentArgs),
+    /// Merges experiments of one plan run with different seeds (`experiment --seed S`)
+    /// into one report: each figure's mean over the seeds and its range
+    Report(seeds_report::ReportArgs),
     /// Speed figures, beside the peer's where one is installed
     Bench(bench_cmd::BenchArgs),
     /// A training run's curves: its evaluations' success rate and metres per episode, its
@@ -85,6 +89,7 @@ fn main() {
         Command::Explore(args) => train_cmd::run_explore(args),
         Command::Finetune(args) => train_cmd::run_finetune(args),
         Command::Experiment(args) => experiment_cmd::run(args),
+        Command::Report(args) => seeds_report::run(args),
         Command::Bench(args) => bench_cmd::run(args),
         Command::Plot(args) => run_curves::run(args),
     });
