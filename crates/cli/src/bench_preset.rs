@@ -42,7 +42,7 @@ pub struct PresetBench<'a> {
 
 /// A replay of made-up steps shaped as the preset's worlds give them: views of random
 /// classes, random driving states and actions, an episode's end now and then.
-fn replay_for(cfg: &Config) -> Result<Replay> {
+pub(crate) fn replay_for(cfg: &Config) -> Result<Replay> {
     let bev = &cfg.env.world.bev;
     let image_len = bev.frames * bev.size * bev.size;
     let worlds = cfg.train.envs.max(1);
@@ -92,6 +92,19 @@ fn matmul_rate(n: i64, kind: Kind, device: Device) -> f64 {
         best = best.min(t.elapsed().as_secs_f64());
     }
     2.0 * (n * n * n) as f64 / best
+}
+
+/// The median milliseconds of `n` updates of `agent` on `replay`, after one to warm up.
+pub(crate) fn time_updates(agent: &mut Agent, replay: &Replay, n: usize) -> Result<f64> {
+    let mut times = Vec::new();
+    for k in 0..=n {
+        let t = Instant::now();
+        update(agent, replay, 0, k as u64, 0)?;
+        if k > 0 {
+            times.push(t.elapsed().as_secs_f64() * 1e3);
+        }
+    }
+    Ok(median(times))
 }
 
 fn median(mut v: Vec<f64>) -> f64 {

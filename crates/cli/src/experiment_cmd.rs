@@ -46,6 +46,10 @@ pub struct ExperimentArgs {
     /// own folder, and every seed's agents meet the same evaluation episodes
     #[arg(long)]
     seed: Option<u64>,
+    /// Print how long each stage will take on this machine (measured in a few seconds)
+    /// and stop there
+    #[arg(long)]
+    estimate: bool,
     /// Its --set keys override every run's configuration
     #[command(flatten)]
     run: RunFlags,
@@ -282,8 +286,17 @@ pub fn run(a: ExperimentArgs) -> Result<()> {
         .map(|t| parse_task(t))
         .collect::<Result<_>>()?;
     // The maps must load before hours go into training.
-    load_map(&plan.seen)?;
+    let seen_map = load_map(&plan.seen)?;
     load_map(&plan.unseen)?;
+    let device = a.run.device.device()?;
+    if a.estimate {
+        let stages = stage_estimate(&plan, &tasks, seen_map, device)?;
+        if !a.run.json {
+            print!("{}", crate::experiment_estimate::table(&stages));
+        }
+        json_line(&serde_json::json!({ "stages": stages }));
+        return Ok(());
+    }
     let dir = a.logdir.clone();
     std::fs::create_dir_all(dir.join("results"))
         .with_context(|| format!("creating {}", dir.display()))?;
@@ -304,11 +317,30 @@ pub fn run(a: ExperimentArgs) -> Result<()> {
     } else {
         indrive_world::atomic_write(&plan_path, toml::to_string_pretty(&plan)?.as_bytes())?;
     }
+    // How long each stage will take, measured once per folder and said before it starts.
+    let estimate_path = dir.join("estimate.json");
+    if !estimate_path.exists() {
+        let stages = stage_estimate(&plan, &tasks, seen_map, device)?;
+        indrive_world::atomic_write(
+            &estimate_path,
+            serde_json::to_string_pretty(&stages)?.as_bytes(),
+        )?;
+    }
+    if !a.run.json {
+        let stages: Vec<crate::experiment_estimate::Stage> =
+            serde_json::from_str(&std::fs::read_to_string(&estimate_path)?)
+                .with_context(|| format!("{}: not an estimate", estimate_path.display()))?;
+        eprint!(
+            "indrive experiment: the stages on this machine ({}):\n{}",
+            estimate_path.display(),
+            crate::experiment_estimate::table(&stages)
+        );
+    }
     let t0 = Instant::now();
     let mut r = Runner {
         dir: dir.clone(),
         plan: &plan,
-        device: a.run.device.device()?,
+        device,
         stop: stop_flag(),
         timing: Timing::open(&dir),
         quiet: a.run.json,
@@ -472,6 +504,18 @@ pub fn run(a: ExperimentArgs) -> Result<()> {
     }
     json_line(&v);
     Ok(())
+}
+
+/// The plan's stages with their time on this machine, in the seen town's worlds.
+fn stage_estimate(
+    plan: &Plan,
+    tasks: &[Task],
+    seen: indrive_world::RoadMap,
+    device: tch::Device,
+) -> Result<Vec<crate::experiment_estimate::Stage>> {
+    let cfg = Config::build(&plan.agent_preset, Algo::Dreamerv3, &plan.sets)?;
+    let town = Town::new(seen, cfg.env.world.bev.res);
+    crate::experiment_estimate::estimate(plan, tasks, &town, device)
 }
 
 /// Copies the files of a run (checkpoint, configuration; not its replay) to `to`.

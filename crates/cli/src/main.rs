@@ -4,6 +4,7 @@ mod bench_cmd;
 mod bench_preset;
 mod cuda;
 mod experiment_cmd;
+mod experiment_estimate;
 mod experiment_plan;
 mod map_cmd;
 #[cfg(target_os = "linux")]

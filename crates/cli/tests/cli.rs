@@ -657,3 +657,39 @@ fn bench_learner_times_a_presets_update_part_by_part() {
     assert_ne!(code, 0);
     assert!(err.contains("no-such"), "{err}");
 }
+
+#[test]
+fn experiment_estimate_gives_every_stage_its_time() {
+    let dir = std::env::temp_dir().join(format!("indrive-cli-est-{}", std::process::id()));
+    let (code, out, err) = indrive(&[
+        "experiment",
+        "--preset",
+        "smoke",
+        "--logdir",
+        dir.to_str().unwrap(),
+        "--estimate",
+        "--json",
+    ]);
+    assert_eq!(code, 0, "{err}");
+    let stages = last_json(&out)["stages"].as_array().unwrap().clone();
+    let names: Vec<&str> = stages.iter().map(|s| s["name"].as_str().unwrap()).collect();
+    // Exploration, coverage, then per task imagination, few-shot and both from scratch.
+    assert_eq!(names.len(), 2 + 3 * 4, "{names:?}");
+    assert_eq!(
+        &names[..3],
+        ["explore", "coverage", "indrive-lf (imagination)"]
+    );
+    assert!(names.contains(&"dreamerv2-lfca"));
+    for s in &stages {
+        assert!(s["seconds"].as_f64().unwrap() > 0.0, "{s}");
+    }
+    // Training stages make updates; the from-scratch ones as many as each other.
+    let get = |n: &str| stages.iter().find(|s| s["name"] == n).unwrap().clone();
+    assert!(get("explore")["updates"].as_u64().unwrap() > 0);
+    assert_eq!(
+        get("dreamerv3-lf")["updates"],
+        get("dreamerv2-lf")["updates"]
+    );
+    // Estimating writes nothing.
+    assert!(!dir.exists());
+}

@@ -1,0 +1,199 @@
+//! How long each stage of an experiment will take on this machine, measured before it
+//! starts: a few updates of each kind of run the plan trains (on a replay of made-up steps
+//! shaped as its worlds give them) and a few steps of its worlds side by side, scaled by
+//! the updates and steps each stage has. Evaluations are counted as if every episode ran
+//! its whole budget, so their figure is an upper bound.
+
+use std::time::Instant;
+
+use anyhow::Result;
+use indrive_agent::agent::Agent;
+use indrive_agent::config::{Algo, Config, WorldModelMode};
+use indrive_agent::evaluate::EVAL_WORLDS;
+use indrive_agent::train::WorldUse;
+use indrive_world::env::{Action, Env, Town};
+use indrive_world::task::Task;
+use rayon::prelude::*;
+
+use crate::bench_preset::{replay_for, time_updates};
+use crate::experiment_plan::Plan;
+use crate::train_cmd::{agent_world, world_config};
+
+/// One stage: what it runs and how long it should take here.
+#[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
+pub struct Stage {
+    pub name: String,
+    pub env_steps: u64,
+    pub updates: u64,
+    pub seconds: f64,
+}
+
+/// Updates a run of `steps` env steps makes at `cfg`'s train ratio after `prefill` steps
+/// (as the training loop counts them).
+fn updates(cfg: &Config, steps: u64, prefill: u64) -> u64 {
+    let per_update = (cfg.train.batch * cfg.train.seq) as f64;
+    if steps <= prefill {
+        return 0;
+    }
+    ((steps - prefill) as f64 * cfg.train.train_ratio / per_update) as u64 + 1
+}
+
+/// Seconds of one step of `n` worlds side by side with random actions.
+fn world_step_seconds(town: &std::sync::Arc<Town>, cfg: &Config, n: usize) -> Result<f64> {
+    let wcfg = world_config(cfg)?;
+    let mut envs = (0..n)
+        .map(|_| agent_world(town, &wcfg, cfg, WorldUse::Training))
+        .collect::<Result<Vec<_>>>()?;
+    for (k, e) in envs.iter_mut().enumerate() {
+        e.reset(k as u64);
+    }
+    let steps = 30;
+    let t = Instant::now();
+    for k in 0..steps {
+        envs.par_iter_mut().enumerate().for_each(|(i, e)| {
+            let a = Action {
+                steer: ((k + i) as f64 * 0.37).sin() * 0.3,
+                throttle: 0.5,
+                brake: 0.0,
+            };
+            if e.step(&a).is_ok_and(|s| s.end.is_some()) {
+                e.reset((k * n + i) as u64);
+            }
+        });
+    }
+    Ok(t.elapsed().as_secs_f64() / steps as f64)
+}
+
+/// Milliseconds per update of an agent of `cfg` (exploring, or with its world model
+/// frozen as adaptation runs it).
+fn update_ms(cfg: &Config, explore: bool, frozen: bool, device: tch::Device) -> Result<f64> {
+    let bev = cfg.env.world.bev;
+    tch::manual_seed(0);
+    let mut agent = Agent::new(cfg, bev.frames, bev.size, device);
+    if explore {
+        agent = agent.with_explorer();
+    }
+    if frozen {
+        agent.freeze_world_model();
+    }
+    let replay = replay_for(cfg)?;
+    time_updates(&mut agent, &replay, 2)
+}
+
+/// The stages of `plan` for `tasks`, in the order the experiment runs them, with the
+/// seconds each should take on this machine.
+pub fn estimate(
+    plan: &Plan,
+    tasks: &[Task],
+    town: &std::sync::Arc<Town>,
+    device: tch::Device,
+) -> Result<Vec<Stage>> {
+    let mut xsets = plan.sets.clone();
+    xsets.push("explore.task_actor_critic=false".into());
+    let xcfg = Config::build(&plan.agent_preset, Algo::Dreamerv3, &xsets)?;
+    let v3 = Config::build(&plan.agent_preset, Algo::Dreamerv3, &plan.sets)?;
+    let v2 = Config::build(&plan.agent_preset, Algo::Dreamerv2, &plan.sets)?;
+    let explore_ms = update_ms(&xcfg, true, false, device)?;
+    let adapt_ms = update_ms(
+        &v3,
+        false,
+        v3.adapt.world_model == WorldModelMode::Frozen,
+        device,
+    )?;
+    let v3_ms = update_ms(&v3, false, false, device)?;
+    let v2_ms = update_ms(&v2, false, false, device)?;
+    let n = v3.train.envs.max(1);
+    let step_s = world_step_seconds(town, &v3, n)?;
+    let eval_worlds = (plan.eval_episodes.min(EVAL_WORLDS)).max(1) as usize;
+    let eval_step_s = world_step_seconds(town, &v3, eval_worlds)?;
+    let decisions = v3.env.world.episode_steps as f64 / v3.env.action_repeat.max(1) as f64;
+    // Both towns, every episode at its whole budget, side by side in groups.
+    let eval_s =
+        2.0 * (plan.eval_episodes as f64 / eval_worlds as f64).ceil() * decisions * eval_step_s;
+    let mut stages = Vec::new();
+    let mut stage = |name: String, env_steps: u64, updates: u64, ms: f64, evals: f64| {
+        stages.push(Stage {
+            name,
+            env_steps,
+            updates,
+            seconds: updates as f64 * ms / 1e3
+                + env_steps as f64 / n as f64 * step_s
+                + evals * eval_s,
+        });
+    };
+    let x_updates = updates(&xcfg, plan.explore_steps, xcfg.train.prefill);
+    stage(
+        "explore".into(),
+        plan.explore_steps,
+        x_updates,
+        explore_ms,
+        1.0,
+    );
+    // The random driver's coverage beside it: the same steps, no updates.
+    stage("coverage".into(), plan.explore_steps, 0, 0.0, 0.0);
+    for task in tasks {
+        let t = task.short();
+        stage(
+            format!("indrive-{t} (imagination)"),
+            0,
+            plan.offline_updates,
+            adapt_ms,
+            1.0,
+        );
+        let batch = (v3.train.batch * v3.train.seq) as u64;
+        stage(
+            format!("indrive-{t} (few-shot)"),
+            plan.finetune_steps,
+            updates(&v3, plan.finetune_steps, batch),
+            adapt_ms,
+            1.0,
+        );
+        for (key, cfg, ms) in [("dreamerv3", &v3, v3_ms), ("dreamerv2", &v2, v2_ms)] {
+            stage(
+                format!("{key}-{t}"),
+                plan.scratch_steps(),
+                updates(cfg, plan.scratch_steps(), cfg.train.prefill),
+                ms,
+                1.0,
+            );
+        }
+    }
+    Ok(stages)
+}
+
+/// The stages as a table, their total and what it rests on.
+pub fn table(stages: &[Stage]) -> String {
+    let mut s = String::from("stage                          env steps   updates   minutes\n");
+    for st in stages {
+        s += &format!(
+            "{:<30} {:>9} {:>9} {:>9.1}\n",
+            st.name,
+            st.env_steps,
+            st.updates,
+            st.seconds / 60.0
+        );
+    }
+    let total: f64 = stages.iter().map(|s| s.seconds).sum();
+    s += &format!(
+        "{:<30} {:>9} {:>9} {:>9.1}\n",
+        "total (evaluations at most)",
+        "",
+        "",
+        total / 60.0
+    );
+    s
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn updates_are_counted_as_the_training_loop_counts_them() {
+        let cfg = Config::build("cpu", Algo::Dreamerv3, &[]).unwrap();
+        // batch 16 x 16, train ratio 16: one update per 16 env steps after the prefill.
+        assert_eq!(updates(&cfg, 5000, 5000), 0);
+        assert_eq!(updates(&cfg, 5016, 5000), 2);
+        assert_eq!(updates(&cfg, 21_000, 5000), 1001);
+    }
+}
