@@ -104,7 +104,7 @@ pub fn estimate(
     let v2_ms = update_ms(&v2, false, false, device)?;
     let n = v3.train.envs.max(1);
     let step_s = world_step_seconds(town, &v3, n)?;
-    let eval_worlds = (plan.eval_episodes.min(EVAL_WORLDS)).max(1) as usize;
+    let eval_worlds = plan.eval_episodes.clamp(1, EVAL_WORLDS) as usize;
     let eval_step_s = world_step_seconds(town, &v3, eval_worlds)?;
     let decisions = v3.env.world.episode_steps as f64 / v3.env.action_repeat.max(1) as f64;
     // Both towns, every episode at its whole budget, side by side in groups.
