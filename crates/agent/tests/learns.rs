@@ -30,6 +30,32 @@ fn serial() -> std::sync::MutexGuard<'static, ()> {
     TORCH_RNG.lock().unwrap_or_else(|e| e.into_inner())
 }
 
+/// An exploration run of `c` in `dir` up to `steps` env steps.
+fn explore(
+    c: &Config,
+    dir: &std::path::Path,
+    steps: u64,
+    resume: bool,
+) -> indrive_agent::train::Summary {
+    let opts = TrainOptions {
+        task: Task::LaneFollowing,
+        steps,
+        logdir: dir.to_path_buf(),
+        resume,
+        progress: Silent::shared(),
+        explore: true,
+        init: None,
+    };
+    train(
+        c,
+        &make,
+        &opts,
+        Device::Cpu,
+        Arc::new(AtomicBool::new(false)),
+    )
+    .unwrap()
+}
+
 fn logdir(name: &str) -> std::path::PathBuf {
     let d = std::env::temp_dir().join(format!("indrive-learns-{name}-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&d);
@@ -199,25 +225,7 @@ fn exploration_trains_the_ensemble_and_resumes() {
         "explore.ensemble.members=3",
     ]);
     let dir = logdir("explore");
-    let run = |steps: u64, resume: bool| {
-        let opts = TrainOptions {
-            task: Task::LaneFollowing,
-            steps,
-            logdir: dir.clone(),
-            resume,
-            progress: Silent::shared(),
-            explore: true,
-            init: None,
-        };
-        train(
-            &c,
-            &make,
-            &opts,
-            Device::Cpu,
-            Arc::new(AtomicBool::new(false)),
-        )
-        .unwrap()
-    };
+    let run = |steps: u64, resume: bool| explore(&c, &dir, steps, resume);
     let a = run(600, false);
     assert!(a.updates > 50);
     let named: std::collections::HashMap<String, tch::Tensor> =
@@ -393,25 +401,7 @@ fn after_the_prefill_every_exploration_decision_is_the_policys_own() {
         "train.log_every=100",
     ]);
     let dir = logdir("own-decisions");
-    let run = |steps: u64, resume: bool| {
-        let opts = TrainOptions {
-            task: Task::LaneFollowing,
-            steps,
-            logdir: dir.clone(),
-            resume,
-            progress: Silent::shared(),
-            explore: true,
-            init: None,
-        };
-        train(
-            &c,
-            &make,
-            &opts,
-            Device::Cpu,
-            Arc::new(AtomicBool::new(false)),
-        )
-        .unwrap()
-    };
+    let run = |steps: u64, resume: bool| explore(&c, &dir, steps, resume);
     // Stopped after the prefill and resumed: the count goes on from the checkpoint.
     assert_eq!(run(300, false).overridden_decisions, 0);
     let s = run(500, true);
