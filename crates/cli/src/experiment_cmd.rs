@@ -31,7 +31,8 @@ use crate::train_cmd::{
 
 #[derive(Args)]
 pub struct ExperimentArgs {
-    /// smoke (minutes), cpu (about an hour on a laptop CPU) or paper (a GPU)
+    /// smoke (minutes), quick (lane following, within 75 minutes), cpu (the whole protocol
+    /// on a laptop CPU) or paper (a GPU)
     #[arg(long, default_value = "smoke")]
     preset: String,
     #[arg(long)]
@@ -464,31 +465,35 @@ pub fn run(a: ExperimentArgs) -> Result<()> {
             p.finetune_steps,
             true,
         )?;
-        for (key, algo) in [
-            ("dreamerv3", Algo::Dreamerv3),
-            ("dreamerv2", Algo::Dreamerv2),
-        ] {
-            let run = format!("{key}-{t}");
-            let cfg = Config::build(&p.agent_preset, algo, &p.sets)?;
-            let opts = TrainOptions {
-                task,
-                steps: p.scratch_steps(),
-                logdir: dir.join(&run),
-                resume: false,
-                progress: crate::progress::Bar::shared(true),
-                explore: false,
-                init: None,
-            };
-            r.train(&run, &cfg, opts)?;
-            r.evaluate(
-                key,
-                &run,
-                Policy::Task,
-                task,
-                0,
-                p.scratch_steps(),
-                key == "dreamerv3",
-            )?;
+        for (key, algo) in baselines(p) {
+            // At InDRiVE's total steps, and where the plan asks, at its task steps alone.
+            let mut arms = vec![(key.to_string(), p.scratch_steps())];
+            if p.baselines_at_task_steps {
+                arms.push((format!("{key}-task"), p.finetune_steps));
+            }
+            for (model, steps) in arms {
+                let run = format!("{model}-{t}");
+                let cfg = Config::build(&p.agent_preset, algo, &p.sets)?;
+                let opts = TrainOptions {
+                    task,
+                    steps,
+                    logdir: dir.join(&run),
+                    resume: false,
+                    progress: crate::progress::Bar::shared(true),
+                    explore: false,
+                    init: None,
+                };
+                r.train(&run, &cfg, opts)?;
+                r.evaluate(
+                    &model,
+                    &run,
+                    Policy::Task,
+                    task,
+                    0,
+                    steps,
+                    model == "dreamerv3",
+                )?;
+            }
         }
     }
     let t = Instant::now();
@@ -504,6 +509,17 @@ pub fn run(a: ExperimentArgs) -> Result<()> {
     }
     json_line(&v);
     Ok(())
+}
+
+/// The plan's baselines with their algorithms, in the report's order.
+pub fn baselines(p: &Plan) -> Vec<(&'static str, Algo)> {
+    [
+        ("dreamerv3", Algo::Dreamerv3),
+        ("dreamerv2", Algo::Dreamerv2),
+    ]
+    .into_iter()
+    .filter(|(k, _)| p.baselines.iter().any(|b| b == k))
+    .collect()
 }
 
 /// The plan's stages with their time on this machine, in the seen town's worlds.

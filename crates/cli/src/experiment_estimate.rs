@@ -1,7 +1,8 @@
 //! How long each stage of an experiment will take on this machine, measured before it
 //! starts: a few updates of each kind of run the plan trains (on a replay of made-up steps
-//! shaped as its worlds give them) and a few steps of its worlds side by side, scaled by
-//! the updates and steps each stage has. Evaluations are counted as if every episode ran
+//! shaped as its worlds give them) and a few decisions of its worlds side by side (the
+//! policy acting for all, then their steps), scaled by the updates and steps each stage
+//! has. Evaluations are counted as if every episode ran
 //! its whole budget, so their figure is an upper bound.
 
 use std::time::Instant;
@@ -38,30 +39,57 @@ fn updates(cfg: &Config, steps: u64, prefill: u64) -> u64 {
     ((steps - prefill) as f64 * cfg.train.train_ratio / per_update) as u64 + 1
 }
 
-/// Seconds of one step of `n` worlds side by side with random actions.
-fn world_step_seconds(town: &std::sync::Arc<Town>, cfg: &Config, n: usize) -> Result<f64> {
+/// Seconds of one decision of `n` worlds side by side: the policy of an untrained agent of
+/// `cfg` acting for all of them in one batch, then the worlds' steps.
+fn decision_seconds(
+    town: &std::sync::Arc<Town>,
+    cfg: &Config,
+    n: usize,
+    device: tch::Device,
+) -> Result<f64> {
     let wcfg = world_config(cfg)?;
     let mut envs = (0..n)
         .map(|_| agent_world(town, &wcfg, cfg, WorldUse::Training))
         .collect::<Result<Vec<_>>>()?;
-    for (k, e) in envs.iter_mut().enumerate() {
-        e.reset(k as u64);
-    }
-    let steps = 30;
+    let mut obs: Vec<_> = envs
+        .iter_mut()
+        .enumerate()
+        .map(|(k, e)| e.reset(k as u64))
+        .collect();
+    let bev = cfg.env.world.bev;
+    tch::manual_seed(0);
+    let agent = Agent::new(cfg, bev.frames, bev.size, device);
+    let controls = agent.controls();
+    let mut state = agent.wm.initial(n as i64);
+    let mut prev = tch::Tensor::zeros([n as i64, 2], (tch::Kind::Float, device));
+    let mut first = vec![true; n];
+    let decisions = 20;
     let t = Instant::now();
-    for k in 0..steps {
-        envs.par_iter_mut().enumerate().for_each(|(i, e)| {
-            let a = Action {
-                steer: ((k + i) as f64 * 0.37).sin() * 0.3,
-                throttle: 0.5,
-                brake: 0.0,
+    for d in 0..decisions {
+        let (s, a) = agent.act(&state, &prev, &obs, &first, true, d);
+        let av = Vec::<f32>::try_from(a.flatten(0, -1).to_device(tch::Device::Cpu))?;
+        let actions: Vec<Action> = av
+            .chunks(2)
+            .zip(&obs)
+            .map(|(a, o)| controls.action(a, &o.vector))
+            .collect();
+        let steps: Vec<_> = envs
+            .par_iter_mut()
+            .zip(&actions)
+            .map(|(e, act)| e.step(act))
+            .collect();
+        for (i, st) in steps.into_iter().enumerate() {
+            let st = st?;
+            first[i] = st.end.is_some();
+            obs[i] = if first[i] {
+                envs[i].reset((d as usize * n + i) as u64)
+            } else {
+                st.obs
             };
-            if e.step(&a).is_ok_and(|s| s.end.is_some()) {
-                e.reset((k * n + i) as u64);
-            }
-        });
+        }
+        (state, prev) = (s, a);
     }
-    Ok(t.elapsed().as_secs_f64() / steps as f64)
+    Ok(t.elapsed().as_secs_f64() / decisions as f64)
 }
 
 /// Milliseconds per update of an agent of `cfg` (exploring, or with its world model
@@ -103,9 +131,9 @@ pub fn estimate(
     let v3_ms = update_ms(&v3, false, false, device)?;
     let v2_ms = update_ms(&v2, false, false, device)?;
     let n = v3.train.envs.max(1);
-    let step_s = world_step_seconds(town, &v3, n)?;
+    let step_s = decision_seconds(town, &v3, n, device)?;
     let eval_worlds = plan.eval_episodes.clamp(1, EVAL_WORLDS) as usize;
-    let eval_step_s = world_step_seconds(town, &v3, eval_worlds)?;
+    let eval_step_s = decision_seconds(town, &v3, eval_worlds, device)?;
     let decisions = v3.env.world.episode_steps as f64 / v3.env.action_repeat.max(1) as f64;
     // Both towns, every episode at its whole budget, side by side in groups.
     let eval_s =
@@ -148,14 +176,25 @@ pub fn estimate(
             adapt_ms,
             1.0,
         );
-        for (key, cfg, ms) in [("dreamerv3", &v3, v3_ms), ("dreamerv2", &v2, v2_ms)] {
-            stage(
-                format!("{key}-{t}"),
-                plan.scratch_steps(),
-                updates(cfg, plan.scratch_steps(), cfg.train.prefill),
-                ms,
-                1.0,
-            );
+        for (key, algo) in crate::experiment_cmd::baselines(plan) {
+            let (cfg, ms) = if algo == Algo::Dreamerv3 {
+                (&v3, v3_ms)
+            } else {
+                (&v2, v2_ms)
+            };
+            let mut arms = vec![(key.to_string(), plan.scratch_steps())];
+            if plan.baselines_at_task_steps {
+                arms.push((format!("{key}-task"), plan.finetune_steps));
+            }
+            for (model, steps) in arms {
+                stage(
+                    format!("{model}-{t}"),
+                    steps,
+                    updates(cfg, steps, cfg.train.prefill),
+                    ms,
+                    1.0,
+                );
+            }
         }
     }
     Ok(stages)

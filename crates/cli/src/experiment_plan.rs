@@ -8,10 +8,14 @@ use anyhow::{Context, Result};
 use serde::{Deserialize, Serialize};
 
 /// The experiment presets shipped with indrive.
-pub const PLANS: [(&str, &str); 3] = [
+pub const PLANS: [(&str, &str); 4] = [
     (
         "smoke",
         include_str!("../../../presets/experiment/smoke.toml"),
+    ),
+    (
+        "quick",
+        include_str!("../../../presets/experiment/quick.toml"),
     ),
     ("cpu", include_str!("../../../presets/experiment/cpu.toml")),
     (
@@ -41,6 +45,16 @@ pub struct Plan {
     pub seen: String,
     pub unseen: String,
     pub videos: bool,
+    /// The agents trained from scratch beside InDRiVE: `dreamerv3`, `dreamerv2`.
+    #[serde(default = "both_baselines")]
+    pub baselines: Vec<String>,
+    /// Each baseline also at the few-shot's task steps alone, not only at InDRiVE's total.
+    #[serde(default)]
+    pub baselines_at_task_steps: bool,
+}
+
+fn both_baselines() -> Vec<String> {
+    vec!["dreamerv3".into(), "dreamerv2".into()]
 }
 
 impl Plan {
@@ -81,7 +95,7 @@ pub struct Row {
 }
 
 /// The agents of Table II, in the report's order.
-pub const MODELS: [(&str, &str); 5] = [
+pub const MODELS: [(&str, &str); 7] = [
     (
         "indrive-zeroshot-explore",
         "InDRiVE zero-shot (exploration policy)",
@@ -90,6 +104,14 @@ pub const MODELS: [(&str, &str); 5] = [
     ("indrive-fewshot", "InDRiVE few-shot"),
     ("dreamerv3", "DreamerV3 from scratch"),
     ("dreamerv2", "DreamerV2 from scratch"),
+    (
+        "dreamerv3-task",
+        "DreamerV3 from scratch, the few-shot's task steps",
+    ),
+    (
+        "dreamerv2-task",
+        "DreamerV2 from scratch, the few-shot's task steps",
+    ),
 ];
 
 pub fn model_name(key: &str) -> &'static str {
@@ -104,9 +126,42 @@ pub fn plan_of(name: &str) -> Result<Plan> {
         .iter()
         .find(|(n, _)| *n == name)
         .map(|(_, t)| *t)
-        .with_context(|| format!("--preset must be smoke, cpu or paper, got '{name}'"))?;
+        .with_context(|| format!("--preset must be smoke, quick, cpu or paper, got '{name}'"))?;
     let mut plan: Plan = toml::from_str(text)
         .with_context(|| format!("presets/experiment/{name}.toml: not an experiment plan"))?;
     plan.name = name.to_string();
+    if let Some(b) = plan
+        .baselines
+        .iter()
+        .find(|b| !["dreamerv3", "dreamerv2"].contains(&b.as_str()))
+    {
+        anyhow::bail!(
+            "presets/experiment/{name}.toml: baselines holds '{b}'; they are dreamerv3 and dreamerv2"
+        );
+    }
     Ok(plan)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn every_shipped_plan_reads_and_names_its_baselines() {
+        for (name, _) in PLANS {
+            let p = plan_of(name).unwrap();
+            assert_eq!(p.name, name);
+            assert!(!p.baselines.is_empty(), "{name}");
+        }
+        // A plan that does not say trains both, at InDRiVE's total steps only.
+        let smoke = plan_of("smoke").unwrap();
+        assert_eq!(smoke.baselines, ["dreamerv3", "dreamerv2"]);
+        assert!(!smoke.baselines_at_task_steps);
+        let quick = plan_of("quick").unwrap();
+        assert_eq!(quick.baselines, ["dreamerv3"]);
+        assert_eq!(quick.tasks, ["lf"]);
+        assert!(plan_of("paper").unwrap().baselines_at_task_steps);
+        let e = plan_of("fast").unwrap_err().to_string();
+        assert!(e.contains("smoke, quick, cpu or paper"), "{e}");
+    }
 }

@@ -411,6 +411,10 @@ pub fn write(dir: &Path, plan: &Plan, tasks: &[Task]) -> Result<PathBuf> {
         let mut s = Vec::new();
         for (run, name) in &runs {
             let pts = series(&dir.join(run).join("metrics.jsonl"), "return");
+            // A baseline the plan does not train has no curve.
+            if pts.is_empty() && !dir.join(run).exists() {
+                continue;
+            }
             for (x, y) in &pts {
                 writeln!(curves, "{run},{t},{x},{y}")?;
             }
