@@ -62,47 +62,55 @@ impl Agent {
         let _g = tch::no_grad_guard();
         let e = |m: String| anyhow::anyhow!("{origin}: {m}");
         let load_vars = |prefix: &str, vs: &tch::nn::VarStore| load_vars(named, origin, prefix, vs);
-        let load_ac = |ac: &mut ActorCritic, p: &str| -> Result<()> {
-            ac.opt_actor
-                .load_state(&format!("opt_{p}actor"), named)
-                .map_err(e)?;
-            ac.opt_critic
-                .load_state(&format!("opt_{p}critic"), named)
-                .map_err(e)?;
-            let key = format!("{p}norm");
-            let norm = named
-                .get(&key)
-                .with_context(|| format!("{origin}: {key} is missing"))?;
-            let v =
-                Vec::<f64>::try_from(norm.to_kind(Kind::Double)).map_err(|x| e(x.to_string()))?;
-            (ac.norm.low, ac.norm.high) = (v[0], v[1]);
-            let key = format!("{p}ac_updates");
-            let u = named
-                .get(&key)
-                .with_context(|| format!("{origin}: {key} is missing"))?;
-            ac.updates = i64::try_from(u.get(0)).map_err(|x| e(x.to_string()))? as u64;
-            Ok(())
-        };
         load_vars("wm", &self.wm.vs)?;
-        load_vars("ac", &self.ac.vs)?;
-        load_vars("slow", &self.ac.slow_vs)?;
         self.wm.opt.load_state("opt_wm", named).map_err(e)?;
         if let Some(h) = self.head_opt.as_mut() {
             h.load_state("opt_head", named).map_err(e)?;
         }
-        load_ac(&mut self.ac, "")?;
+        load_actor_critic(named, origin, "", &mut self.ac)?;
         if let Some(x) = self.explorer.as_mut() {
             load_vars("ens", x.curiosity.vs())?;
-            load_vars("xac", &x.ac.vs)?;
-            load_vars("xslow", &x.ac.slow_vs)?;
             x.curiosity
                 .opt_mut()
                 .load_state("opt_ens", named)
                 .map_err(e)?;
-            load_ac(&mut x.ac, "x")?;
+            load_actor_critic(named, origin, "x", &mut x.ac)?;
         }
         Ok(())
     }
+}
+
+/// Restores an actor-critic saved by `named_tensors` under prefix `p` ("" for the task's,
+/// "x" for exploration's): actor and critic, the slow critic, both optimisers, the return
+/// normaliser and the update count.
+pub(crate) fn load_actor_critic(
+    named: &HashMap<String, Tensor>,
+    origin: &str,
+    p: &str,
+    ac: &mut ActorCritic,
+) -> Result<()> {
+    let _g = tch::no_grad_guard();
+    let e = |m: String| anyhow::anyhow!("{origin}: {m}");
+    load_vars(named, origin, &format!("{p}ac"), &ac.vs)?;
+    load_vars(named, origin, &format!("{p}slow"), &ac.slow_vs)?;
+    ac.opt_actor
+        .load_state(&format!("opt_{p}actor"), named)
+        .map_err(e)?;
+    ac.opt_critic
+        .load_state(&format!("opt_{p}critic"), named)
+        .map_err(e)?;
+    let key = format!("{p}norm");
+    let norm = named
+        .get(&key)
+        .with_context(|| format!("{origin}: {key} is missing"))?;
+    let v = Vec::<f64>::try_from(norm.to_kind(Kind::Double)).map_err(|x| e(x.to_string()))?;
+    (ac.norm.low, ac.norm.high) = (v[0], v[1]);
+    let key = format!("{p}ac_updates");
+    let u = named
+        .get(&key)
+        .with_context(|| format!("{origin}: {key} is missing"))?;
+    ac.updates = i64::try_from(u.get(0)).map_err(|x| e(x.to_string()))? as u64;
+    Ok(())
 }
 
 /// Copies the variables `prefix/NAME` of a checkpoint into `vs`; every one must be there

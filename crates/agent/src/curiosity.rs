@@ -43,6 +43,17 @@ pub trait Curiosity: Send {
     fn opt_mut(&mut self) -> &mut Adam;
 }
 
+/// An intrinsic reward [..] in units of its own mean over the imagined batch (no graph).
+/// The signal's raw size falls by orders of magnitude as its predictors learn (latent
+/// disagreement: about 0.003 per step after 30,000 steps of the `cpu` preset), which
+/// would leave it far below the steering penalty it is weighed against; in its own units
+/// its mean per step is 1 throughout and what it ranks (which states are novel) is kept.
+pub fn in_mean_units(r: &Tensor) -> Tensor {
+    let _g = tch::no_grad_guard();
+    let mean = r.mean(Kind::Float).clamp_min(1e-12);
+    r / mean
+}
+
 /// Consecutive posterior features of a batch: before [N, F], the action taken [N, A],
 /// after [N, F], for t < T - 1 (the action stored with step t + 1 is the one taken at t).
 pub fn feature_pairs(starts: &State, actions: &Tensor, b: i64, t: i64) -> (Tensor, Tensor, Tensor) {
@@ -96,7 +107,6 @@ pub struct Rnd {
     target: Mlp,
     predictor: Mlp,
     pub opt: Adam,
-    scale: f64,
 }
 
 impl Rnd {
@@ -134,7 +144,6 @@ impl Rnd {
             vs,
             target,
             predictor,
-            scale: e.scale,
         }
     }
 
@@ -154,7 +163,7 @@ impl Curiosity for Rnd {
     }
     fn reward(&self, _before: &Tensor, _action: &Tensor, after: &Tensor) -> Tensor {
         let _g = tch::no_grad_guard();
-        self.error(&after.detach()) * self.scale
+        self.error(&after.detach())
     }
     stores!();
 }
@@ -169,7 +178,6 @@ pub struct Icm {
     inverse: Mlp,
     forward: Mlp,
     pub opt: Adam,
-    scale: f64,
     beta: f64,
 }
 
@@ -214,7 +222,6 @@ impl Icm {
             phi,
             inverse,
             forward,
-            scale: e.scale,
             beta: cfg.icm_beta,
         }
     }
@@ -245,7 +252,7 @@ impl Curiosity for Icm {
     fn reward(&self, before: &Tensor, action: &Tensor, after: &Tensor) -> Tensor {
         let _g = tch::no_grad_guard();
         let (fwd, _) = self.errors(&before.detach(), &action.detach(), &after.detach());
-        fwd * (0.5 * self.scale)
+        fwd * 0.5
     }
     stores!();
 }
@@ -253,6 +260,20 @@ impl Curiosity for Icm {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn an_intrinsic_reward_in_mean_units_by_hand() {
+        // Mean 0.004: each value over it; the order and the ratios stay.
+        let r = Tensor::from_slice(&[0.002f32, 0.004, 0.006, 0.004]).reshape([2, 2]);
+        let v = Vec::<f32>::try_from(in_mean_units(&r).reshape([-1])).unwrap();
+        for (got, want) in v.iter().zip([0.5f32, 1.0, 1.5, 1.0]) {
+            assert!((got - want).abs() < 1e-6, "{v:?}");
+        }
+        // A signal that has fallen to nothing everywhere stays finite.
+        let zeros = Tensor::zeros([3], (Kind::Float, Device::Cpu));
+        let v = Vec::<f32>::try_from(in_mean_units(&zeros)).unwrap();
+        assert_eq!(v, vec![0.0; 3]);
+    }
 
     fn cfgs(signal: Signal) -> (ModelConfig, ExploreConfig) {
         let model = ModelConfig {
@@ -376,9 +397,8 @@ mod tests {
         let _torch = crate::torch_serial();
         // Every layer zero except the forward model's output bias (1): phi = 0, so the
         // forward model predicts 1 in every one of the K dimensions against a target of 0:
-        // squared error 1 per dimension, mean 1, reward 0.5 times the scale (2) = 1.
-        let (model, mut cfg) = cfgs(Signal::Icm);
-        cfg.ensemble.scale = 2.0;
+        // squared error 1 per dimension, mean 1, reward 0.5.
+        let (model, cfg) = cfgs(Signal::Icm);
         let c = Icm::new(&model, &cfg, 12, 2, 0, Device::Cpu);
         tch::no_grad(|| {
             for (name, mut v) in c.vs.variables() {
@@ -395,6 +415,6 @@ mod tests {
             &Tensor::randn([3, 12], o),
         );
         let v = Vec::<f32>::try_from(r).unwrap();
-        assert!(v.iter().all(|&x| (x - 1.0).abs() < 1e-6), "{v:?}");
+        assert!(v.iter().all(|&x| (x - 0.5).abs() < 1e-6), "{v:?}");
     }
 }

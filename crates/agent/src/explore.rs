@@ -1,7 +1,7 @@
 //! Latent disagreement (Plan2Explore, InDRiVE's intrinsic reward): K forward models on
 //! stop-gradient (h_t, z_t, a_t) predict z_{t+1}; the reward of an imagined step is the
-//! variance of their predictions across members, averaged over dimensions, times a scale.
-//! The reward is computed without building gradients.
+//! variance of their predictions across members, averaged over dimensions (`update.rs`
+//! puts it in units of its mean and scales it). It is computed without building gradients.
 
 use tch::nn;
 use tch::{Device, Kind, Tensor};
@@ -99,7 +99,7 @@ impl Disagreement {
     }
 
     /// Intrinsic reward of inputs [..., I]: variance (or std) across members averaged over
-    /// output dimensions, times the scale. No gradients are built.
+    /// output dimensions. No gradients are built.
     pub fn reward(&self, inputs: &Tensor) -> Tensor {
         let _g = tch::no_grad_guard();
         let pred = self.predict_all(&inputs.detach());
@@ -110,7 +110,7 @@ impl Disagreement {
             .square()
             .mean_dim(&[0i64][..], false, Kind::Float);
         let spread = if self.cfg.use_std { var.sqrt() } else { var };
-        spread.mean_dim(&[-1i64][..], false, Kind::Float) * self.cfg.scale
+        spread.mean_dim(&[-1i64][..], false, Kind::Float)
     }
 }
 
@@ -163,8 +163,7 @@ mod tests {
     #[test]
     fn variance_by_hand() {
         let _torch = crate::torch_serial();
-        // Two members predicting 0 and 2 everywhere: variance (population) 1, std 1;
-        // scaled by 3.
+        // Two members predicting 0 and 2 everywhere: variance (population) 1.
         let model = ModelConfig {
             units: 4,
             layers: 1,
@@ -172,7 +171,6 @@ mod tests {
         };
         let cfg = DisagreementConfig {
             members: 2,
-            scale: 3.0,
             ..Default::default()
         };
         let ens = Disagreement::new(&model, &cfg, 2, 3, 0, Device::Cpu);
@@ -186,6 +184,6 @@ mod tests {
         });
         let r = ens.reward(&Tensor::ones([5, 2], (Kind::Float, Device::Cpu)));
         let v = Vec::<f32>::try_from(r).unwrap();
-        assert!(v.iter().all(|&x| (x - 3.0).abs() < 1e-6), "{v:?}");
+        assert!(v.iter().all(|&x| (x - 1.0).abs() < 1e-6), "{v:?}");
     }
 }

@@ -23,7 +23,8 @@ use tch::{Device, Kind, Tensor};
 
 use crate::agent::{seed_of, task_index, Agent};
 use crate::checkpoint::{
-    checkpoint_path, load_vars, read_checkpoint, read_run_config, save_checkpoint,
+    checkpoint_path, load_actor_critic, load_vars, read_checkpoint, read_run_config,
+    save_checkpoint,
 };
 use crate::config::{Config, WorldModelMode};
 use crate::evaluate::{evaluate_side_by_side, EvalResult, Tally, EVAL_WORLDS};
@@ -155,6 +156,7 @@ pub fn train(
             );
         }
         indrive_world::atomic_write(&cfg_path, cfg.to_toml().as_bytes())?;
+        indrive_world::atomic_write(&opts.logdir.join(TASK_FILE), opts.task.short().as_bytes())?;
         cfg.clone()
     };
     let tc = &cfg.train;
@@ -226,7 +228,7 @@ pub fn train(
     let resumed_from = env_steps;
     let ti = task_index(opts.task);
     if let (Some(init), false) = (&opts.init, from_checkpoint) {
-        adapt_offline(&mut agent, init, ti, opts.progress.as_ref(), &stop)?;
+        adapt_offline(&mut agent, init, opts.task, opts.progress.as_ref(), &stop)?;
         save_checkpoint(&agent, [0, 0, 0, 0], &replay, &opts.logdir)?;
     }
     if opts.resume {
@@ -518,21 +520,41 @@ fn keep_rows_up_to(path: &Path, env_steps: u64) -> Result<()> {
     Ok(())
 }
 
-/// The start of adaptation: the world model of the exploration run in `init` (the task
-/// actor-critic starts afresh: exploration's own one learnt another reward), then
+/// The file in a run's folder naming the task its task actor-critic learns (`lf`, `ca`,
+/// `lfca`).
+pub const TASK_FILE: &str = "task";
+
+/// The task a run's task actor-critic learnt, where its folder says (runs written before
+/// the file existed say nothing).
+fn run_task(dir: &Path) -> Option<Task> {
+    let text = std::fs::read_to_string(dir.join(TASK_FILE)).ok()?;
+    Task::parse(text.trim())
+}
+
+/// The start of adaptation: the world model of the exploration run in `init`, and its task
+/// actor-critic where it trained one in imagination for this task (Plan2Explore's
+/// zero-shot policy; otherwise the task actor-critic starts afresh), then
 /// `cfg.adapt.offline_updates` updates on that run's replay with its logged rewards of the
 /// task: the reward head learns the task, the actor-critic learns it in imagination.
 fn adapt_offline(
     agent: &mut Agent,
     init: &Path,
-    task: usize,
+    task: Task,
     progress: &dyn Progress,
     stop: &AtomicBool,
 ) -> Result<()> {
     let ck = checkpoint_path(init);
     let named = read_checkpoint(&ck)?;
-    load_vars(&named, &ck.display().to_string(), "wm", &agent.wm.vs)?;
+    let origin = ck.display().to_string();
+    load_vars(&named, &origin, "wm", &agent.wm.vs)?;
     let src = read_run_config(init)?;
+    if src.explore.task_actor_critic && run_task(init) == Some(task) {
+        load_actor_critic(&named, &origin, "", &mut agent.ac)?;
+        progress.note(&format!(
+            "the task actor-critic goes on from the one {} trained in imagination",
+            init.display()
+        ));
+    }
     let n = agent.cfg.adapt.offline_updates;
     if n == 0 {
         return Ok(());
@@ -553,7 +575,7 @@ fn adapt_offline(
             bail!("stopped during the offline updates (they start again on the next run)");
         }
         // Counters apart from the online updates' so the two never draw the same batch.
-        update(agent, &replay, seed, k | 1 << 62, task)?;
+        update(agent, &replay, seed, k | 1 << 62, task_index(task))?;
         progress.advance(k + 1);
     }
     progress.finish();

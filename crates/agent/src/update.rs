@@ -17,6 +17,7 @@ use crate::agent::{seed_of, Agent};
 use crate::behavior::{
     steer_change_penalty, steering_penalty, task_head_reward, EarlierSteps, ReplayTargets,
 };
+use crate::curiosity::in_mean_units;
 use crate::profile::part;
 use crate::replay::{Replay, Stored};
 use crate::world_model::{Batch, WorldModel};
@@ -121,9 +122,15 @@ pub fn update(
         });
         m.insert("explore/curiosity_loss".into(), loss);
         let cur = &x.curiosity;
-        // Design note eq. 1 and 5: r = alpha r_ext + (1 - alpha) r_int + steering penalty.
+        // The signal before it is put in units of its mean: how much the members still
+        // disagree over the imagined steps.
+        let raw = std::cell::Cell::new(f64::NAN);
+        // Design note eq. 1 and 5: r = alpha r_ext + (1 - alpha) r_int + steering penalty,
+        // with r_int in units of its mean over the imagined batch.
         let reward = |wm: &WorldModel, before: &Tensor, a: &Tensor, after: &Tensor| {
             let r_int = cur.reward(before, a, after);
+            raw.set(f64::try_from(r_int.mean(Kind::Float)).unwrap_or(f64::NAN));
+            let r_int = in_mean_units(&r_int) * ex.ensemble.scale;
             let steer = steering_penalty(a, ex.steer_delta, ex.steer_penalty);
             let mut r = r_int * (1.0 - ex.alpha) + steer;
             if ex.alpha > 0.0 {
@@ -131,12 +138,18 @@ pub fn update(
             }
             r
         };
+        // Imagination starts where the task actor-critic's do (`imag_last`), so that the
+        // two actor-critics of one update see the same states.
+        let n = agent.cfg.actor_critic.imag_last;
+        let cut_starts = (n > 0 && n < ti).then(|| starts.last_steps(bi, ti, n));
+        let xstarts = cut_starts.as_ref().unwrap_or(&starts);
         let ac_m = part("explore_actor_critic", &mut m, || {
-            x.ac.train(&agent.wm, &starts, &reward)
+            x.ac.train(&agent.wm, xstarts, &reward)
         });
         for (k, v) in ac_m {
             m.insert(k.replace("ac/", "explore/"), v);
         }
+        m.insert("explore/intrinsic_raw".into(), raw.get());
         if !ex.task_actor_critic {
             return Ok(m);
         }

@@ -305,11 +305,25 @@ fn adaptation_learns_the_reward_head_with_the_world_model_frozen() {
         let v = vars(d, "ac_updates");
         i64::try_from(&v[0].1.get(0)).unwrap()
     };
+    // Exploration trained a task actor-critic for lane following in imagination:
+    // adaptation to that task goes on from it.
+    let explored = ac_updates(&xdir);
+    assert!(explored > 0);
     assert_eq!(
         ac_updates(&fdir),
-        20,
-        "the task actor-critic learnt offline"
+        explored + 20,
+        "the task actor-critic went on from exploration's and learnt offline"
     );
+    // Another task starts from a new actor-critic.
+    let cdir = logdir("adapt-ca");
+    let copts = TrainOptions {
+        task: Task::CollisionAvoidance,
+        logdir: cdir.clone(),
+        ..fopts.clone()
+    };
+    train(&c, &make, &copts, Device::Cpu, stop()).unwrap();
+    assert_eq!(ac_updates(&cdir), 20, "a new actor-critic for another task");
+    std::fs::remove_dir_all(&cdir).ok();
     // Then task steps: the reward head learns, every other part of the model stays.
     fopts.steps = 300;
     fopts.resume = true;

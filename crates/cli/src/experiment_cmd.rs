@@ -348,14 +348,13 @@ pub fn run(a: ExperimentArgs) -> Result<()> {
     };
     let p = &plan;
 
-    // Phase 1: curiosity only. The task actor-critic is not trained beside it: zero-shot in
-    // imagination is done per task afterwards, on the logged rewards.
-    let mut xsets = p.sets.clone();
-    xsets.push("explore.task_actor_critic=false".into());
-    let xcfg = Config::build(&p.agent_preset, Algo::Dreamerv3, &xsets)?;
+    // Phase 1: curiosity only. Beside it, as in Plan2Explore, a task actor-critic learns
+    // the first task in imagination on the reward head; the exploration policy never sees
+    // that reward. Adaptation to the first task goes on from it, to the others afresh.
+    let xcfg = Config::build(&p.agent_preset, Algo::Dreamerv3, &p.sets)?;
     let xdir = dir.join("explore");
     let opts = TrainOptions {
-        task: Task::LaneFollowing,
+        task: tasks[0],
         steps: p.explore_steps,
         logdir: xdir.clone(),
         resume: false,

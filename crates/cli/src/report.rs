@@ -248,11 +248,16 @@ pub fn write(dir: &Path, plan: &Plan, tasks: &[Task]) -> Result<PathBuf> {
         md,
         "\nWhat phase 1 learns from: after the {} random steps of the prefill, every action is \
          the exploration policy's own sample (the `overridden` column of Table II counts any \
-         other). The exploration actor is paid the intrinsic reward and the steering penalty \
-         only (alpha = {}). The world model's reward head learns the logged lane-following \
-         reward during exploration, as in Plan2Explore; zero-shot in imagination and few-shot \
-         adaptation start from it.",
-        tc.prefill, x.alpha
+         other). The exploration actor is paid the intrinsic reward, in units of its mean \
+         over each update's imagined steps, and the steering penalty only (alpha = {}). The \
+         world model's reward head learns the first task's ({}) logged reward during \
+         exploration, as in Plan2Explore, and a task actor-critic learns that task in \
+         imagination beside the exploration policy, which never sees that reward. Zero-shot \
+         in imagination and few-shot adaptation on that task go on from it; on the other \
+         tasks they start from a new actor-critic, after updates on the logged rewards.",
+        tc.prefill,
+        x.alpha,
+        plan.tasks.first().map(String::as_str).unwrap_or("lf")
     )?;
 
     // Table II.

@@ -45,6 +45,8 @@ impl Default for ExploreConfig {
 #[serde(deny_unknown_fields, default)]
 pub struct DisagreementConfig {
     pub members: usize,
+    /// The intrinsic reward's mean per imagined step (every signal is first divided by
+    /// its mean over the update's imagined batch).
     pub scale: f64,
     /// Standard deviation across members instead of variance.
     pub use_std: bool,
