@@ -167,15 +167,21 @@ pub(crate) fn checkpoint_path(logdir: &Path) -> PathBuf {
     logdir.join("checkpoint.safetensors")
 }
 
+/// Writes the agent, the run's counters and what each world keeps over a run (`worlds`,
+/// `Env::memory`, stored as `world/{i}`) in one file, after the replay's unwritten steps.
 pub(crate) fn save_checkpoint(
     agent: &Agent,
     counters: [i64; 4],
+    worlds: &[Vec<u8>],
     replay: &Replay,
     logdir: &Path,
 ) -> Result<()> {
     replay.flush()?;
     let mut named = agent.named_tensors();
     named.push(("counters".into(), Tensor::from_slice(&counters)));
+    for (i, m) in worlds.iter().enumerate().filter(|(_, m)| !m.is_empty()) {
+        named.push((format!("world/{i}"), Tensor::from_slice(m)));
+    }
     let path = checkpoint_path(logdir);
     let tmp = logdir.join(".checkpoint.safetensors.tmp");
     let write = || -> Result<()> {

@@ -1,7 +1,8 @@
 //! A small environment of the learner's own, for tests: a car on a 1-D road seen from
 //! above. Its lateral position x shows as a column of the 16 x 16 view; steering moves it;
 //! every task pays 1 - |x| per step. A policy that steers back to the centre earns about
-//! twice what a random one does, within a few thousand steps of learning.
+//! twice what a random one does, within a few thousand steps of learning. It keeps one
+//! figure over a run, the steps it has taken, so that tests can see a resume keep it.
 
 use indrive_world::env::{
     padded_vector, Action, Env, EnvError, ObsSpec, Observation, Step, StepInfo, VECTOR,
@@ -19,6 +20,8 @@ pub struct CentreEnv {
     pub episode_steps: u64,
     rng: ChaCha8Rng,
     last: Action,
+    /// Steps taken over the run (`Env::memory`).
+    lifetime: u64,
 }
 
 impl Default for CentreEnv {
@@ -29,6 +32,7 @@ impl Default for CentreEnv {
             episode_steps: 40,
             rng: ChaCha8Rng::seed_from_u64(0),
             last: Action::default(),
+            lifetime: 0,
         }
     }
 }
@@ -71,6 +75,7 @@ impl Env for CentreEnv {
     fn step(&mut self, action: &Action) -> Result<Step, EnvError> {
         let a = action.clipped()?;
         self.last = a;
+        self.lifetime += 1;
         // Steering moves the car; a side wind pushes it out a little every step.
         self.x = (self.x + 0.25 * a.steer + 0.05 * self.x.signum()).clamp(-1.0, 1.0);
         self.t += 1;
@@ -96,5 +101,21 @@ impl Env for CentreEnv {
                 ..Default::default()
             },
         })
+    }
+
+    fn stats(&self) -> Vec<(&'static str, f64)> {
+        vec![("toy/steps", self.lifetime as f64)]
+    }
+
+    fn memory(&self) -> Vec<u8> {
+        self.lifetime.to_le_bytes().to_vec()
+    }
+
+    fn restore_memory(&mut self, bytes: &[u8]) -> Result<(), String> {
+        let b: [u8; 8] = bytes
+            .try_into()
+            .map_err(|_| format!("{} bytes where a step count takes 8", bytes.len()))?;
+        self.lifetime = u64::from_le_bytes(b);
+        Ok(())
     }
 }

@@ -206,6 +206,7 @@ pub fn train(
                 Vec::<i64>::try_from(named.get("counters").context("checkpoint lacks counters")?)?;
             (env_steps, updates, episodes) = (c[0] as u64, c[1] as u64, c[2] as u64);
             overridden_decisions = c.get(3).copied().unwrap_or(0) as u64;
+            restore_worlds(&mut envs, &named, &path, progress)?;
         } else {
             // Stopped before its first checkpoint (killed): the agent starts afresh from
             // the run's configuration, and the steps every world had taken count as taken,
@@ -229,7 +230,7 @@ pub fn train(
     let ti = task_index(opts.task);
     if let (Some(init), false) = (&opts.init, from_checkpoint) {
         adapt_offline(&mut agent, init, opts.task, opts.progress.as_ref(), &stop)?;
-        save_checkpoint(&agent, [0, 0, 0, 0], &replay, &opts.logdir)?;
+        save_checkpoint(&agent, [0, 0, 0, 0], &[], &replay, &opts.logdir)?;
     }
     if opts.resume {
         // Rows a stop left past the point the run goes on from would be written again.
@@ -456,6 +457,7 @@ pub fn train(
                     episodes as i64,
                     overridden_decisions as i64,
                 ],
+                &memories(&envs),
                 &replay,
                 &opts.logdir,
             )?;
@@ -471,6 +473,7 @@ pub fn train(
             episodes as i64,
             overridden_decisions as i64,
         ],
+        &memories(&envs),
         &replay,
         &opts.logdir,
     )?;
@@ -492,6 +495,39 @@ pub fn train(
         checkpoint_seconds,
         overridden_decisions,
     })
+}
+
+/// What each world keeps over a run (`Env::memory`), for a checkpoint.
+fn memories(envs: &[Box<dyn Env + Send>]) -> Vec<Vec<u8>> {
+    envs.iter().map(|e| e.memory()).collect()
+}
+
+/// Gives each world back what the checkpoint at `path` kept of it. A checkpoint written
+/// before worlds kept anything leaves them as new, and says so.
+fn restore_worlds(
+    envs: &mut [Box<dyn Env + Send>],
+    named: &std::collections::HashMap<String, Tensor>,
+    path: &Path,
+    progress: &dyn Progress,
+) -> Result<()> {
+    for (i, e) in envs.iter_mut().enumerate() {
+        match named.get(&format!("world/{i}")) {
+            Some(t) => {
+                let bytes = Vec::<u8>::try_from(t)
+                    .with_context(|| format!("{}: world/{i} is not bytes", path.display()))?;
+                e.restore_memory(&bytes)
+                    .map_err(|m| anyhow::anyhow!("{}: world/{i}: {m}", path.display()))?;
+            }
+            None if !e.memory().is_empty() => {
+                progress.note(&format!(
+                    "{} keeps nothing of world {i}: its coverage counts from here",
+                    path.display()
+                ));
+            }
+            None => {}
+        }
+    }
+    Ok(())
 }
 
 /// Keeps the rows of a metrics file up to `env_steps` (the point a resumed run goes on

@@ -209,6 +209,21 @@ fn resume_continues_counters_replay_and_weights() {
         c2.updates > a.updates,
         "updates continue from the saved count"
     );
+    // What the worlds keep over a run (here each world's step count) went on across the
+    // resumes: 400 steps of each of the 2 worlds.
+    let done: std::collections::HashMap<_, _> =
+        tch::Tensor::read_safetensors(dir.join("checkpoint.safetensors"))
+            .unwrap()
+            .into_iter()
+            .collect();
+    for i in 0..2 {
+        let bytes = Vec::<u8>::try_from(&done[&format!("world/{i}")]).unwrap();
+        assert_eq!(
+            u64::from_le_bytes(bytes.try_into().unwrap()),
+            400,
+            "world {i}"
+        );
+    }
     std::fs::remove_dir_all(&dir).ok();
 }
 

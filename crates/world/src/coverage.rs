@@ -6,7 +6,17 @@
 
 use std::collections::HashSet;
 
+use serde::{Deserialize, Serialize};
+
 use crate::RoadMap;
+
+/// What a run's coverage has gathered, as a checkpoint keeps it.
+#[derive(Serialize, Deserialize)]
+struct Record {
+    visited: Vec<Vec<bool>>,
+    driven: f64,
+    turns: Vec<(usize, usize)>,
+}
 
 /// Length of the bins lanes are cut into, metres.
 pub const BIN_M: f64 = 5.0;
@@ -85,6 +95,45 @@ impl Coverage {
         self.last_bin = None;
     }
 
+    /// The bins and turns covered so far, for a checkpoint (JSON).
+    pub fn to_bytes(&self) -> Vec<u8> {
+        let mut turns: Vec<(usize, usize)> = self.turns.iter().copied().collect();
+        turns.sort_unstable();
+        let r = Record {
+            visited: self.visited.clone(),
+            driven: self.driven,
+            turns,
+        };
+        serde_json::to_vec(&r).expect("a coverage record is plain data")
+    }
+
+    /// Takes back what `to_bytes` gave for the same town; the episode under way is not
+    /// part of it (a resumed run starts new episodes).
+    pub fn restore(&mut self, bytes: &[u8]) -> Result<(), String> {
+        let r: Record =
+            serde_json::from_slice(bytes).map_err(|e| format!("not a coverage record: {e}"))?;
+        let shape = |v: &[Vec<bool>]| v.iter().map(Vec::len).collect::<Vec<_>>();
+        if shape(&r.visited) != shape(&self.visited) {
+            return Err(format!(
+                "the coverage record has {} lanes of bins where this town has {}: another town's",
+                r.visited.len(),
+                self.visited.len()
+            ));
+        }
+        let lanes = self.visited.len();
+        if let Some(t) = r.turns.iter().find(|t| t.0 >= lanes || t.1 >= lanes) {
+            return Err(format!(
+                "the coverage record names lane {} of {lanes}",
+                t.0.max(t.1)
+            ));
+        }
+        self.visited = r.visited;
+        self.driven = r.driven;
+        self.turns = r.turns.into_iter().collect();
+        self.restart();
+        Ok(())
+    }
+
     /// Share of the town's driving-lane length driven, in [0, 1].
     pub fn share(&self) -> f64 {
         if self.total > 0.0 {
@@ -145,5 +194,23 @@ mod tests {
         c.visit(&map, lane, BIN_M + 1.0);
         c.visit(&map, lane, 1.0);
         assert!((c.share() - (before + first / total)).abs() < 1e-9);
+        // A checkpoint's record gives the same figures back in a new run's coverage.
+        let mut back = Coverage::new(&map);
+        back.restore(&c.to_bytes()).unwrap();
+        assert_eq!((back.share(), back.turns()), (c.share(), c.turns()));
+        // Its first visit after the resume covers nothing: the episode is new.
+        back.visit(&map, next, 0.5);
+        assert_eq!(back.share(), c.share());
+    }
+
+    #[test]
+    fn another_towns_coverage_record_is_refused() {
+        let seen = crate::map::towns::builtin("town-seen").unwrap().unwrap();
+        let unseen = crate::map::towns::builtin("town-unseen").unwrap().unwrap();
+        let record = Coverage::new(&seen).to_bytes();
+        let err = Coverage::new(&unseen).restore(&record).unwrap_err();
+        assert!(err.contains("another town's"), "{err}");
+        let err = Coverage::new(&unseen).restore(b"{").unwrap_err();
+        assert!(err.contains("not a coverage record"), "{err}");
     }
 }

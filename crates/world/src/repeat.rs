@@ -70,6 +70,14 @@ impl<E: Env> Env for ActionRepeat<E> {
     fn stats(&self) -> Vec<(&'static str, f64)> {
         self.inner.stats()
     }
+
+    fn memory(&self) -> Vec<u8> {
+        self.inner.memory()
+    }
+
+    fn restore_memory(&mut self, bytes: &[u8]) -> Result<(), String> {
+        self.inner.restore_memory(bytes)
+    }
 }
 
 #[cfg(test)]

@@ -758,6 +758,14 @@ impl Env for DrivingEnv {
             ("coverage/junction_turns_all", all as f64),
         ]
     }
+
+    fn memory(&self) -> Vec<u8> {
+        self.coverage.to_bytes()
+    }
+
+    fn restore_memory(&mut self, bytes: &[u8]) -> Result<(), String> {
+        self.coverage.restore(bytes)
+    }
 }
 
 impl DrivingEnv {

@@ -251,6 +251,15 @@ pub trait Env {
     /// schedule that redraws weather and traffic (`WorldConfig::schedule_every`) counts
     /// these rather than the world's own steps. A world never told counts its own.
     fn set_clock(&mut self, _steps: u64) {}
+    /// What the world has gathered over a run that a resumed run must keep (the town's
+    /// coverage), as bytes for a checkpoint; empty where it keeps nothing.
+    fn memory(&self) -> Vec<u8> {
+        Vec::new()
+    }
+    /// Takes back what `memory` gave; the error says what does not fit this world.
+    fn restore_memory(&mut self, _bytes: &[u8]) -> Result<(), String> {
+        Ok(())
+    }
 }
 
 #[cfg(test)]
