@@ -48,10 +48,11 @@ pub trait Curiosity: Send {
 /// disagreement: about 0.003 per step after 30,000 steps of the `cpu` preset), which
 /// would leave it far below the steering penalty it is weighed against; in its own units
 /// its mean per step is 1 throughout and what it ranks (which states are novel) is kept.
-pub fn in_mean_units(r: &Tensor) -> Tensor {
+/// Returns the reward so put and its raw mean.
+pub fn in_mean_units(r: &Tensor) -> (Tensor, f64) {
     let _g = tch::no_grad_guard();
-    let mean = r.mean(Kind::Float).clamp_min(1e-12);
-    r / mean
+    let mean = f64::try_from(r.mean(Kind::Float)).unwrap_or(f64::NAN);
+    (r / mean.max(1e-12), mean)
 }
 
 /// Consecutive posterior features of a batch: before [N, F], the action taken [N, A],
@@ -265,14 +266,19 @@ mod tests {
     fn an_intrinsic_reward_in_mean_units_by_hand() {
         // Mean 0.004: each value over it; the order and the ratios stay.
         let r = Tensor::from_slice(&[0.002f32, 0.004, 0.006, 0.004]).reshape([2, 2]);
-        let v = Vec::<f32>::try_from(in_mean_units(&r).reshape([-1])).unwrap();
+        let (units, mean) = in_mean_units(&r);
+        assert!((mean - 0.004).abs() < 1e-9, "{mean}");
+        let v = Vec::<f32>::try_from(units.reshape([-1])).unwrap();
         for (got, want) in v.iter().zip([0.5f32, 1.0, 1.5, 1.0]) {
             assert!((got - want).abs() < 1e-6, "{v:?}");
         }
         // A signal that has fallen to nothing everywhere stays finite.
         let zeros = Tensor::zeros([3], (Kind::Float, Device::Cpu));
-        let v = Vec::<f32>::try_from(in_mean_units(&zeros)).unwrap();
-        assert_eq!(v, vec![0.0; 3]);
+        let (units, mean) = in_mean_units(&zeros);
+        assert_eq!(
+            (Vec::<f32>::try_from(units).unwrap(), mean),
+            (vec![0.0; 3], 0.0)
+        );
     }
 
     fn cfgs(signal: Signal) -> (ModelConfig, ExploreConfig) {

@@ -129,8 +129,9 @@ pub fn update(
         // with r_int in units of its mean over the imagined batch.
         let reward = |wm: &WorldModel, before: &Tensor, a: &Tensor, after: &Tensor| {
             let r_int = cur.reward(before, a, after);
-            raw.set(f64::try_from(r_int.mean(Kind::Float)).unwrap_or(f64::NAN));
-            let r_int = in_mean_units(&r_int) * ex.ensemble.scale;
+            let (r_int, mean) = in_mean_units(&r_int);
+            raw.set(mean);
+            let r_int = r_int * ex.ensemble.scale;
             let steer = steering_penalty(a, ex.steer_delta, ex.steer_penalty);
             let mut r = r_int * (1.0 - ex.alpha) + steer;
             if ex.alpha > 0.0 {
