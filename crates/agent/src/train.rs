@@ -15,8 +15,8 @@ use std::sync::Arc;
 use std::time::Instant;
 
 use anyhow::{bail, Context, Result};
-use indrive_world::control::ACTION_DIM;
-use indrive_world::env::{Action, Env, Observation};
+use indrive_world::control::{Controls, ACTION_DIM};
+use indrive_world::env::{Action, Env, EnvError, Observation, Step};
 use indrive_world::task::Task;
 use rayon::prelude::*;
 use tch::{Device, Kind, Tensor};
@@ -301,16 +301,7 @@ pub fn train(
         if let Some(p) = &sampled {
             overridden_decisions += overridden(p, &av);
         }
-        let actions: Vec<Action> = av
-            .chunks(ACTION_DIM as usize)
-            .zip(&obs)
-            .map(|(a, o)| controls.action(a, &o.vector))
-            .collect();
-        let steps: Vec<_> = envs
-            .par_iter_mut()
-            .zip(&actions)
-            .map(|(e, act)| e.step(act))
-            .collect();
+        let steps = step_worlds(&mut envs, &av, &obs, &controls);
         let mut next_first = vec![false; n];
         for (i, st) in steps.into_iter().enumerate() {
             let st = st?;
@@ -495,6 +486,26 @@ pub fn train(
         checkpoint_seconds,
         overridden_decisions,
     })
+}
+
+/// Steps every world, side by side, by its decision in `values` (the policy's values,
+/// laid out world by world), which `controls` turns into the world's action with the
+/// world's last observation.
+pub fn step_worlds(
+    envs: &mut [Box<dyn Env + Send>],
+    values: &[f32],
+    obs: &[Observation],
+    controls: &Controls,
+) -> Vec<Result<Step, EnvError>> {
+    let actions: Vec<Action> = values
+        .chunks(ACTION_DIM as usize)
+        .zip(obs)
+        .map(|(a, o)| controls.action(a, &o.vector))
+        .collect();
+    envs.par_iter_mut()
+        .zip(&actions)
+        .map(|(e, act)| e.step(act))
+        .collect()
 }
 
 /// What each world keeps over a run (`Env::memory`), for a checkpoint.

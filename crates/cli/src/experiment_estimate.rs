@@ -11,10 +11,9 @@ use anyhow::Result;
 use indrive_agent::agent::Agent;
 use indrive_agent::config::{Algo, Config, WorldModelMode};
 use indrive_agent::evaluate::EVAL_WORLDS;
-use indrive_agent::train::WorldUse;
-use indrive_world::env::{Action, Env, Town};
+use indrive_agent::train::{step_worlds, WorldUse};
+use indrive_world::env::{Env, Town};
 use indrive_world::task::Task;
-use rayon::prelude::*;
 
 use crate::bench_preset::{replay_for, time_updates};
 use crate::experiment_plan::Plan;
@@ -49,7 +48,10 @@ fn decision_seconds(
 ) -> Result<f64> {
     let wcfg = world_config(cfg)?;
     let mut envs = (0..n)
-        .map(|_| agent_world(town, &wcfg, cfg, WorldUse::Training))
+        .map(|_| {
+            agent_world(town, &wcfg, cfg, WorldUse::Training)
+                .map(|e| Box::new(e) as Box<dyn Env + Send>)
+        })
         .collect::<Result<Vec<_>>>()?;
     let mut obs: Vec<_> = envs
         .iter_mut()
@@ -68,16 +70,7 @@ fn decision_seconds(
     for d in 0..decisions {
         let (s, a) = agent.act(&state, &prev, &obs, &first, true, d);
         let av = Vec::<f32>::try_from(a.flatten(0, -1).to_device(tch::Device::Cpu))?;
-        let actions: Vec<Action> = av
-            .chunks(2)
-            .zip(&obs)
-            .map(|(a, o)| controls.action(a, &o.vector))
-            .collect();
-        let steps: Vec<_> = envs
-            .par_iter_mut()
-            .zip(&actions)
-            .map(|(e, act)| e.step(act))
-            .collect();
+        let steps = step_worlds(&mut envs, &av, &obs, &controls);
         for (i, st) in steps.into_iter().enumerate() {
             let st = st?;
             first[i] = st.end.is_some();
