@@ -42,9 +42,9 @@ fn town02_agrees_with_carla() {
 }
 
 /// Town06's many-lane highways: every waypoint and every topology edge agree, the edge of
-/// road 48's lane -3 that ends without a successor among them. Its projections agree on
-/// 88% of CARLA's points, short of the 99% of Town01 and Town02 (projections onto roads
-/// of many lanes are not yet CARLA's), so that share is held here as a floor only.
+/// road 48's lane -3 that ends without a successor among them, and its projections as
+/// Town01's and Town02's do (lanes that start from zero width, lane offsets that jump
+/// where a section ends, straight roads whose elevation bends).
 #[test]
 #[cfg_attr(shared_absent, ignore = "../shared (CARLA's maps) is absent")]
 fn town06_waypoints_and_topology_agree_with_carla() {
@@ -74,5 +74,5 @@ fn town06_waypoints_and_topology_agree_with_carla() {
         a.edges_extra
     );
     assert_eq!((a.edges_theirs, a.waypoints), (484, 12958));
-    assert!(a.projection_share >= 0.88, "{}", a.summary());
+    assert!(a.passes(), "Town06 disagrees with CARLA:\n{}", a.summary());
 }

@@ -505,6 +505,36 @@ fn same_seed_same_episode_bit_for_bit() {
     );
 }
 
+/// CARLA's Town06, highways of up to six lanes a side with merges and ramps: the
+/// rule-based driver keeps to lanes it can drive, meets no parked car (there is no room
+/// for one beside Town06's lanes) and succeeds as in the one-lane towns.
+#[test]
+#[cfg_attr(shared_absent, ignore = "../shared (CARLA's maps) is absent")]
+fn autopilot_drives_carla_town06_in_moderate_traffic() {
+    let Some(shared) = common::shared_dir() else {
+        return;
+    };
+    let map = indrive_world::RoadMap::load(&shared.join("maps/Town06.xodr")).unwrap();
+    let mut e = DrivingEnv::new(Town::new(map, 0.25), WorldConfig::default()).unwrap();
+    let (n, mut ok) = (10, 0);
+    for ep in 0..n {
+        e.reset(7 * 7919 + ep);
+        loop {
+            let a = e.autopilot();
+            let s = e.step(&a).unwrap();
+            assert_ne!(s.info.collision, Some(Collider::Parked), "episode {ep}");
+            if let Some(end) = s.end {
+                ok += (end == EndCause::Success) as usize;
+                if end != EndCause::Success {
+                    eprintln!("Town06 episode {ep}: {end:?} at step {}", s.info.step);
+                }
+                break;
+            }
+        }
+    }
+    assert!(ok >= n as usize - 1, "Town06: {ok} of {n} successes");
+}
+
 #[test]
 fn autopilot_succeeds_in_moderate_traffic() {
     for name in towns::NAMES {

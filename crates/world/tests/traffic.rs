@@ -84,3 +84,81 @@ fn carla_town_traffic_no_collision() {
         );
     }
 }
+
+/// Whether a point lies inside the nearest driving lane (nearer its centre than half its
+/// width).
+fn in_a_driving_lane(map: &RoadMap, x: f64, y: f64) -> bool {
+    map.project(x, y)
+        .is_some_and(|p| p.distance < 0.5 * p.waypoint.width - 1e-6)
+}
+
+#[test]
+#[cfg_attr(shared_absent, ignore = "../shared (CARLA's maps) is absent")]
+fn parked_cars_stand_beside_the_lanes_where_there_is_room_and_routes_keep_wide_lanes() {
+    let Some(shared) = common::shared_dir() else {
+        return;
+    };
+    for (town, parked_expected) in [("Town01", true), ("Town02", true), ("Town06", false)] {
+        let map = RoadMap::load(&shared.join(format!("maps/{town}.xodr"))).unwrap();
+        let mut rng = ChaCha8Rng::seed_from_u64(3);
+        let mut t = Traffic::new(&map, VehicleParams::default(), TrafficParams::default());
+        t.spawn(&map, 50, 40, &[], &mut rng);
+        // Town06's shoulders are 1.1 m: no room for a 2 m car beside any lane.
+        assert_eq!(!t.parked.is_empty(), parked_expected, "{town}: parked cars");
+        for b in &t.parked {
+            for (x, y) in b.corners() {
+                assert!(
+                    !in_a_driving_lane(&map, x, y),
+                    "{town}: a parked car's corner ({x:.1}, {y:.1}) is in a driving lane"
+                );
+            }
+        }
+        for c in &t.cars {
+            for &l in &c.route {
+                assert!(
+                    !map.narrows(l),
+                    "{town}: a car's route takes narrowing lane {l}"
+                );
+            }
+        }
+    }
+}
+
+#[test]
+#[cfg_attr(shared_absent, ignore = "../shared (CARLA's maps) is absent")]
+fn a_route_merges_off_a_lane_that_narrows_to_nothing() {
+    let Some(shared) = common::shared_dir() else {
+        return;
+    };
+    let map = RoadMap::load(&shared.join("maps/Town06.xodr")).unwrap();
+    // Road 48's lane -3 closes from 3.5 m to nothing (CARLA's reading agrees); whatever
+    // leads into it goes on, in routes, to its neighbour -4 on the same section.
+    let g = &map.graph;
+    let key = |road: i64, lane: i32| {
+        (0..g.lanes.len())
+            .find(|&i| {
+                g.lanes[i].road_id == road && g.lanes[i].lane == lane && g.lanes[i].section == 0
+            })
+            .unwrap()
+    };
+    let (closing, beside) = (key(48, -3), key(48, -4));
+    assert!(map.narrows(closing) && !map.narrows(beside));
+    assert!(g.lanes[closing].min_width < 0.01);
+    let into: Vec<usize> = (0..g.lanes.len())
+        .filter(|&i| g.lanes[i].successors.contains(&closing))
+        .collect();
+    assert!(!into.is_empty(), "some lane leads into road 48's lane -3");
+    for i in into {
+        let next = map.route_successors(i);
+        assert!(
+            next.contains(&beside) && !next.contains(&closing),
+            "{next:?}"
+        );
+    }
+    // Town01 has no narrowing lane: its routes are its successors.
+    let t1 = RoadMap::load(&shared.join("maps/Town01.xodr")).unwrap();
+    for i in 0..t1.graph.lanes.len() {
+        assert!(!t1.narrows(i));
+        assert_eq!(t1.route_successors(i), t1.graph.lanes[i].successors);
+    }
+}

@@ -314,7 +314,7 @@ impl DrivingEnv {
             - self.route.d;
         while ahead < ROUTE_AHEAD {
             let last = *self.route.lanes.last().expect("route has a lane");
-            let succ = &map.graph.lanes[last].successors;
+            let succ = map.route_successors(last);
             if succ.is_empty() {
                 break;
             }

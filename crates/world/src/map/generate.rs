@@ -417,6 +417,7 @@ fn road(
             lanes,
         }],
         signals: vec![],
+        curved_elevation: false,
         line: 0,
     }
 }

@@ -27,6 +27,8 @@ pub struct GraphLane {
     /// The centre line is straight between samples (line geometry, at most linear widths
     /// and offset), so a chord is the lane itself.
     pub straight: bool,
+    /// Narrowest width along the lane, metres (sampled every 2 m and at both ends).
+    pub min_width: f64,
 }
 
 impl GraphLane {
@@ -177,6 +179,13 @@ impl LaneGraph {
                             CentreSample { s, x: p.x, y: p.y }
                         })
                         .collect();
+                    let widths = ((sec.end - sec.s) / 2.0).ceil().max(1.0) as usize;
+                    let min_width = (0..=widths)
+                        .map(|k| {
+                            let s = sec.s + (sec.end - sec.s) * k as f64 / widths as f64;
+                            sec.width(lane, s).0
+                        })
+                        .fold(f64::INFINITY, f64::min);
                     g.by_key.insert((ri, si, lane.id), g.lanes.len());
                     g.lanes.push(GraphLane {
                         road: ri,
@@ -190,6 +199,7 @@ impl LaneGraph {
                         predecessors: vec![],
                         samples,
                         straight,
+                        min_width,
                     });
                 }
             }

@@ -26,6 +26,10 @@ pub use road::{Junction, LaneType, MarkType, Road, Signal};
 
 use geometry::wrap_angle;
 
+/// Narrowest a lane may be anywhere along it for a route to follow it, metres: a car's
+/// width with a quarter metre either side.
+pub const MIN_ROUTE_WIDTH: f64 = 2.5;
+
 /// CARLA's `EPSILON` (10 machine epsilons), the tolerance of its s loops.
 const CARLA_EPSILON: f64 = 10.0 * f64::EPSILON;
 use index::SpatialIndex;
@@ -196,6 +200,66 @@ impl RoadMap {
         let gl = &self.graph.lanes[lane_index];
         let s = gl.s_at(d.clamp(0.0, gl.length()));
         lane_pose(&self.roads[gl.road], gl.section, gl.lane, s).expect("graph lanes exist")
+    }
+
+    /// Whether a lane is narrower than `MIN_ROUTE_WIDTH` anywhere along it: one that opens
+    /// from nothing or closes to nothing (a merge), which no car can follow to its end.
+    pub fn narrows(&self, lane_index: usize) -> bool {
+        self.graph.lanes[lane_index].min_width < MIN_ROUTE_WIDTH
+    }
+
+    /// The lanes a route goes on to from `lane_index`: its successors, a narrowing one
+    /// replaced by the nearest lane beside it, same way, that keeps its width (the route
+    /// changes lane there, as a driver merges before a lane ends).
+    pub fn route_successors(&self, lane_index: usize) -> Vec<usize> {
+        let mut out = Vec::new();
+        for &n in &self.graph.lanes[lane_index].successors {
+            let pick = if self.narrows(n) {
+                let gl = &self.graph.lanes[n];
+                let sign = gl.lane.signum();
+                // Outward first (away from the centre line), then inward.
+                let beside = [
+                    gl.lane + sign,
+                    gl.lane - sign,
+                    gl.lane + 2 * sign,
+                    gl.lane - 2 * sign,
+                ];
+                beside
+                    .into_iter()
+                    .filter(|&id| id != 0 && id.signum() == sign)
+                    .filter_map(|id| self.graph.lane(gl.road, gl.section, id))
+                    .find(|&b| !self.narrows(b))
+            } else {
+                Some(n)
+            };
+            if let Some(p) = pick {
+                if !out.contains(&p) {
+                    out.push(p);
+                }
+            }
+        }
+        out
+    }
+
+    /// Room beside a lane for a parked car, metres at travel distance `d`: the width of
+    /// the shoulder, parking, kerb and sidewalk lanes right of travel, out to the first
+    /// lane of another kind. None beyond a lane that has another driving lane to its right.
+    pub fn kerb_room(&self, lane_index: usize, d: f64) -> f64 {
+        let gl = &self.graph.lanes[lane_index];
+        let s = gl.s_at(d.clamp(0.0, gl.length()));
+        let sec = &self.roads[gl.road].sections[gl.section];
+        let mut room = 0.0;
+        let mut id = gl.lane + gl.lane.signum();
+        while let Some(l) = sec.lane(id) {
+            match l.kind {
+                LaneType::Shoulder | LaneType::Parking | LaneType::Border | LaneType::Sidewalk => {
+                    room += sec.width(l, s).0.max(0.0);
+                }
+                _ => break,
+            }
+            id += gl.lane.signum();
+        }
+        room
     }
 
     /// The waypoint at (road, lane, s), like CARLA's `get_waypoint_xodr`.

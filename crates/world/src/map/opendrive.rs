@@ -247,14 +247,20 @@ fn parse_road(rd: &Reader, node: Node) -> Result<Road, MapError> {
         return Err(rd.err(plan, &format!("{el} / planView"), "no <geometry>"));
     }
     plan_view.sort_by(|a, b| a.s.total_cmp(&b.s));
-    // Elevation and superelevation are read (and checked) but the world is flat.
+    // Elevation and superelevation are read (and checked) but the world is flat; only
+    // whether the elevation bends is kept, since CARLA's lane index treats such lanes as
+    // curved.
+    let mut curved_elevation = false;
     for (outer, inner) in [
         ("elevationProfile", "elevation"),
         ("lateralProfile", "superelevation"),
     ] {
         if let Some(p) = child(node, outer) {
             for e in children(p, inner) {
-                rd.cubic(e, "s", &format!("{el} / {inner}"))?;
+                let c = rd.cubic(e, "s", &format!("{el} / {inner}"))?;
+                if inner == "elevation" && (c.c != 0.0 || c.d != 0.0) {
+                    curved_elevation = true;
+                }
             }
         }
     }
@@ -304,6 +310,7 @@ fn parse_road(rd: &Reader, node: Node) -> Result<Road, MapError> {
         lane_offsets,
         sections,
         signals,
+        curved_elevation,
         line: rd.line(node),
     };
     let placed: Vec<(f64, f64)> = road

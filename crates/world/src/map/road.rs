@@ -293,6 +293,9 @@ pub struct Road {
     pub lane_offsets: Vec<Cubic>,
     pub sections: Vec<LaneSection>,
     pub signals: Vec<Signal>,
+    /// Whether an elevation record has a quadratic or cubic term. The world is flat; CARLA
+    /// indexes such a road's lanes as curves, and `carla_compat` does as CARLA does.
+    pub curved_elevation: bool,
     /// Line of the <road> element in its file.
     pub line: u32,
 }
@@ -329,9 +332,17 @@ impl Road {
     }
 
     /// Signed t of a point across lane `id`: `frac` 0 at its inner edge, 1 at its outer.
+    /// At its section's end a lane keeps the lane offset in force inside the section: an
+    /// offset record that starts with the next section (Town06 shifts its lanes so) moves
+    /// the next section's lanes, not this one's end.
     pub fn lane_t(&self, section: usize, lane_id: i32, s: f64, frac: f64) -> Option<(f64, f64)> {
         let sec = self.sections.get(section)?;
-        let (off, doff) = self.lane_offset(s);
+        let inside = if section + 1 < self.sections.len() && s >= sec.end {
+            sec.end.next_down()
+        } else {
+            s
+        };
+        let (off, doff) = self.lane_offset(inside);
         if lane_id == 0 {
             return Some((off, doff));
         }

@@ -19,6 +19,13 @@ const MARGIN_M: f64 = 40.0;
 /// its lane's centre, 11-13 degrees out of line, all four corners inside the lane, was
 /// judged off the road). At 0.25 m the error is under 0.18 m.
 pub const DRIVABLE_RES_M: f64 = 0.25;
+/// Widest seam closed between paved areas, metres: lanes drawn one by one (a junction's
+/// connecting roads, lanes whose sampled edges differ on a curve) leave slivers between
+/// them that no road has.
+const SEAM_M: f64 = 0.5;
+/// Widest gap closed between a junction's own lanes, metres: the wedges its connecting
+/// roads leave between them are paved (CARLA fills them so), a kerb's corner is not.
+const JUNCTION_SEAM_M: f64 = 2.0;
 
 #[derive(Debug, Clone)]
 pub struct StaticLayers {
@@ -80,6 +87,9 @@ impl StaticLayers {
         let id = Transform::identity();
         let mut classes_px = Pixmap::new(width as u32, height as u32).expect("map raster size");
         let mut drive_px = Pixmap::new(dwidth as u32, dheight as u32).expect("drivable mask size");
+        let mut junction_px = Pixmap::new(width as u32, height as u32).expect("map raster size");
+        let mut junction_drive_px =
+            Pixmap::new(dwidth as u32, dheight as u32).expect("drivable mask size");
         for road in &map.roads {
             for (si, sec) in road.sections.iter().enumerate() {
                 for lane in sec.lanes.iter().filter(|l| l.id != 0) {
@@ -104,8 +114,16 @@ impl StaticLayers {
                     if lane.kind != LaneType::Driving {
                         continue;
                     }
+                    let in_junction = road.junction.is_some();
+                    if in_junction {
+                        junction_px.fill_path(&path, &class_paint(1), FillRule::Winding, id, None);
+                    }
                     if let Some(path) = path_of(&drive_view, &outline, true) {
                         drive_px.fill_path(&path, &class_paint(1), FillRule::Winding, id, None);
+                        if in_junction {
+                            let paint = class_paint(1);
+                            junction_drive_px.fill_path(&path, &paint, FillRule::Winding, id, None);
+                        }
                     }
                 }
             }
@@ -127,16 +145,43 @@ impl StaticLayers {
             };
             classes_px.stroke_path(&path, &class_paint(class as u8), &stroke, id, None);
         }
-        let classes = classes_px
+        let mut classes: Vec<u8> = classes_px
             .pixels()
             .iter()
             .map(|p| if p.alpha() > 0 { p.red() } else { 0 })
             .collect();
+        let mut paved: Vec<bool> = classes.iter().map(|&c| c != 0).collect();
+        close_seams(&mut paved, width, height, (SEAM_M / res) as usize, &|_| {
+            true
+        });
+        let junction: Vec<bool> = junction_px.pixels().iter().map(|p| p.alpha() > 0).collect();
+        let k = (JUNCTION_SEAM_M / res) as usize;
+        close_seams(&mut paved, width, height, k, &|i| junction[i]);
+        for (c, p) in classes.iter_mut().zip(paved) {
+            if p && *c == 0 {
+                *c = Class::Road as u8;
+            }
+        }
+        let mut cells: Vec<bool> = drive_px.pixels().iter().map(|p| p.alpha() > 0).collect();
+        close_seams(
+            &mut cells,
+            dwidth,
+            dheight,
+            (SEAM_M / dres) as usize,
+            &|_| true,
+        );
+        let junction: Vec<bool> = junction_drive_px
+            .pixels()
+            .iter()
+            .map(|p| p.alpha() > 0)
+            .collect();
+        let k = (JUNCTION_SEAM_M / dres) as usize;
+        close_seams(&mut cells, dwidth, dheight, k, &|i| junction[i]);
         let drivable = Mask {
             res: dres,
             width: dwidth,
             height: dheight,
-            cells: drive_px.pixels().iter().map(|p| p.alpha() > 0).collect(),
+            cells,
         };
         StaticLayers {
             res,
@@ -173,6 +218,46 @@ impl StaticLayers {
     }
 }
 
+/// Sets every run of at most `k` unset cells, along a row or a column of a `width` x
+/// `height` raster, that has set cells at both ends, both of them `bound`: a seam of up to
+/// `k` cells across at any angle closes (its narrower crossing is a row or a column); an
+/// edge, a corner or a wider gap stays.
+fn close_seams(
+    cells: &mut [bool],
+    width: usize,
+    height: usize,
+    k: usize,
+    bound: &dyn Fn(usize) -> bool,
+) {
+    if k == 0 {
+        return;
+    }
+    let before = cells.to_vec();
+    let mut fill_runs = |line: &mut dyn Iterator<Item = usize>| {
+        let (mut last_set, mut run): (Option<usize>, Vec<usize>) = (None, Vec::new());
+        for i in line {
+            if before[i] {
+                let ends = last_set.is_some_and(bound) && bound(i);
+                if ends && !run.is_empty() && run.len() <= k {
+                    for &j in &run {
+                        cells[j] = true;
+                    }
+                }
+                last_set = Some(i);
+                run.clear();
+            } else {
+                run.push(i);
+            }
+        }
+    };
+    for r in 0..height {
+        fill_runs(&mut (r * width..(r + 1) * width));
+    }
+    for c in 0..width {
+        fill_runs(&mut (0..height).map(|r| r * width + c));
+    }
+}
+
 /// The row-major index of the pixel holding map point (x, y) in a raster of `width` x
 /// `height` pixels of `res` m from `x0` and down from `y1`, if it is inside.
 #[inline]
@@ -189,6 +274,32 @@ fn cell(x0: f64, y1: f64, res: f64, width: usize, height: usize, x: f64, y: f64)
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn seams_of_up_to_k_cells_close_and_edges_and_wider_gaps_stay() {
+        // 9 x 5: paved columns 0-2 and 4-5 (a 1-cell seam at 3), 8 (a 2-cell gap at 6-7).
+        let (w, h) = (9, 5);
+        let mut cells: Vec<bool> = (0..w * h)
+            .map(|i| matches!(i % w, 0..=2 | 4 | 5 | 8))
+            .collect();
+        close_seams(&mut cells, w, h, 1, &|_| true);
+        for r in 0..h {
+            let row: String = (0..w)
+                .map(|c| if cells[r * w + c] { '#' } else { '.' })
+                .collect();
+            assert_eq!(row, "######..#", "row {r}");
+        }
+        close_seams(&mut cells, w, h, 2, &|_| true);
+        assert!(cells.iter().all(|&c| c), "a 2-cell gap closes at k = 2");
+        // A corner (paved above and to the left only) and an open edge stay unpaved.
+        let mut corner = vec![true, true, true, false];
+        close_seams(&mut corner, 2, 2, 2, &|_| true);
+        // Bounded only where `bound` holds: a run between unbounded ends stays open.
+        let mut cells: Vec<bool> = vec![true, false, true, true, false, true];
+        close_seams(&mut cells, 6, 1, 1, &|i| i >= 3);
+        assert_eq!(cells, vec![true, false, true, true, true, true]);
+        assert_eq!(corner, vec![true, true, true, false]);
+    }
 
     #[test]
     fn the_drivable_mask_keeps_the_lanes_edges_whatever_the_sensors_resolution() {

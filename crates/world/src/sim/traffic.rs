@@ -23,6 +23,8 @@ const ROUTE_LANES: usize = 4;
 const LEADER_HORIZON: f64 = 60.0;
 /// Clearance between two junction paths below which they conflict, metres.
 const CONFLICT_CLEARANCE: f64 = 2.6;
+/// Gap between a parked car and the edge of the lane it stands beside, metres.
+const PARKED_GAP: f64 = 0.2;
 
 /// Lateral acceleration cars accept in curves, m/s^2.
 const CURVE_ACCEL: f64 = 2.5;
@@ -193,7 +195,7 @@ pub struct Traffic {
 
 /// A random successor of `lane`, or None at a dead end.
 fn next_lane(map: &RoadMap, lane: usize, rng: &mut impl Rng) -> Option<usize> {
-    let s = &map.graph.lanes[lane].successors;
+    let s = &map.route_successors(lane);
     if s.is_empty() {
         None
     } else {
@@ -293,9 +295,9 @@ impl Traffic {
         clear: f64,
     ) -> Option<(usize, f64)> {
         let g = &map.graph;
-        // Lanes outside junctions, picked in proportion to their length.
+        // Lanes outside junctions that keep their width, picked in proportion to length.
         let lanes: Vec<usize> = (0..g.lanes.len())
-            .filter(|&i| g.lanes[i].junction.is_none())
+            .filter(|&i| g.lanes[i].junction.is_none() && !map.narrows(i))
             .collect();
         let mut cumulative = Vec::with_capacity(lanes.len());
         let mut total = 0.0;
@@ -358,6 +360,11 @@ impl Traffic {
                 reserved: None,
             });
         }
+        // A parked car stands wholly beside its lane, a kerb's gap from the lane's right
+        // edge, only where the shoulder, parking or sidewalk there holds it over its whole
+        // length: never in a driving lane, and never on a road without that room.
+        let (half_len, half_wid) = (0.5 * self.vehicle.length, 0.5 * self.vehicle.width);
+        let needed = PARKED_GAP + 2.0 * half_wid;
         for _ in 0..parked {
             let Some((lane, d)) = Self::random_place(map, rng, &taken, 15.0) else {
                 break;
@@ -366,17 +373,22 @@ impl Traffic {
             if d < 15.0 || d > gl.length() - 15.0 {
                 continue;
             }
+            if [d - half_len, d, d + half_len]
+                .iter()
+                .any(|&e| map.kerb_room(lane, e) < needed)
+            {
+                continue;
+            }
             let p = map.pose_along(lane, d);
             taken.push((p.x, p.y));
-            // Half a metre beyond the right edge of the lane: half a car on the kerb.
-            let off = 0.5 * p.width + 0.5;
+            let off = 0.5 * p.width + PARKED_GAP + half_wid;
             let (rx, ry) = (p.heading.sin(), -p.heading.cos());
             self.parked.push(OBox {
                 cx: p.x + off * rx,
                 cy: p.y + off * ry,
                 yaw: p.heading,
-                half_len: 0.5 * self.vehicle.length,
-                half_wid: 0.5 * self.vehicle.width,
+                half_len,
+                half_wid,
             });
         }
     }
