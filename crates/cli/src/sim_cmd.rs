@@ -9,7 +9,9 @@ use std::time::Instant;
 use anyhow::{bail, Context, Result};
 use clap::{Args, Subcommand, ValueEnum};
 use indrive_world::driver::random_action;
-use indrive_world::env::{Action, Density, DrivingEnv, Env, Town, VecEnv, WorldConfig};
+use indrive_world::env::{
+    Action, Autoreset, Density, DrivingEnv, Env, Town, VecEnv, WorldConfig, VECTOR,
+};
 use indrive_world::sim::weather::Weather;
 use indrive_world::task::{EndCause, Task};
 use indrive_world::video::GifRecorder;
@@ -107,6 +109,9 @@ enum SimCommand {
         /// Steps the peer runs
         #[arg(long, default_value_t = 300)]
         peer_steps: u64,
+        /// Worlds stepped side by side in the all-threads run (default: 4 per thread)
+        #[arg(long, value_parser = clap::value_parser!(u64).range(1..))]
+        worlds: Option<u64>,
         #[arg(long)]
         json: bool,
     },
@@ -143,8 +148,13 @@ pub fn run(args: SimArgs) -> Result<()> {
             steps,
             peer_python,
             peer_steps,
+            worlds,
             json,
-        } => sim_bench(&map, vehicles, steps.max(1), peer_python, peer_steps, json),
+        } => {
+            let worlds = worlds.map_or(4 * rayon::current_num_threads().max(1), |w| w as usize);
+            let peer = run_peer(peer_python, peer_steps)?;
+            sim_bench(&map, vehicles, steps.max(1), worlds, peer, json)
+        }
     }
 }
 
@@ -239,61 +249,59 @@ fn sim_run(
 fn bench_one_thread(town: &Arc<Town>, cfg: &WorldConfig, steps: u64) -> Result<f64> {
     let mut env = DrivingEnv::new(Arc::clone(town), cfg.clone())?;
     let mut rng = ChaCha8Rng::seed_from_u64(0);
-    env.reset(0);
+    // The observation goes into buffers kept from step to step, as the Python worlds and
+    // `VecEnv::step_into` write it.
+    let (mut view, mut vector) = (vec![0u8; env.view_len()], vec![0f32; VECTOR]);
+    env.reset_into(0, &mut view, &mut vector);
     let t0 = Instant::now();
     for _ in 0..steps {
         // A mostly sensible driver so episodes last; each step renders the full observation.
-        let a = Action {
-            steer: 0.0,
-            throttle: 0.3,
-            brake: 0.0,
-        };
         let a = if rand::Rng::gen_bool(&mut rng, 0.5) {
             env.autopilot()
         } else {
-            a
+            CRUISE
         };
-        let s = env.step(&a)?;
-        std::hint::black_box(&s.obs);
-        if s.end.is_some() {
-            env.reset(rand::Rng::gen(&mut rng));
+        let out = env.step_into(&a, &mut view, &mut vector)?;
+        std::hint::black_box((&view, &vector));
+        if out.end.is_some() {
+            env.reset_into(rand::Rng::gen(&mut rng), &mut view, &mut vector);
         }
     }
     Ok(steps as f64 / t0.elapsed().as_secs_f64())
 }
 
-fn bench_all_threads(town: &Arc<Town>, cfg: &WorldConfig, steps: u64) -> Result<(f64, usize)> {
-    // Two worlds per thread: with one, each parallel step is too short to pay for waking
-    // the threads (measured here: 2 worlds on 2 threads ran no faster than 1 world).
-    let n = 2 * rayon::current_num_threads().max(1);
+/// The bench's other action: straight ahead at a third of the throttle.
+const CRUISE: Action = Action {
+    steer: 0.0,
+    throttle: 0.3,
+    brake: 0.0,
+};
+
+fn bench_all_threads(town: &Arc<Town>, cfg: &WorldConfig, steps: u64, n: usize) -> Result<f64> {
     let mut venv = VecEnv::new(Arc::clone(town), cfg.clone(), n)?;
-    venv.reset(0);
+    let (mut view, mut vector) = (vec![0u8; n * venv.view_len()], vec![0f32; n * VECTOR]);
+    venv.reset_into(0, &mut view, &mut vector);
     let rounds = (steps / n as u64).max(1);
     let t0 = Instant::now();
     for k in 0..rounds {
         // The same driver mix as the one-thread run: autopilot every other step.
-        let out = venv.step_with(|e, _| {
-            if k % 2 == 0 {
-                e.autopilot()
-            } else {
-                Action {
-                    steer: 0.0,
-                    throttle: 0.3,
-                    brake: 0.0,
-                }
-            }
-        })?;
-        std::hint::black_box(out);
+        let policy = |e: &mut DrivingEnv, _| if k % 2 == 0 { e.autopilot() } else { CRUISE };
+        let out = venv.step_into_with(policy, &mut view, &mut vector, Autoreset::NextStep)?;
+        std::hint::black_box((out, &view, &vector));
     }
-    Ok(((rounds * n as u64) as f64 / t0.elapsed().as_secs_f64(), n))
+    Ok((rounds * n as u64) as f64 / t0.elapsed().as_secs_f64())
 }
+
+/// Rounds of the bench: each runs one thread, then all threads, and the best of each
+/// counts, so that a neighbour's burst on a shared machine slows one round, not the figure.
+const BENCH_ROUNDS: usize = 3;
 
 fn sim_bench(
     map: &str,
     vehicles: usize,
     steps: u64,
-    peer_python: Option<PathBuf>,
-    peer_steps: u64,
+    worlds: usize,
+    peer: Option<f64>,
     json: bool,
 ) -> Result<()> {
     let cfg = WorldConfig {
@@ -302,18 +310,20 @@ fn sim_bench(
     };
     let town = Town::new(load_map(map)?, cfg.bev.res);
     let spec = DrivingEnv::new(Arc::clone(&town), cfg.clone())?.spec();
-    let one_a = bench_one_thread(&town, &cfg, steps)?;
-    let peer = run_peer(peer_python, peer_steps)?;
-    let one_b = bench_one_thread(&town, &cfg, steps)?;
-    let (all, threads) = bench_all_threads(&town, &cfg, steps * 2)?;
-    let one = one_a.max(one_b);
+    let (mut one, mut all) = (0f64, 0f64);
+    for _ in 0..BENCH_ROUNDS {
+        one = one.max(bench_one_thread(&town, &cfg, steps)?);
+        all = all.max(bench_all_threads(&town, &cfg, steps * 2, worlds)?);
+    }
+
     let mut v = serde_json::json!({
         "map": map,
         "vehicles": vehicles,
         "observation": format!("{}x{}x{} class ids + {}-vector", spec.frames, spec.size, spec.size, spec.vector),
         "steps_per_s": one,
         "steps_per_s_all_threads": all,
-        "worlds": threads,
+        "worlds": worlds,
+        "all_threads_ratio": all / one,
         "threads": rayon::current_num_threads(),
     });
     if let Some(p) = peer {
@@ -327,8 +337,9 @@ fn sim_bench(
         );
         println!("one thread     {one:.0} steps/s");
         println!(
-            "all threads    {all:.0} steps/s ({threads} worlds on {} threads)",
-            rayon::current_num_threads()
+            "all threads    {all:.0} steps/s ({worlds} worlds on {} threads: {:.2}x one thread)",
+            rayon::current_num_threads(),
+            all / one
         );
         match peer {
             Some(p) => println!(

@@ -126,6 +126,34 @@ fn sim_run_reports_rates() {
 }
 
 #[test]
+fn sim_bench_reports_one_thread_all_threads_and_their_ratio() {
+    let (code, out, err) = indrive(&[
+        "sim",
+        "bench",
+        "town-unseen",
+        "--steps",
+        "60",
+        "--worlds",
+        "3",
+        "--peer-python",
+        "/no/such/python",
+        "--json",
+    ]);
+    assert_eq!(code, 0, "{err}");
+    let v = last_json(&out);
+    let (one, all) = (
+        v["steps_per_s"].as_f64().unwrap(),
+        v["steps_per_s_all_threads"].as_f64().unwrap(),
+    );
+    assert!(one > 0.0 && all > 0.0, "{v}");
+    assert_eq!(v["worlds"], 3);
+    assert!((v["all_threads_ratio"].as_f64().unwrap() - all / one).abs() < 1e-9);
+    let (code, _, err) = indrive(&["sim", "bench", "town-unseen", "--worlds", "0"]);
+    assert_eq!(code, 2, "{err}");
+    assert!(err.contains("--worlds"), "{err}");
+}
+
+#[test]
 fn train_resume_and_eval_from_the_command_line() {
     let dir = std::env::temp_dir().join(format!("indrive-cli-train-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);

@@ -132,6 +132,18 @@ impl VecEnv {
         for a in actions {
             a.clipped()?;
         }
+        self.step_into_with(|_, i| actions[i], view, vector, autoreset)
+    }
+
+    /// `step_into` with each world's action from `policy` (world, index), computed in the
+    /// world's own thread, as `step_with` does.
+    pub fn step_into_with(
+        &mut self,
+        policy: impl Fn(&mut DrivingEnv, usize) -> Action + Sync,
+        view: &mut [u8],
+        vector: &mut [f32],
+        autoreset: Autoreset,
+    ) -> Result<Vec<Slot>, EnvError> {
         let len = self.view_len();
         let restarting = std::mem::replace(&mut self.ended, vec![false; self.envs.len()]);
         let seeds: Vec<Option<u64>> = restarting
@@ -145,14 +157,17 @@ impl VecEnv {
             .par_iter_mut()
             .zip(view.par_chunks_exact_mut(len))
             .zip(vector.par_chunks_exact_mut(VECTOR))
-            .zip(actions.par_iter().zip(seeds))
-            .map(|(((e, b), v), (a, seed))| match seed {
+            .zip(seeds.into_par_iter().enumerate())
+            .map(|(((e, b), v), (i, seed))| match seed {
                 Some(s) => {
                     e.set_clock(clock);
                     e.reset_into(s, b, v);
                     Ok(Slot::Restarted)
                 }
-                None => e.step_into(a, b, v).map(Slot::Stepped),
+                None => {
+                    let a = policy(e, i);
+                    e.step_into(&a, b, v).map(Slot::Stepped)
+                }
             })
             .collect();
         let slots = slots.into_iter().collect::<Result<Vec<Slot>, EnvError>>()?;
@@ -380,6 +395,29 @@ mod tests {
             drawn(&w) > 0,
             "the restarts after 40 steps of all worlds redrew"
         );
+    }
+
+    #[test]
+    fn a_policy_that_reads_each_world_steps_as_its_actions_would() {
+        // The rule-based driver asked in each world's thread gives what its actions, asked
+        // beforehand, give: same observations, same outcomes, across a restart.
+        let (n, mut a, mut b) = (3, worlds(3), worlds(3));
+        let len = a.view_len();
+        let buffers = || (vec![0u8; n * len], vec![0f32; n * VECTOR]);
+        let ((mut av, mut ax), (mut bv, mut bx)) = (buffers(), buffers());
+        a.reset_into(9, &mut av, &mut ax);
+        b.reset_into(9, &mut bv, &mut bx);
+        for t in 0..8 {
+            let acts: Vec<Action> = a.envs.iter_mut().map(|e| e.autopilot()).collect();
+            let sa = a
+                .step_into(&acts, &mut av, &mut ax, Autoreset::NextStep)
+                .unwrap();
+            let sb = b
+                .step_into_with(|e, _| e.autopilot(), &mut bv, &mut bx, Autoreset::NextStep)
+                .unwrap();
+            assert_eq!(sa, sb, "step {t}");
+            assert_eq!((&av, &ax), (&bv, &bx), "step {t}");
+        }
     }
 
     #[test]
