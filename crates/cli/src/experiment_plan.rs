@@ -114,6 +114,17 @@ pub const MODELS: [(&str, &str); 7] = [
     ),
 ];
 
+/// The runs that train on `task` (InDRiVE's few-shot adaptation and the baselines from
+/// scratch), by folder name, with the model names the report gives them.
+pub fn task_runs(task: indrive_world::task::Task) -> [(String, &'static str); 3] {
+    let t = task.short();
+    [
+        (format!("indrive-{t}"), model_name("indrive-fewshot")),
+        (format!("dreamerv3-{t}"), model_name("dreamerv3")),
+        (format!("dreamerv2-{t}"), model_name("dreamerv2")),
+    ]
+}
+
 pub fn model_name(key: &str) -> &'static str {
     MODELS
         .iter()

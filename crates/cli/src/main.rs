@@ -14,6 +14,7 @@ mod report;
 mod run_curves;
 mod seeds_report;
 mod sim_cmd;
+mod success_curves;
 mod train_cmd;
 
 use clap::{Parser, Subcommand};

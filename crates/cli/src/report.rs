@@ -10,7 +10,7 @@ use anyhow::{anyhow, Context, Result};
 use indrive_world::task::Task;
 use plotters::prelude::*;
 
-use crate::experiment_plan::{model_name, Plan, Row, MODELS};
+use crate::experiment_plan::{task_runs, Plan, Row, MODELS};
 use indrive_agent::checkpoint::read_run_config as read_config;
 
 /// DejaVu Sans Mono (Bitstream Vera licence, assets/LICENSE_DEJAVU): the curves carry their
@@ -408,13 +408,8 @@ pub fn write(dir: &Path, plan: &Plan, tasks: &[Task]) -> Result<PathBuf> {
     let mut curves = String::from("run,task,env_steps,return\n");
     for &task in tasks {
         let t = task.short();
-        let runs = [
-            (format!("indrive-{t}"), model_name("indrive-fewshot")),
-            (format!("dreamerv3-{t}"), model_name("dreamerv3")),
-            (format!("dreamerv2-{t}"), model_name("dreamerv2")),
-        ];
         let mut s = Vec::new();
-        for (run, name) in &runs {
+        for (run, name) in &task_runs(task) {
             let pts = series(&dir.join(run).join("metrics.jsonl"), "return");
             // A baseline the plan does not train has no curve.
             if pts.is_empty() && !dir.join(run).exists() {
@@ -436,6 +431,7 @@ pub fn write(dir: &Path, plan: &Plan, tasks: &[Task]) -> Result<PathBuf> {
         writeln!(md, "![{t}]({png})\n")?;
     }
     indrive_world::atomic_write(&dir.join("curves.csv"), curves.as_bytes())?;
+    crate::success_curves::write_section(dir, tasks, plan.explore_steps, &mut md)?;
 
     // Every number as CSV.
     let mut csv = String::from(
