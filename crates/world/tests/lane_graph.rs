@@ -154,3 +154,68 @@ fn a_lane_turns_by_its_arc_and_its_direction() {
     assert!(map.lane_turn(9999, -1, 40.0, 5.0).is_none());
     assert!(map.lane_turn(0, -1, 400.0, 5.0).is_none());
 }
+
+/// The interpolated pose of the simulation's hot loop stays within a chord's reach of the
+/// exact lane pose on every lane of the built-in towns and CARLA's: between two samples h
+/// apart whose exact headings differ by θ, at most hθ/4 off the centre line (the sagitta
+/// of an arc is hθ/8; a kink between geometries peaks at hθ/4) plus the chord's cut of a
+/// cubic lane offset t(s), the heading between the ends' and
+/// the width within the two samples' difference, and under 5 cm along the lane. A pose taken from the wrong pair of
+/// samples breaks these bounds by metres.
+#[test]
+fn interpolated_poses_follow_the_exact_centre_line() {
+    use indrive_world::map::{lane_pose, towns};
+    let mut maps: Vec<(String, RoadMap)> = towns::NAMES
+        .iter()
+        .map(|n| (n.to_string(), towns::load(n).unwrap()))
+        .collect();
+    if let Some(shared) = common::shared_dir() {
+        for name in ["Town01", "Town02", "Town06"] {
+            let path = shared.join("maps").join(format!("{name}.xodr"));
+            maps.push((name.into(), RoadMap::load(&path).unwrap()));
+        }
+    }
+    for (name, map) in &maps {
+        let mut worst = 0f64;
+        for gl in &map.graph.lanes {
+            let road = &map.roads[gl.road];
+            let exact = |s: f64| lane_pose(road, gl.section, gl.lane, s).unwrap();
+            for w in gl.samples.windows(2) {
+                let (a, b) = (exact(w[0].s), exact(w[1].s));
+                let h = (w[1].s - w[0].s).max((a.x - b.x).hypot(a.y - b.y));
+                let turn = angle_diff(a.heading, b.heading);
+                for f in [0.1, 0.25, 0.5, 0.75, 0.9] {
+                    let s = w[0].s + f * (w[1].s - w[0].s);
+                    let (p, e) = (gl.pose_at(s), exact(s));
+                    // Across the lane and along it: s runs at the reference line's pace,
+                    // which on a curve differs from the lane centre's, so the pose may slip
+                    // a few millimetres along the lane where a line meets an arc.
+                    let (dx, dy) = (p.x - e.x, p.y - e.y);
+                    let off = (dy * e.heading.cos() - dx * e.heading.sin()).abs();
+                    let slip = (dx * e.heading.cos() + dy * e.heading.sin()).abs();
+                    let at = format!("{name} road {} lane {} s {s:.2}", gl.road_id, gl.lane);
+                    // Where a lane opens, closes or steps in width, t is not linear in s, and
+                    // the chord cuts it too.
+                    let t_cut = (a.t + f * (b.t - a.t) - e.t).abs();
+                    assert!(off <= h * turn / 4.0 + t_cut + 1e-3, "{at}: {off:.4} m off");
+                    assert!(slip < 0.05, "{at}: {slip:.4} m along");
+                    let spread =
+                        angle_diff(a.heading, e.heading).max(angle_diff(b.heading, e.heading));
+                    assert!(angle_diff(p.heading, e.heading) <= spread + 1e-6, "{at}");
+                    assert!(
+                        (p.width - e.width).abs() <= (a.width - b.width).abs() + 1e-6,
+                        "{at}"
+                    );
+                    worst = worst.max(off);
+                }
+            }
+            // At a sample the pose is the exact one.
+            let s = gl.samples[1].s;
+            assert!((gl.pose_at(s).x - exact(s).x).abs() < 1e-9, "{name}");
+        }
+        eprintln!(
+            "{name}: interpolated poses at most {:.1} cm off",
+            100.0 * worst
+        );
+    }
+}

@@ -22,8 +22,10 @@ pub struct GraphLane {
     /// Lanes reached from this one's end in the direction of travel.
     pub successors: Vec<usize>,
     pub predecessors: Vec<usize>,
-    /// Centre line samples, ascending in s.
+    /// Centre line samples, ascending in s, evenly spaced.
     pub samples: Vec<CentreSample>,
+    /// The lane's exact pose at each sample, which `pose_at` interpolates.
+    pub poses: Vec<LanePose>,
     /// The centre line is straight between samples (line geometry, at most linear widths
     /// and offset), so a chord is the lane itself.
     pub straight: bool,
@@ -57,6 +59,27 @@ impl GraphLane {
             s - self.s_start
         } else {
             self.s_end - s
+        }
+    }
+    /// The pose at s, interpolated between the two samples around it: exact on a straight
+    /// lane, within h²/8R of the curve on a curved one (1.6 mm at R = 20 m; 6 mm at the
+    /// tightest junction turns), and a fraction of the cost of `lane_pose`.
+    pub fn pose_at(&self, s: f64) -> LanePose {
+        let n = self.poses.len() - 1;
+        let u = ((s - self.s_start) / self.length() * n as f64).clamp(0.0, n as f64);
+        let i = (u as usize).min(n.saturating_sub(1));
+        let f = u - i as f64;
+        let a = &self.poses[i];
+        let Some(b) = self.poses.get(i + 1) else {
+            return *a;
+        };
+        let lerp = |p: f64, q: f64| p + f * (q - p);
+        LanePose {
+            x: lerp(a.x, b.x),
+            y: lerp(a.y, b.y),
+            heading: wrap_angle(a.heading + f * wrap_angle(b.heading - a.heading)),
+            width: lerp(a.width, b.width),
+            t: lerp(a.t, b.t),
         }
     }
     /// s where travel along this lane starts.
@@ -172,13 +195,13 @@ impl LaneGraph {
                         SAMPLE_SPACING
                     };
                     let n = ((sec.end - sec.s) / step).ceil().max(1.0) as usize;
-                    let samples = (0..=n)
+                    let (samples, poses) = (0..=n)
                         .map(|i| {
                             let s = sec.s + (sec.end - sec.s) * i as f64 / n as f64;
                             let p = lane_pose(road, si, lane.id, s).expect("lane exists");
-                            CentreSample { s, x: p.x, y: p.y }
+                            (CentreSample { s, x: p.x, y: p.y }, p)
                         })
-                        .collect();
+                        .unzip();
                     let widths = ((sec.end - sec.s) / 2.0).ceil().max(1.0) as usize;
                     let min_width = (0..=widths)
                         .map(|k| {
@@ -198,6 +221,7 @@ impl LaneGraph {
                         successors: vec![],
                         predecessors: vec![],
                         samples,
+                        poses,
                         straight,
                         min_width,
                     });

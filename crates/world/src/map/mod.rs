@@ -198,8 +198,7 @@ impl RoadMap {
     /// heading in the direction of travel: the cheap query of the simulation's hot loop.
     pub fn pose_along(&self, lane_index: usize, d: f64) -> LanePose {
         let gl = &self.graph.lanes[lane_index];
-        let s = gl.s_at(d.clamp(0.0, gl.length()));
-        lane_pose(&self.roads[gl.road], gl.section, gl.lane, s).expect("graph lanes exist")
+        gl.pose_at(gl.s_at(d.clamp(0.0, gl.length())))
     }
 
     /// Whether a lane is narrower than `MIN_ROUTE_WIDTH` anywhere along it: one that opens
