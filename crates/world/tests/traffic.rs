@@ -30,6 +30,11 @@ fn run(map: &RoadMap, cars: usize, steps: usize, seed: u64) -> (usize, f64) {
             0.1,
             &mut rng,
         );
+        // The boxes kept for the step are the cars' boxes now (respawned cars included).
+        assert_eq!(t.boxes().len(), t.cars.len());
+        for (b, c) in t.boxes().iter().zip(&t.cars) {
+            assert_eq!(*b, t.car_box(c), "step {k}");
+        }
         let c = t.collisions();
         if !c.is_empty() {
             collisions += 1;

@@ -405,11 +405,8 @@ impl DrivingEnv {
         let mut nearest = f64::INFINITY;
         let mut ttc = f64::INFINITY;
         let (mut ahead_gap, mut ahead_closing) = (GAP_RANGE, 0.0);
-        let moving = self
-            .traffic
-            .cars
-            .iter()
-            .map(|car| (self.traffic.car_box(car), car.state.speed));
+        let moving = (self.traffic.boxes().iter().copied())
+            .zip(self.traffic.cars.iter().map(|car| car.state.speed));
         let parked = self.traffic.parked.iter().map(|b| (*b, 0.0));
         for (b, v) in moving.chain(parked) {
             let (dx, dy) = (b.cx - ego.cx, b.cy - ego.cy);
@@ -467,8 +464,7 @@ impl DrivingEnv {
             self.ego.speed * self.ego.yaw.cos(),
             self.ego.speed * self.ego.yaw.sin(),
         );
-        for car in &self.traffic.cars {
-            let b = self.traffic.car_box(car);
+        for (car, &b) in self.traffic.cars.iter().zip(self.traffic.boxes()) {
             if overlap(&ego, &b) {
                 let (ux, uy) = (car.state.speed * b.yaw.cos(), car.state.speed * b.yaw.sin());
                 let with = Collider::moving_at(b.cx - ego.cx, b.cy - ego.cy, ego.yaw);
@@ -506,13 +502,7 @@ impl DrivingEnv {
         let map = &self.town.map;
         let reach = self.cfg.bev.size as f64 * self.cfg.bev.res * 1.5;
         let near = |b: &OBox| (b.cx - ego.cx).powi(2) + (b.cy - ego.cy).powi(2) < reach * reach;
-        let vehicles: Vec<OBox> = self
-            .traffic
-            .cars
-            .iter()
-            .map(|c| self.traffic.car_box(c))
-            .filter(near)
-            .collect();
+        let vehicles: Vec<OBox> = self.traffic.boxes().iter().copied().filter(near).collect();
         let obstacles: Vec<OBox> = self.traffic.parked.iter().copied().filter(near).collect();
         let lights: Vec<_> = self
             .lights
@@ -721,8 +711,7 @@ impl DrivingEnv {
 
     /// Removes all traffic. For tests and scenarios.
     pub fn clear_traffic(&mut self) {
-        self.traffic.cars.clear();
-        self.traffic.parked.clear();
+        self.traffic.clear();
     }
 }
 

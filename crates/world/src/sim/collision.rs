@@ -26,7 +26,8 @@ impl OBox {
 
     /// Radius of the circle around the box.
     pub fn radius(&self) -> f64 {
-        self.half_len.hypot(self.half_wid)
+        // Not `hypot`: libm's is several times slower, and no overflow threatens a car.
+        (self.half_len * self.half_len + self.half_wid * self.half_wid).sqrt()
     }
 }
 

@@ -33,7 +33,14 @@ impl Default for IdmParams {
 
 /// IDM acceleration at speed `v`; `leader` is (bumper-to-bumper gap, leader speed).
 pub fn idm_accel(p: &IdmParams, v: f64, leader: Option<(f64, f64)>) -> f64 {
-    let free = 1.0 - (v / p.desired_speed.max(0.1)).powf(p.delta);
+    let ratio = v / p.desired_speed.max(0.1);
+    // An integer exponent (the usual 4) by multiplication: `powf` is the costlier libm call.
+    let free = 1.0
+        - if p.delta.fract() == 0.0 && p.delta.abs() <= 16.0 {
+            ratio.powi(p.delta as i32)
+        } else {
+            ratio.powf(p.delta)
+        };
     match leader {
         None => p.accel * free,
         Some((gap, vl)) => {

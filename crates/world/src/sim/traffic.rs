@@ -191,6 +191,21 @@ pub struct Traffic {
     occupancy: Vec<Vec<Occupant>>,
     busy: Vec<usize>,
     touched: Vec<usize>,
+    /// Each car's box, refreshed whenever the cars move (`step`, `spawn`, `clear`): the
+    /// collision check, the car ahead and the view read them within a step.
+    boxes: Vec<OBox>,
+}
+
+/// The box of car `c` of dimensions `v`.
+fn box_of(c: &Car, v: &VehicleParams) -> OBox {
+    let (cx, cy) = c.state.centre(v);
+    OBox {
+        cx,
+        cy,
+        yaw: c.state.yaw,
+        half_len: 0.5 * v.length,
+        half_wid: 0.5 * v.width,
+    }
 }
 
 /// A random successor of `lane`, or None at a dead end.
@@ -272,18 +287,32 @@ impl Traffic {
             occupancy: vec![Vec::new(); map.graph.lanes.len()],
             busy: vec![0; map.graph.lanes.len()],
             touched: vec![],
+            boxes: vec![],
         }
     }
 
+    /// Every moving car's box, in the order of `cars`.
+    pub fn boxes(&self) -> &[OBox] {
+        debug_assert_eq!(self.boxes.len(), self.cars.len(), "boxes are refreshed");
+        &self.boxes
+    }
+
+    fn refresh_boxes(&mut self) {
+        let v = &self.vehicle;
+        self.boxes.clear();
+        self.boxes.extend(self.cars.iter().map(|c| box_of(c, v)));
+    }
+
+    /// Removes every car, moving and parked.
+    pub fn clear(&mut self) {
+        self.cars.clear();
+        self.parked.clear();
+        self.boxes.clear();
+    }
+
+    /// The box of car `c`, as `boxes` holds it after a step.
     pub fn car_box(&self, c: &Car) -> OBox {
-        let (cx, cy) = c.state.centre(&self.vehicle);
-        OBox {
-            cx,
-            cy,
-            yaw: c.state.yaw,
-            half_len: 0.5 * self.vehicle.length,
-            half_wid: 0.5 * self.vehicle.width,
-        }
+        box_of(c, &self.vehicle)
     }
 
     /// A random place on a driving lane outside junctions, at least `clear` metres from
@@ -391,6 +420,7 @@ impl Traffic {
                 half_wid,
             });
         }
+        self.refresh_boxes();
     }
 
     fn occupy(&mut self, lane: usize, o: Occupant) {
@@ -645,6 +675,7 @@ impl Traffic {
                 plan(map, &mut car.route, ROUTE_LANES, rng);
             }
         }
+        self.refresh_boxes();
     }
 
     fn respawn(&mut self, map: &RoadMap, i: usize, rng: &mut impl Rng) {
@@ -666,12 +697,7 @@ impl Traffic {
 
     /// Pairs of traffic cars (moving or parked) whose boxes overlap.
     pub fn collisions(&self) -> Vec<(usize, usize)> {
-        let boxes: Vec<OBox> = self
-            .cars
-            .iter()
-            .map(|c| self.car_box(c))
-            .chain(self.parked.iter().copied())
-            .collect();
+        let boxes: Vec<OBox> = self.boxes().iter().chain(&self.parked).copied().collect();
         let mut out = vec![];
         for i in 0..boxes.len() {
             for j in i + 1..boxes.len() {
