@@ -1,4 +1,6 @@
-//! One step of the driving world with 50 cars and the full 4 x 128 x 128 observation.
+//! One step of the driving world with 50 cars and the full 4 x 128 x 128 observation, and
+//! the view's rendering alone at four headings (the raster walk runs along the layer's rows
+//! heading east and across them heading north).
 //! `cargo bench -p indrive-world --bench sim`; `indrive sim bench MAP` prints steps/s
 //! beside highway-env.
 
@@ -44,5 +46,54 @@ fn step(c: &mut Criterion) {
     });
 }
 
-criterion_group!(benches, step);
+fn render(c: &mut Criterion) {
+    use indrive_world::sensor::bev::{render, BevConfig, Scene};
+    use indrive_world::sensor::raster::StaticLayers;
+    use indrive_world::sim::collision::OBox;
+    use rand::SeedableRng;
+    let map = towns::builtin("carla-town01").unwrap().unwrap();
+    let cfg = BevConfig::default();
+    let layers = StaticLayers::build(&map, cfg.res);
+    // The middle of the longest lane outside junctions.
+    let lane = (0..map.graph.lanes.len())
+        .filter(|&i| map.graph.lanes[i].junction.is_none())
+        .max_by(|&a, &b| {
+            let len = |i: usize| map.graph.lanes[i].length();
+            len(a).total_cmp(&len(b))
+        })
+        .unwrap();
+    let p = map.pose_along(lane, 0.5 * map.graph.lanes[lane].length());
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(0);
+    let mut out = vec![0u8; cfg.size * cfg.size];
+    for (name, yaw) in [
+        ("east", 0.0),
+        ("north-east", 0.785),
+        ("north", 1.571),
+        ("west", 3.1),
+    ] {
+        let scene = Scene {
+            ego: OBox {
+                cx: p.x,
+                cy: p.y,
+                yaw,
+                half_len: 2.3,
+                half_wid: 1.0,
+            },
+            vehicles: &[],
+            obstacles: &[],
+            lights: &[],
+            route: &[],
+            range: None,
+            noise: 0.0,
+        };
+        c.bench_function(&format!("render carla-town01 view, heading {name}"), |b| {
+            b.iter(|| {
+                render(&layers, &cfg, &scene, &mut rng, &mut out);
+                black_box(out[0])
+            })
+        });
+    }
+}
+
+criterion_group!(benches, step, render);
 criterion_main!(benches);
