@@ -3,7 +3,7 @@
 //! off-road check reads, at `DRIVABLE_RES_M` or finer. The sensor then only samples them,
 //! so a step costs a lookup per pixel instead of geometry.
 
-use tiny_skia::{FillRule, Paint, Pixmap, Stroke, StrokeDash, Transform};
+use tiny_skia::{FillRule, Mask as Coverage, Paint, Pixmap, Stroke, StrokeDash, Transform};
 
 use super::classes::Class;
 use crate::map::road::LaneType;
@@ -85,11 +85,13 @@ impl StaticLayers {
             scale: 1.0 / dres,
         };
         let id = Transform::identity();
+        // The class layer needs colours; the masks need a byte a cell, not a pixel's four.
         let mut classes_px = Pixmap::new(width as u32, height as u32).expect("map raster size");
-        let mut drive_px = Pixmap::new(dwidth as u32, dheight as u32).expect("drivable mask size");
-        let mut junction_px = Pixmap::new(width as u32, height as u32).expect("map raster size");
-        let mut junction_drive_px =
-            Pixmap::new(dwidth as u32, dheight as u32).expect("drivable mask size");
+        let coverage = |w: usize, h: usize| Coverage::new(w as u32, h as u32).expect("mask size");
+        let mut drive_px = coverage(dwidth, dheight);
+        let mut junction_px = coverage(width, height);
+        // At one resolution the drivable mask's junction lanes are the class layer's.
+        let mut junction_drive_px = (dres != res).then(|| coverage(dwidth, dheight));
         for road in &map.roads {
             for (si, sec) in road.sections.iter().enumerate() {
                 for lane in sec.lanes.iter().filter(|l| l.id != 0) {
@@ -116,13 +118,12 @@ impl StaticLayers {
                     }
                     let in_junction = road.junction.is_some();
                     if in_junction {
-                        junction_px.fill_path(&path, &class_paint(1), FillRule::Winding, id, None);
+                        junction_px.fill_path(&path, FillRule::Winding, false, id);
                     }
                     if let Some(path) = path_of(&drive_view, &outline, true) {
-                        drive_px.fill_path(&path, &class_paint(1), FillRule::Winding, id, None);
-                        if in_junction {
-                            let paint = class_paint(1);
-                            junction_drive_px.fill_path(&path, &paint, FillRule::Winding, id, None);
+                        drive_px.fill_path(&path, FillRule::Winding, false, id);
+                        if let Some(j) = junction_drive_px.as_mut().filter(|_| in_junction) {
+                            j.fill_path(&path, FillRule::Winding, false, id);
                         }
                     }
                 }
@@ -150,19 +151,21 @@ impl StaticLayers {
             .iter()
             .map(|p| if p.alpha() > 0 { p.red() } else { 0 })
             .collect();
+        drop(classes_px);
         let mut paved: Vec<bool> = classes.iter().map(|&c| c != 0).collect();
         close_seams(&mut paved, width, height, (SEAM_M / res) as usize, &|_| {
             true
         });
-        let junction: Vec<bool> = junction_px.pixels().iter().map(|p| p.alpha() > 0).collect();
+        let junction = junction_px.data();
         let k = (JUNCTION_SEAM_M / res) as usize;
-        close_seams(&mut paved, width, height, k, &|i| junction[i]);
+        close_seams(&mut paved, width, height, k, &|i| junction[i] > 0);
         for (c, p) in classes.iter_mut().zip(paved) {
             if p && *c == 0 {
                 *c = Class::Road as u8;
             }
         }
-        let mut cells: Vec<bool> = drive_px.pixels().iter().map(|p| p.alpha() > 0).collect();
+        let mut cells: Vec<bool> = drive_px.data().iter().map(|&a| a > 0).collect();
+        drop(drive_px);
         close_seams(
             &mut cells,
             dwidth,
@@ -170,13 +173,9 @@ impl StaticLayers {
             (SEAM_M / dres) as usize,
             &|_| true,
         );
-        let junction: Vec<bool> = junction_drive_px
-            .pixels()
-            .iter()
-            .map(|p| p.alpha() > 0)
-            .collect();
+        let junction = junction_drive_px.as_ref().unwrap_or(&junction_px).data();
         let k = (JUNCTION_SEAM_M / dres) as usize;
-        close_seams(&mut cells, dwidth, dheight, k, &|i| junction[i]);
+        close_seams(&mut cells, dwidth, dheight, k, &|i| junction[i] > 0);
         let drivable = Mask {
             res: dres,
             width: dwidth,
