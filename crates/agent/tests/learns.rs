@@ -419,6 +419,58 @@ fn training_and_evaluation_worlds_are_asked_for_as_such() {
     std::fs::remove_dir_all(&dir).ok();
 }
 
+/// In-run evaluations measure and leave the learning alone: they step their own worlds, and
+/// every draw of training reseeds torch's generator from its own counters, so a run with
+/// evaluations ends with the same weights as one without (`presets/experiment/quick.toml`
+/// turns them on as a measurement).
+#[test]
+fn in_run_evaluations_leave_the_training_unchanged() {
+    let _turn = serial();
+    tch::set_num_threads(2);
+    let run = |episodes: &str, name: &str| {
+        let eval = format!("train.eval_episodes={episodes}");
+        let c = cfg(&[
+            "train.envs=2",
+            &eval,
+            "train.eval_every=100",
+            "train.prefill=200",
+        ]);
+        let dir = logdir(name);
+        let opts = TrainOptions {
+            task: Task::LaneFollowing,
+            steps: 300,
+            logdir: dir.clone(),
+            resume: false,
+            progress: Silent::shared(),
+            explore: false,
+            init: None,
+        };
+        let summary = train(
+            &c,
+            &make,
+            &opts,
+            Device::Cpu,
+            Arc::new(AtomicBool::new(false)),
+        );
+        assert!(summary.unwrap().updates > 0, "the run trains");
+        dir
+    };
+    let (with, without) = (run("2", "evals-on"), run("0", "evals-off"));
+    let metrics = std::fs::read_to_string(with.join("metrics.jsonl")).unwrap();
+    assert!(
+        metrics.contains("\"eval\""),
+        "the run with evaluations evaluated"
+    );
+    let (a, b) = (vars(&with, ""), vars(&without, ""));
+    assert_eq!(a.len(), b.len());
+    for ((name, x), (_, y)) in a.iter().zip(&b) {
+        assert!(x.equal(y), "{name} differs with in-run evaluations");
+    }
+    for d in [with, without] {
+        std::fs::remove_dir_all(&d).ok();
+    }
+}
+
 #[test]
 fn after_the_prefill_every_exploration_decision_is_the_policys_own() {
     let _turn = serial();
