@@ -405,8 +405,8 @@ impl DrivingEnv {
         let mut nearest = f64::INFINITY;
         let mut ttc = f64::INFINITY;
         let (mut ahead_gap, mut ahead_closing) = (GAP_RANGE, 0.0);
-        let moving = (self.traffic.boxes().iter().copied())
-            .zip(self.traffic.cars.iter().map(|car| car.state.speed));
+        let speeds = self.traffic.cars.iter().map(|car| car.state.speed);
+        let moving = self.traffic.boxes().iter().copied().zip(speeds);
         let parked = self.traffic.parked.iter().map(|b| (*b, 0.0));
         for (b, v) in moving.chain(parked) {
             let (dx, dy) = (b.cx - ego.cx, b.cy - ego.cy);

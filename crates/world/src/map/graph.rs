@@ -61,9 +61,10 @@ impl GraphLane {
             self.s_end - s
         }
     }
-    /// The pose at s, interpolated between the two samples around it: exact on a straight
-    /// lane, within h²/8R of the curve on a curved one (1.6 mm at R = 20 m; 6 mm at the
-    /// tightest junction turns), and a fraction of the cost of `lane_pose`.
+    /// The pose at s, interpolated between the two exact poses around it, at a fraction of
+    /// the cost of `lane_pose`: on the centre line along a straight stretch, and within
+    /// h²/8R of it on a curve (1.6 mm at R = 20 m for samples h = 0.5 m apart). CARLA's
+    /// towns keep it within 1.1 cm (`tests/lane_graph.rs`), except across a width step.
     pub fn pose_at(&self, s: f64) -> LanePose {
         let n = self.poses.len() - 1;
         let u = ((s - self.s_start) / self.length() * n as f64).clamp(0.0, n as f64);

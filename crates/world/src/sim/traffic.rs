@@ -191,7 +191,7 @@ pub struct Traffic {
     occupancy: Vec<Vec<Occupant>>,
     busy: Vec<usize>,
     touched: Vec<usize>,
-    /// Each car's box, refreshed whenever the cars move (`step`, `spawn`, `clear`): the
+    /// Each car's box, kept whenever the cars move (`step`, `spawn`, `clear`): the
     /// collision check, the car ahead and the view read them within a step.
     boxes: Vec<OBox>,
 }
@@ -607,6 +607,8 @@ impl Traffic {
     ) {
         self.survey(map, ego);
         let half = 0.5 * self.vehicle.length;
+        // Each car's box is kept where the step finds its centre, in the order of `cars`.
+        self.boxes.clear();
         for i in 0..self.cars.len() {
             // The route is taken out for the step (no copy) and put back below.
             let route = std::mem::take(&mut self.cars[i].route);
@@ -656,6 +658,13 @@ impl Traffic {
             car.reserved = reserved;
             // Where the centre now is along the lane: one Newton step from the guess.
             let (cx, cy) = car.state.centre(&self.vehicle);
+            self.boxes.push(OBox {
+                cx,
+                cy,
+                yaw: car.state.yaw,
+                half_len: half,
+                half_wid: 0.5 * self.vehicle.width,
+            });
             let mut nd = d + car.state.speed * dt;
             let p = map.pose_along(car.route[0], nd);
             nd += (cx - p.x) * p.heading.cos() + (cy - p.y) * p.heading.sin();
@@ -665,6 +674,7 @@ impl Traffic {
                 if car.route.len() < 2 {
                     // A dead end: the car leaves the world and comes back elsewhere.
                     self.respawn(map, i, rng);
+                    self.boxes[i] = box_of(&self.cars[i], &self.vehicle);
                     continue;
                 }
                 let left = car.route.remove(0);
@@ -675,7 +685,6 @@ impl Traffic {
                 plan(map, &mut car.route, ROUTE_LANES, rng);
             }
         }
-        self.refresh_boxes();
     }
 
     fn respawn(&mut self, map: &RoadMap, i: usize, rng: &mut impl Rng) {
