@@ -13,6 +13,7 @@ mod progress;
 mod report;
 mod run_curves;
 mod seeds_report;
+mod settings_table;
 mod sim_cmd;
 mod success_curves;
 mod train_cmd;

@@ -183,10 +183,14 @@ pub fn write(dir: &Path, plan: &Plan, tasks: &[Task]) -> Result<PathBuf> {
         (
             "observation",
             format!(
-                "{0} x {0} bird's-eye view over {2} m, {1} frame(s), 11 classes",
+                "{0} x {0} bird's-eye view at {3} m per pixel ({2} m across), {1} frame(s), 11 \
+                 classes; a vector of {4}: {5}",
                 xcfg.env.world.bev.size,
                 xcfg.env.world.bev.frames,
-                xcfg.env.world.bev.size as f64 * xcfg.env.world.bev.res
+                xcfg.env.world.bev.size as f64 * xcfg.env.world.bev.res,
+                xcfg.env.world.bev.res,
+                indrive_world::env::VECTOR,
+                indrive_world::env::slot::NAMES.join(", ")
             ),
         ),
         ("traffic density", xcfg.env.world.density.name().to_string()),
@@ -258,6 +262,27 @@ pub fn write(dir: &Path, plan: &Plan, tasks: &[Task]) -> Result<PathBuf> {
         tc.prefill,
         x.alpha,
         plan.tasks.first().map(String::as_str).unwrap_or("lf")
+    )?;
+
+    let first = tasks.first().copied().unwrap_or(Task::LaneFollowing);
+    let mut run_cfgs = vec![("explore".to_string(), xcfg.clone())];
+    for (run, _) in task_runs(first) {
+        if dir.join(&run).join("config.toml").exists() {
+            let cfg = read_config(&dir.join(&run))?;
+            run_cfgs.push((run, cfg));
+        }
+    }
+    let runs: Vec<(&str, _)> = run_cfgs
+        .iter()
+        .map(|(r, c)| (r.as_str(), c.clone()))
+        .collect();
+    writeln!(
+        md,
+        "\nEvery setting in which a run differs from DreamerV3's defaults, as the run's \
+         `config.toml` in this folder holds it (exploration, InDRiVE's adaptation and the runs \
+         from scratch on {}; those of the other tasks differ only in the task):\n\n{}",
+        first.short(),
+        crate::settings_table::settings_table(&runs)
     )?;
 
     // Table II.

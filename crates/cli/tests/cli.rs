@@ -316,6 +316,9 @@ fn experiment_smoke_writes_the_report_and_resumes() {
         "### Lane following and collision avoidance (LF+CA)",
         "Exploration coverage",
         "| curiosity (disagreement) | 800 |",
+        "| setting | DreamerV3 default | explore | indrive-lf | dreamerv3-lf | dreamerv2-lf |",
+        "| `model.deter` | 512 |",
+        "a vector of 10: speed, steer, throttle, brake, lateral_offset,",
         "![lf](curves-lf.png)",
     ] {
         assert!(md.contains(heading), "report lacks {heading}");
