@@ -70,9 +70,6 @@ struct Stream {
 
 pub struct Replay {
     streams: Vec<Stream>,
-    /// Another run's steps, sampled beside this run's own (`keep_beside`): never written,
-    /// evicted or counted as this run's.
-    kept: Vec<Vec<Stored>>,
     capacity: usize,
     image_len: usize,
     dir: Option<PathBuf>,
@@ -181,7 +178,6 @@ impl Replay {
             .collect();
         Ok(Replay {
             streams,
-            kept: Vec::new(),
             capacity,
             image_len,
             dir,
@@ -360,26 +356,6 @@ impl Replay {
         self
     }
 
-    /// Samples `other`'s steps beside this replay's own from now on, as one replay: an
-    /// exploration's steps, with their logged task rewards, beside adaptation's task
-    /// steps. They are read, never written, evicted or counted in `len` and `counts`.
-    pub fn keep_beside(&mut self, other: Replay) {
-        self.kept.extend(other.streams.into_iter().map(|s| s.steps));
-        self.kept.extend(other.kept);
-    }
-
-    /// The steps of stream `w`: this replay's own streams first, then the kept ones.
-    fn stream(&self, w: usize) -> &[Stored] {
-        match self.streams.get(w) {
-            Some(s) => &s.steps,
-            None => &self.kept[w - self.streams.len()],
-        }
-    }
-
-    fn stream_count(&self) -> usize {
-        self.streams.len() + self.kept.len()
-    }
-
     /// `batch` sequences of `seq` consecutive steps, uniformly over all starting points,
     /// but for a share `terminal_share` of them (rounded to whole sequences): those hold a
     /// terminal step (a crash, leaving the road, a stall), drawn uniformly among the
@@ -411,8 +387,10 @@ impl Replay {
         terminal_place: TerminalPlace,
         rng: &mut impl Rng,
     ) -> Option<Vec<(usize, usize)>> {
-        let weights: Vec<usize> = (0..self.stream_count())
-            .map(|w| self.stream(w).len().saturating_sub(seq - 1))
+        let weights: Vec<usize> = self
+            .streams
+            .iter()
+            .map(|s| s.steps.len().saturating_sub(seq - 1))
             .collect();
         let total: usize = weights.iter().sum();
         if total == 0 {
@@ -420,10 +398,12 @@ impl Replay {
         }
         // Every terminal in a stream long enough for a whole sequence: (stream, index).
         let terminals: Vec<(usize, usize)> = if terminal_share > 0.0 {
-            (0..self.stream_count())
-                .filter(|&w| weights[w] > 0)
-                .flat_map(|w| {
-                    self.stream(w)
+            self.streams
+                .iter()
+                .enumerate()
+                .filter(|(w, _)| weights[*w] > 0)
+                .flat_map(|(w, s)| {
+                    s.steps
                         .iter()
                         .enumerate()
                         .filter(|(_, st)| st.terminal)
@@ -465,7 +445,7 @@ impl Replay {
     fn sequences(&self, picks: &[(usize, usize)], seq: usize) -> Vec<Vec<&Stored>> {
         picks
             .iter()
-            .map(|&(w, start)| self.stream(w)[start..start + seq].iter().collect())
+            .map(|&(w, start)| self.streams[w].steps[start..start + seq].iter().collect())
             .collect()
     }
 
@@ -479,7 +459,7 @@ impl Replay {
         seq: usize,
         at: TerminalPlace,
     ) -> usize {
-        let last_start = self.stream(w).len() - seq;
+        let last_start = self.streams[w].steps.len() - seq;
         let start = match at {
             // The terminal `place` steps into the sequence.
             TerminalPlace::Anywhere => i.saturating_sub(place),
@@ -536,50 +516,6 @@ mod tests {
                 }
             }
         }
-    }
-
-    #[test]
-    fn kept_steps_are_sampled_in_proportion_and_never_counted_or_written() {
-        let dir = std::env::temp_dir().join(format!("indrive-replay-kept-{}", std::process::id()));
-        let _ = fs::remove_dir_all(&dir);
-        // This run's one world holds 100 steps; the kept replay's two worlds 500 each.
-        let mut r = Replay::new(1, 10_000, 6, Some(dir.clone())).unwrap();
-        for i in 0..100 {
-            r.add(0, step(50_000 + i, i == 0)).unwrap();
-        }
-        r.keep_beside(two_worlds_of_500_steps());
-        assert_eq!(r.len(), 100);
-        assert_eq!(r.counts(), vec![(99, 1)]);
-        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(4);
-        let seqs = r
-            .sample(4000, 16, 0.0, TerminalPlace::Anywhere, &mut rng)
-            .unwrap();
-        // Starting points: 85 of this run's, 485 of each kept world's, so 85 in 1,055.
-        let own = seqs.iter().filter(|s| s[0].vector[0] >= 50_000.0).count();
-        let expected = 4000.0 * 85.0 / 1055.0;
-        assert!(
-            (own as f64 - expected).abs() < 4.0 * expected.sqrt(),
-            "{own} of this run's sequences, expected about {expected:.0}"
-        );
-        // Each sequence stays within one world, kept or own, in order.
-        for s in &seqs {
-            for w in s.windows(2) {
-                assert_eq!(w[1].vector[0], w[0].vector[0] + 1.0);
-            }
-        }
-        // Terminals drawn for the terminal share come from the kept steps too (this run's
-        // 100 steps hold one, at 50,052 = 97 * 516; the kept worlds eleven).
-        let ending = r
-            .sample(400, 16, 1.0, TerminalPlace::Anywhere, &mut rng)
-            .unwrap();
-        assert!(ending
-            .iter()
-            .any(|s| s.iter().any(|st| st.terminal && st.vector[0] < 50_000.0)));
-        // A checkpoint writes this run's steps alone.
-        r.flush().unwrap();
-        let back = Replay::load(1, 10_000, 6, dir.clone()).unwrap();
-        assert_eq!(back.len(), 100);
-        fs::remove_dir_all(&dir).unwrap();
     }
 
     #[test]

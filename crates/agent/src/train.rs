@@ -232,9 +232,6 @@ pub fn train(
         adapt_offline(&mut agent, init, opts.task, opts.progress.as_ref(), &stop)?;
         save_checkpoint(&agent, [0, 0, 0, 0], &[], &replay, &opts.logdir)?;
     }
-    if let (Some(init), true) = (&opts.init, cfg.adapt.keep_replay) {
-        replay.keep_beside(exploration_replay(&agent, init)?);
-    }
     if opts.resume {
         // Rows a stop left past the point the run goes on from would be written again.
         keep_rows_up_to(&opts.logdir.join("metrics.jsonl"), env_steps)?;
@@ -609,7 +606,15 @@ fn adapt_offline(
     if n == 0 {
         return Ok(());
     }
-    let replay = exploration_replay(agent, init)?;
+    let image_len = (agent.frames * agent.size * agent.size) as usize;
+    let replay = Replay::load(
+        src.train.envs,
+        src.train.replay_capacity,
+        image_len,
+        init.join("replay"),
+    )
+    .with_context(|| format!("reading the replay of {}", init.display()))?
+    .read_only();
     progress.start("updates in imagination on the exploration data", n, 0);
     let seed = agent.cfg.train.seed;
     for k in 0..n {
@@ -622,20 +627,6 @@ fn adapt_offline(
     }
     progress.finish();
     Ok(())
-}
-
-/// The replay of the exploration run in `init`, read for sampling only.
-fn exploration_replay(agent: &Agent, init: &Path) -> Result<Replay> {
-    let src = read_run_config(init)?;
-    let image_len = (agent.frames * agent.size * agent.size) as usize;
-    Ok(Replay::load(
-        src.train.envs,
-        src.train.replay_capacity,
-        image_len,
-        init.join("replay"),
-    )
-    .with_context(|| format!("reading the replay of {}", init.display()))?
-    .read_only())
 }
 
 #[cfg(test)]

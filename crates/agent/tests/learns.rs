@@ -372,39 +372,7 @@ fn adaptation_learns_the_reward_head_with_the_world_model_frozen() {
         .zip(vars(&tdir, "wm/gru"))
         .any(|((_, a), (_, b))| !a.equal(&b));
     assert!(moved, "a trained world model learns on");
-    // With the exploration's replay kept beside the task steps, the same run's updates
-    // sample its steps too: the reward head ends elsewhere, and the run's own replay
-    // folder holds the same task steps as without.
-    let few_shot = |name: &str, extra: &[&str]| {
-        let dir = logdir(name);
-        let c = cfg(&[&sets[..], extra].concat());
-        let o = TrainOptions {
-            steps: 300,
-            logdir: dir.clone(),
-            resume: false,
-            ..fopts.clone()
-        };
-        train(&c, &make, &o, Device::Cpu, stop()).unwrap();
-        dir
-    };
-    let ndir = few_shot("adapt-own-replay", &[]);
-    let kdir = few_shot("adapt-kept-replay", &["adapt.keep_replay=true"]);
-    let stored = |d: &std::path::Path| {
-        let image_len = indrive_agent::toy::SIZE * indrive_agent::toy::SIZE;
-        indrive_agent::replay::Replay::load(c.train.envs, 1 << 20, image_len, d.join("replay"))
-            .unwrap()
-            .len()
-    };
-    assert_eq!(stored(&kdir), stored(&ndir));
-    let heads = |d: &std::path::Path| vars(d, "wm/reward.");
-    assert!(
-        heads(&ndir)
-            .iter()
-            .zip(heads(&kdir))
-            .any(|((_, a), (_, b))| !a.equal(&b)),
-        "the kept replay changed what the reward head learnt"
-    );
-    for d in [xdir, fdir, tdir, ndir, kdir] {
+    for d in [xdir, fdir, tdir] {
         std::fs::remove_dir_all(&d).ok();
     }
 }

@@ -100,10 +100,6 @@ pub struct AdaptConfig {
     /// Updates of the reward head and the task actor-critic on the exploration run's own
     /// replay (its logged task rewards) before any task step: zero-shot in imagination.
     pub offline_updates: u64,
-    /// Few-shot updates sample the exploration run's replay beside the task steps, as one
-    /// replay (Plan2Explore keeps its buffer): the task's reward head and actor-critic
-    /// learn from its logged task rewards too, not from the few task steps alone.
-    pub keep_replay: bool,
 }
 
 impl Default for AdaptConfig {
@@ -111,7 +107,6 @@ impl Default for AdaptConfig {
         AdaptConfig {
             world_model: WorldModelMode::Frozen,
             offline_updates: 500,
-            keep_replay: false,
         }
     }
 }
