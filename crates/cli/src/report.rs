@@ -272,10 +272,7 @@ pub fn write(dir: &Path, plan: &Plan, tasks: &[Task]) -> Result<PathBuf> {
             run_cfgs.push((run, cfg));
         }
     }
-    let runs: Vec<(&str, _)> = run_cfgs
-        .iter()
-        .map(|(r, c)| (r.as_str(), c.clone()))
-        .collect();
+    let runs: Vec<(&str, &_)> = run_cfgs.iter().map(|(r, c)| (r.as_str(), c)).collect();
     writeln!(
         md,
         "\nEvery setting in which a run differs from DreamerV3's defaults, as the run's \

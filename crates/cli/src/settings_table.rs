@@ -8,7 +8,7 @@ use indrive_agent::config::Config;
 
 /// A Markdown table with a row for each setting (as `--set` names it) that differs from
 /// the default in at least one of `runs`, and a column for each run.
-pub fn settings_table(runs: &[(&str, Config)]) -> String {
+pub fn settings_table(runs: &[(&str, &Config)]) -> String {
     let default = Config::default().settings();
     let each: Vec<_> = runs.iter().map(|(_, c)| c.settings()).collect();
     let mut keys: Vec<&String> = each.iter().flat_map(|s| s.keys()).collect();
@@ -51,10 +51,11 @@ mod tests {
 
     #[test]
     fn lists_each_setting_any_run_changed_with_every_runs_value() {
-        let runs = [
-            ("a", with(&["model.deter=256", "train.batch=32"])),
-            ("b", with(&["model.deter=256"])),
-        ];
+        let (a, b) = (
+            with(&["model.deter=256", "train.batch=32"]),
+            with(&["model.deter=256"]),
+        );
+        let runs = [("a", &a), ("b", &b)];
         let md = settings_table(&runs);
         let lines: Vec<&str> = md.lines().collect();
         assert_eq!(lines[0], "| setting | DreamerV3 default | a | b |");
@@ -74,7 +75,7 @@ mod tests {
 
     #[test]
     fn runs_at_the_defaults_give_no_rows() {
-        let md = settings_table(&[("a", Config::default())]);
+        let md = settings_table(&[("a", &Config::default())]);
         assert_eq!(md.lines().count(), 2, "{md}");
     }
 }
