@@ -11,6 +11,7 @@ use tch::{Device, Kind, Tensor};
 
 use crate::config::{ExploreConfig, ModelConfig, Signal};
 use crate::explore::Disagreement;
+use crate::nn::features::Features;
 use crate::nn::layers::Mlp;
 use crate::nn::optim::Adam;
 use crate::world_model::{named_params, State};
@@ -36,7 +37,7 @@ pub trait Curiosity: Send {
     fn train(&mut self, starts: &State, actions: &Tensor, b: i64, t: i64) -> f64;
     /// Intrinsic reward of imagined steps: features before [N, F], action [N, A], features
     /// after [N, F]; returns [N], no graph.
-    fn reward(&self, before: &Tensor, action: &Tensor, after: &Tensor) -> Tensor;
+    fn reward(&self, before: &Features, action: &Tensor, after: &Features) -> Tensor;
     /// Its variables (for checkpoints) and optimiser.
     fn vs(&self) -> &nn::VarStore;
     fn opt(&self) -> &Adam;
@@ -92,10 +93,11 @@ pub fn build(
 impl Curiosity for Disagreement {
     fn train(&mut self, starts: &State, actions: &Tensor, b: i64, t: i64) -> f64 {
         let (inputs, targets) = Disagreement::transitions(starts, actions, b, t);
-        Disagreement::train(self, &inputs, &targets)
+        let inputs = self.model_inputs(&inputs);
+        Disagreement::train_on(self, &inputs, &targets)
     }
-    fn reward(&self, before: &Tensor, action: &Tensor, _after: &Tensor) -> Tensor {
-        Disagreement::reward(self, &Tensor::cat(&[before, action], -1))
+    fn reward(&self, before: &Features, action: &Tensor, _after: &Features) -> Tensor {
+        Disagreement::reward_on(self, &before.with_tail(action))
     }
     stores!();
 }
@@ -162,7 +164,7 @@ impl Curiosity for Rnd {
         self.opt.step(&loss, false);
         f64::try_from(loss.detach()).unwrap_or(f64::NAN)
     }
-    fn reward(&self, _before: &Tensor, _action: &Tensor, after: &Tensor) -> Tensor {
+    fn reward(&self, _before: &Features, _action: &Tensor, after: &Features) -> Tensor {
         let _g = tch::no_grad_guard();
         self.error(&after.detach())
     }
@@ -250,7 +252,7 @@ impl Curiosity for Icm {
         self.opt.step(&loss, false);
         f64::try_from(loss.detach()).unwrap_or(f64::NAN)
     }
-    fn reward(&self, before: &Tensor, action: &Tensor, after: &Tensor) -> Tensor {
+    fn reward(&self, before: &Features, action: &Tensor, after: &Features) -> Tensor {
         let _g = tch::no_grad_guard();
         let (fwd, _) = self.errors(&before.detach(), &action.detach(), &after.detach());
         fwd * 0.5
@@ -283,7 +285,7 @@ mod tests {
 
     fn cfgs(signal: Signal) -> (ModelConfig, ExploreConfig) {
         let model = ModelConfig {
-            deter: 8,
+            deter: 12,
             stoch: 2,
             classes: 2,
             units: 64,
@@ -299,8 +301,10 @@ mod tests {
         (model, cfg)
     }
 
-    /// States of a [B, T] batch whose features live in the first half of their dimensions
-    /// (`seen`) or the second (`novel`), moving by a fixed rule under random actions.
+    /// States of a [B, T] batch whose deterministic features live in the first half of
+    /// their dimensions (`seen`) or the second (`novel`), moving by a fixed rule under
+    /// random actions; z is one-hot, as a world model's is (the class of each of two
+    /// groups: the sign of one of the moving features).
     fn batch(novel: bool, b: i64, t: i64) -> (State, Tensor) {
         let o = (Kind::Float, Device::Cpu);
         let a = Tensor::rand([b, t, 2], o) * 2.0 - 1.0;
@@ -317,16 +321,19 @@ mod tests {
         } else {
             Tensor::cat(&[&x, &zeros], -1)
         };
-        let s = State {
-            h: f.narrow(1, 0, 8),
-            z: f.narrow(1, 8, 4),
-        };
-        (s, a)
+        let z = x
+            .narrow(1, 0, 2)
+            .gt(0.0)
+            .to_kind(Kind::Int64)
+            .onehot(2)
+            .to_kind(Kind::Float)
+            .reshape([b * t, 4]);
+        (State { h: f, z }, a)
     }
 
     fn mean_reward(c: &dyn Curiosity, s: &State, a: &Tensor, b: i64, t: i64) -> f64 {
         let (before, act, after) = feature_pairs(s, a, b, t);
-        let r = c.reward(&before, &act, &after);
+        let r = c.reward(&Features::dense(before), &act, &Features::dense(after));
         assert!(!r.requires_grad(), "the reward carries no graph");
         f64::try_from(r.mean(Kind::Float)).unwrap()
     }
@@ -416,9 +423,9 @@ mod tests {
         });
         let o = (Kind::Float, Device::Cpu);
         let r = c.reward(
-            &Tensor::randn([3, 12], o),
+            &Features::dense(Tensor::randn([3, 12], o)),
             &Tensor::randn([3, 2], o),
-            &Tensor::randn([3, 12], o),
+            &Features::dense(Tensor::randn([3, 12], o)),
         );
         let v = Vec::<f32>::try_from(r).unwrap();
         assert!(v.iter().all(|&x| (x - 0.5).abs() < 1e-6), "{v:?}");

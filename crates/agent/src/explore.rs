@@ -7,6 +7,7 @@ use tch::nn;
 use tch::{Device, Kind, Tensor};
 
 use crate::config::{DisagreementConfig, ModelConfig};
+use crate::nn::features::Features;
 use crate::nn::layers::Mlp;
 use crate::nn::optim::Adam;
 use crate::world_model::named_params;
@@ -14,6 +15,8 @@ use crate::world_model::named_params;
 pub struct Disagreement {
     pub vs: nn::VarStore,
     members: Vec<Mlp>,
+    /// Where the inputs' one-hot z lies: (first column, width, classes per group).
+    z_block: (i64, i64, i64),
     pub opt: Adam,
     pub cfg: DisagreementConfig,
 }
@@ -49,6 +52,7 @@ impl Disagreement {
         Disagreement {
             vs,
             members,
+            z_block: (model.deter, model.stoch * model.classes, model.classes),
             opt,
             cfg: *cfg,
         }
@@ -81,13 +85,25 @@ impl Disagreement {
     }
 
     /// Every member's prediction [K, ..., O], as one stacked computation.
-    fn predict_all(&self, x: &Tensor) -> Tensor {
-        Mlp::forward_stacked(&self.members, x)
+    fn predict_all(&self, x: &Features) -> Tensor {
+        Mlp::forward_stacked_features(&self.members, x)
+    }
+
+    /// Inputs (h, z, a) [..., I] of a world model's states, whose z the members' first
+    /// layers gather over.
+    pub fn model_inputs(&self, x: &Tensor) -> Features {
+        let (at, width, classes) = self.z_block;
+        Features::one_hot(x.detach(), at, width, classes)
     }
 
     /// One update on inputs [N, I] toward targets [N, O] (both detached here): the mean
     /// squared error of each member, summed over members. Returns the loss.
     pub fn train(&mut self, inputs: &Tensor, targets: &Tensor) -> f64 {
+        self.train_on(&Features::dense(inputs.detach()), targets)
+    }
+
+    /// `train` on inputs from `model_inputs`.
+    pub fn train_on(&mut self, inputs: &Features, targets: &Tensor) -> f64 {
         let (x, y) = (inputs.detach(), targets.detach());
         let pred = self.predict_all(&x);
         let loss = (pred - y.unsqueeze(0))
@@ -101,6 +117,12 @@ impl Disagreement {
     /// Intrinsic reward of inputs [..., I]: variance (or std) across members averaged over
     /// output dimensions. No gradients are built.
     pub fn reward(&self, inputs: &Tensor) -> Tensor {
+        self.reward_on(&Features::dense(inputs.detach()))
+    }
+
+    /// `reward` of inputs from `model_inputs`, or of imagined features with the action
+    /// appended (`Features::with_tail`).
+    pub fn reward_on(&self, inputs: &Features) -> Tensor {
         let _g = tch::no_grad_guard();
         let pred = self.predict_all(&inputs.detach());
         // The population variance written out: libtorch's var over the leading dimension of

@@ -182,7 +182,7 @@ pub fn probe_accelerations(
             gap_min = gap_min.minimum(&vector.select(1, slot::GAP as i64));
             lateral_max = lateral_max.maximum(&vector.select(1, slot::LATERAL as i64).abs());
             last_vector = Some(vector);
-            ret += &disc * task_head_reward(&agent.wm, &feat, end_penalty);
+            ret += &disc * task_head_reward(&agent.wm, &agent.wm.features(&feat), end_penalty);
             let cont = agent.wm.cont_of(&feat);
             disc = disc * &cont * gamma;
             alive *= cont;

@@ -18,6 +18,7 @@ use crate::behavior::{
     steer_change_penalty, steering_penalty, task_head_reward, EarlierSteps, ReplayTargets,
 };
 use crate::curiosity::in_mean_units;
+use crate::nn::features::Features;
 use crate::profile::part;
 use crate::replay::{Replay, Stored};
 use crate::world_model::{Batch, WorldModel};
@@ -127,7 +128,7 @@ pub fn update(
         let raw = std::cell::Cell::new(f64::NAN);
         // Design note eq. 1 and 5: r = alpha r_ext + (1 - alpha) r_int + steering penalty,
         // with r_int in units of its mean over the imagined batch.
-        let reward = |wm: &WorldModel, before: &Tensor, a: &Tensor, after: &Tensor| {
+        let reward = |wm: &WorldModel, before: &Features, a: &Tensor, after: &Features| {
             let r_int = cur.reward(before, a, after);
             let (r_int, mean) = in_mean_units(&r_int);
             raw.set(mean);
@@ -160,7 +161,7 @@ pub fn update(
         agent.cfg.actor_critic.steer_delta,
         agent.cfg.actor_critic.steer_penalty,
     );
-    let task_reward = |wm: &WorldModel, _before: &Tensor, a: &Tensor, after: &Tensor| {
+    let task_reward = |wm: &WorldModel, _before: &Features, a: &Tensor, after: &Features| {
         let mut r = task_head_reward(wm, after, end_penalty);
         if penalty > 0.0 {
             r += steering_penalty(a, delta, penalty);
@@ -244,10 +245,19 @@ mod tests {
 
     /// One update of a tiny agent on a replay of made-up steps, with `sets` on top.
     fn one_update(sets: &[&str]) -> BTreeMap<String, f64> {
+        one_update_of(sets, false)
+    }
+
+    /// `one_update`, with the explorer (the ensemble and the exploration actor-critic)
+    /// where `explore`.
+    fn one_update_of(sets: &[&str], explore: bool) -> BTreeMap<String, f64> {
         let sets: Vec<String> = sets.iter().map(|s| s.to_string()).collect();
         let cfg = Config::build("tiny", crate::config::Algo::Dreamerv3, &sets).unwrap();
         tch::manual_seed(0);
         let mut agent = Agent::new(&cfg, 1, 16, Device::Cpu);
+        if explore {
+            agent = agent.with_explorer();
+        }
         let image_len = 16 * 16;
         let mut replay = Replay::new(1, 1000, image_len, None).unwrap();
         for k in 0..200u32 {
@@ -339,5 +349,42 @@ mod tests {
         // Imagination started from other states: its returns differ.
         assert!(last["ac/return"].is_finite());
         assert_ne!(all["ac/return"], last["ac/return"]);
+    }
+
+    #[test]
+    fn gathering_over_the_one_hot_state_leaves_an_updates_numbers_as_they_were() {
+        let _torch = crate::torch_serial();
+        use crate::nn::features::{gathered_products, set_gather};
+        // The tiny preset's horizon is 8. Through the dynamics only the actor's inputs are
+        // stopped: it gathers at each step. Under REINFORCE (the cpu preset's) the
+        // dynamics' input and every head over the imagined states gather as well, and
+        // exploring, the ensemble's members.
+        let reinforce = "actor_critic.actor_grad=reinforce";
+        for (sets, explore, at_least) in [
+            (vec![], false, 8),
+            (vec![reinforce], false, 8 + 8 + 3),
+            (vec![reinforce], true, 2 * (8 + 8 + 2) + 2),
+        ] {
+            set_gather(false);
+            let before = gathered_products();
+            let whole = one_update_of(&sets, explore);
+            assert_eq!(gathered_products(), before, "the whole products only");
+            set_gather(true);
+            let gathered = one_update_of(&sets, explore);
+            let n = gathered_products() - before;
+            assert!(n >= at_least, "{sets:?}, exploring {explore}: {n} gathered");
+            assert!(gathered.contains_key("ac/return"));
+            assert_eq!(explore, gathered.contains_key("explore/curiosity_loss"));
+            for (k, v) in &whole {
+                if k.starts_with("time/") || k.ends_with("_ms") {
+                    continue;
+                }
+                let g = gathered[k];
+                assert!(
+                    (v - g).abs() <= 1e-4 * v.abs().max(1.0),
+                    "{k}: {v} with the whole products, {g} gathered"
+                );
+            }
+        }
     }
 }

@@ -9,6 +9,7 @@ use tch::{Device, Kind, Tensor};
 
 use crate::config::{ModelConfig, OptimConfig};
 use crate::nn::dist::{bernoulli_loss, kl_losses, symexp, symlog, OneHot, TwoHot};
+use crate::nn::features::Features;
 use crate::nn::layers::{bt_apply, CastOnce, ConvDecoder, ConvEncoder, Dense, Mlp, NormGru};
 use crate::nn::optim::Adam;
 
@@ -253,8 +254,18 @@ impl WorldModel {
 
     /// `recur` with the action already through `bounded`.
     fn recur_bounded(&self, s: &State, action: &Tensor) -> Tensor {
-        let x = self.img_in.forward(&Tensor::cat(&[&s.z, action], -1));
+        let z = self.cfg.stoch * self.cfg.classes;
+        let input = Features::one_hot(Tensor::cat(&[&s.z, action], -1), 0, z, self.cfg.classes);
+        let x = self.img_in.forward_features(&input);
         self.gru.forward(&x, &s.h)
+    }
+
+    /// Features [..., F] (a state's `feat`, stacked or cut) as the heads take them: with
+    /// their one-hot part known, so that where no gradient must reach them a head gathers
+    /// over it (`nn::features`).
+    pub fn features(&self, feat: &Tensor) -> Features {
+        let z = self.cfg.stoch * self.cfg.classes;
+        Features::one_hot(feat.shallow_clone(), self.cfg.deter, z, self.cfg.classes)
     }
 
     /// The prior's logits [..., G, C] from deterministic states [..., D].
@@ -371,7 +382,12 @@ impl WorldModel {
 
     /// Predicted reward of features [..., F].
     pub fn reward_of(&self, feat: &Tensor) -> Tensor {
-        let out = self.reward.forward(feat);
+        self.reward_of_features(&Features::dense(feat.shallow_clone()))
+    }
+
+    /// `reward_of` of features from `features`.
+    pub fn reward_of_features(&self, feat: &Features) -> Tensor {
+        let out = self.reward.forward_features(feat);
         if self.cfg.twohot {
             self.twohot.mean(&out)
         } else {
@@ -381,7 +397,12 @@ impl WorldModel {
 
     /// Predicted probability that the episode continues after features [..., F].
     pub fn cont_of(&self, feat: &Tensor) -> Tensor {
-        self.cont.forward(feat).squeeze_dim(-1).sigmoid()
+        self.cont_of_features(&Features::dense(feat.shallow_clone()))
+    }
+
+    /// `cont_of` of features from `features`.
+    pub fn cont_of_features(&self, feat: &Features) -> Tensor {
+        self.cont.forward_features(feat).squeeze_dim(-1).sigmoid()
     }
 
     /// Decoded vector observation [..., V] (speed, last steer, throttle, brake) of
@@ -401,8 +422,8 @@ impl WorldModel {
     }
 
     /// The reward head's loss on features [B, T, F] against rewards [B, T].
-    fn reward_loss(&self, feat: &Tensor, reward: &Tensor) -> Tensor {
-        let out = self.reward.forward(feat);
+    fn reward_loss(&self, feat: &Features, reward: &Tensor) -> Tensor {
+        let out = self.reward.forward_features(feat);
         if self.cfg.twohot {
             self.twohot.loss(&out, reward).mean(Kind::Float)
         } else {
@@ -431,7 +452,7 @@ impl WorldModel {
             let (h, z, _, _, _) = self.observe(&embed, &batch.action, &batch.first, None);
             (h, z)
         });
-        let feat = Tensor::cat(&[&h, &z], -1);
+        let feat = self.features(&Tensor::cat(&[&h, &z], -1));
         let loss = self.reward_loss(&feat, &batch.reward);
         let grad_norm = opt.step(&loss, false);
         let (b, t) = (feat.size()[0], feat.size()[1]);
@@ -475,7 +496,7 @@ impl WorldModel {
             .square()
             .sum_dim_intlist(-1, false, Kind::Float)
             .mean(Kind::Float);
-        let rew_loss = self.reward_loss(&feat, &batch.reward);
+        let rew_loss = self.reward_loss(&Features::dense(feat.shallow_clone()), &batch.reward);
         let cont_loss = bernoulli_loss(&self.cont.forward(&feat).squeeze_dim(-1), &batch.cont);
         let cont_loss = cont_loss.mean(Kind::Float);
         let (dyn_loss, rep_loss) = kl_losses(&post, &prior, self.cfg.unimix, self.cfg.free_nats);

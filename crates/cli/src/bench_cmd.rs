@@ -161,6 +161,7 @@ fn bench_learner(
     use indrive_agent::config::DisagreementConfig;
     use indrive_agent::curiosity::Curiosity;
     use indrive_agent::explore::Disagreement;
+    use indrive_agent::nn::features::Features;
     use indrive_agent::world_model::{Batch, Shapes, WorldModel};
     if ensemble == Some(0) {
         bail!("--ensemble must be at least 1");
@@ -221,7 +222,7 @@ fn bench_learner(
             // The ensemble learns from the batch's posterior, as in training; the
             // exploration actor-critic is trained on its disagreement.
             Curiosity::train(ens, &starts, &batch.action, b, t);
-            let intrinsic = |_: &WorldModel, before: &Tensor, a: &Tensor, after: &Tensor| {
+            let intrinsic = |_: &WorldModel, before: &Features, a: &Tensor, after: &Features| {
                 Curiosity::reward(&*ens, before, a, after)
             };
             let _ = ac2.train(&wm, &starts, &intrinsic);

@@ -15,6 +15,7 @@ use tch::{Device, Kind, Tensor};
 use crate::config::{ActorCriticConfig, ActorGrad, ModelConfig, OptimConfig};
 use crate::hold::ActionHold;
 use crate::nn::dist::{Binned, BoundedNormal, TwoHot};
+use crate::nn::features::Features;
 use crate::nn::layers::{CastOnce, Mlp};
 use crate::nn::optim::Adam;
 use crate::nn::returns::{lambda_returns, PercentileNormalizer};
@@ -173,7 +174,12 @@ impl ActorCritic {
 
     /// The policy at features [N, F].
     pub fn policy(&self, feat: &Tensor) -> Policy {
-        let out = self.actor.forward(feat);
+        self.policy_of_features(&Features::dense(feat.shallow_clone()))
+    }
+
+    /// `policy` of features from `WorldModel::features`.
+    pub fn policy_of_features(&self, feat: &Features) -> Policy {
+        let out = self.actor.forward_features(feat);
         if !self.bins.is_empty() {
             return Policy::Binned(Binned::new(&out, &self.bins, self.unimix));
         }
@@ -196,8 +202,8 @@ impl ActorCritic {
         }
     }
 
-    fn value_with(&self, head: &Mlp, feat: &Tensor) -> Tensor {
-        self.value_of_out(&head.forward(feat))
+    fn value_with(&self, head: &Mlp, feat: &Features) -> Tensor {
+        self.value_of_out(&head.forward_features(feat))
     }
 
     /// The value a critic's outputs stand for.
@@ -210,7 +216,7 @@ impl ActorCritic {
     }
 
     pub fn value(&self, feat: &Tensor) -> Tensor {
-        self.value_with(&self.critic, feat)
+        self.value_with(&self.critic, &Features::dense(feat.shallow_clone()))
     }
 
     /// Loss of critic outputs `out` toward `target` values.
@@ -277,7 +283,7 @@ impl ActorCritic {
         // score nor the entropy bonus, their choice was made before.
         let mut chosen = Vec::new();
         for t in 0..h {
-            let pi = self.policy(&feats.last().unwrap().detach());
+            let pi = self.policy_of_features(&wm.features(&feats.last().unwrap().detach()));
             let mut a = match &dyn_scale {
                 _ if !through_dynamics => pi.rsample().detach(),
                 None => pi.rsample(),
@@ -311,19 +317,21 @@ impl ActorCritic {
             actions.push(a);
             s = ns;
         }
-        let feat = Tensor::stack(&feats, 0); // [H+1, N, F]
+        // [H+1, N, F]; under REINFORCE no gradient reaches them, and the heads gather over
+        // their one-hot part.
+        let feat = wm.features(&Tensor::stack(&feats, 0));
         let act = Tensor::stack(&actions, 0); // [H, N, A]
-        let next = feat.narrow(0, 1, h);
+        let next = feat.narrow0(1, h);
         // DreamerV3's returns take their values from the critic itself (DreamerV2's from
         // the slow one): then one forward of the critic over every imagined state serves
         // both the returns (its value, with the states' gradient through the dynamics)
         // and, over the first H, the critic's own loss (its gradient to the critic's
         // weights). The actor's step comes first and changes no weight of the critic, so
         // the outputs are the same as a second forward would give.
-        let critic_out = (self.cfg.target_every == 0).then(|| self.critic.forward(&feat));
+        let critic_out = (self.cfg.target_every == 0).then(|| self.critic.forward_features(&feat));
         let (rew, cont, values) = {
             let _g = no_graph();
-            let mut rew = reward(wm, &feat.narrow(0, 0, h), &act, &next); // [H, N]
+            let mut rew = reward(wm, &feat.narrow0(0, h), &act, &next); // [H, N]
             if self.cfg.steer_change_penalty > 0.0 {
                 if let Some(rp) = replay {
                     let prev = rp.action.reshape([-1, self.act_dim]);
@@ -331,7 +339,7 @@ impl ActorCritic {
                         steer_change_penalty(&act.detach(), &prev, self.cfg.steer_change_penalty);
                 }
             }
-            let cont = wm.cont_of(&next);
+            let cont = wm.cont_of_features(&next);
             // Values for the returns: the slow critic when it is a target network
             // (DreamerV2), the critic itself otherwise.
             let values = match &critic_out {
@@ -375,11 +383,11 @@ impl ActorCritic {
         // must stay for the critic's own backward.
         let keep = through_dynamics && critic_out.is_some();
         let actor_norm = self.opt_actor.step(&actor_loss, keep);
-        let feat_sg = feat.narrow(0, 0, h).detach();
+        let feat_sg = feat.narrow0(0, h).detach();
         // One forward of the critic serves both targets: the returns and the slow critic.
         let out = match &critic_out {
             Some(out) => out.narrow(0, 0, h),
-            None => self.critic.forward(&feat_sg),
+            None => self.critic.forward_features(&feat_sg),
         };
         let mut critic_loss = self.critic_loss_of(&out, &ret.detach());
         let slow_target = (self.cfg.slow_reg > 0.0)
@@ -499,7 +507,7 @@ mod tests {
                 ..Default::default()
             });
             let start = wm.initial(32).detach();
-            let ones = |_: &WorldModel, before: &Tensor, _: &Tensor, _: &Tensor| {
+            let ones = |_: &WorldModel, before: &Features, _: &Tensor, _: &Features| {
                 before.select(-1, 0).ones_like()
             };
             let value = |ac: &ActorCritic| {
@@ -583,7 +591,11 @@ mod tests {
         let feat = wm.initial(5).feat().randn_like();
         let v = |t: &Tensor| Vec::<f64>::try_from(t.to_kind(Kind::Double)).unwrap();
         let (head, cont) = (v(&wm.reward_of(&feat)), v(&wm.cont_of(&feat)));
-        let charged = v(&task_head_reward(&wm, &feat, 50.0));
+        let charged = v(&task_head_reward(
+            &wm,
+            &Features::dense(feat.shallow_clone()),
+            50.0,
+        ));
         for i in 0..5 {
             // r - 50 (1 - c): a state sure to end costs the whole penalty, one sure to
             // go on nothing.
@@ -595,7 +607,14 @@ mod tests {
             );
             assert!(charged[i] < head[i]);
         }
-        assert_eq!(v(&task_head_reward(&wm, &feat, 0.0)), head);
+        assert_eq!(
+            v(&task_head_reward(
+                &wm,
+                &Features::dense(feat.shallow_clone()),
+                0.0
+            )),
+            head
+        );
     }
 
     #[test]
@@ -640,8 +659,9 @@ mod tests {
                 action: Tensor::zeros([b, t, 2], o),
                 earlier: None,
             };
-            let nothing =
-                |_: &WorldModel, _: &Tensor, a: &Tensor, _: &Tensor| a.select(-1, 0).zeros_like();
+            let nothing = |_: &WorldModel, _: &Features, a: &Tensor, _: &Features| {
+                a.select(-1, 0).zeros_like()
+            };
             let mut m = BTreeMap::new();
             for _ in 0..100 {
                 m = ac.train_with_replay(&wm, &start, &nothing, Some(&targets));
@@ -690,8 +710,9 @@ mod tests {
                 action: Tensor::zeros([b, n, 2], o),
                 earlier,
             };
-            let nothing =
-                |_: &WorldModel, _: &Tensor, a: &Tensor, _: &Tensor| a.select(-1, 0).zeros_like();
+            let nothing = |_: &WorldModel, _: &Features, a: &Tensor, _: &Features| {
+                a.select(-1, 0).zeros_like()
+            };
             for _ in 0..100 {
                 ac.train_with_replay(&wm, &start, &nothing, Some(&targets));
             }
@@ -725,7 +746,7 @@ mod tests {
             let a = ac.policy(&start.feat()).rsample();
             assert!(a.equal(&ac.snap(&a)));
         }
-        let pays = |_: &WorldModel, _: &Tensor, a: &Tensor, _: &Tensor| a.select(-1, 0);
+        let pays = |_: &WorldModel, _: &Features, a: &Tensor, _: &Features| a.select(-1, 0);
         // The first dimension's expected action: the normal's mean; for bins (whose greedy
         // action may start at the top already) the mean of 16 samples per state.
         let first_dim = |ac: &ActorCritic| {
@@ -793,7 +814,7 @@ mod tests {
             };
             let mut ac = ActorCritic::new(&model, &cfg, &optim, 2, Device::Cpu);
             let seen = RefCell::new(None);
-            let reward = |_: &WorldModel, _: &Tensor, a: &Tensor, _: &Tensor| {
+            let reward = |_: &WorldModel, _: &Features, a: &Tensor, _: &Features| {
                 *seen.borrow_mut() = Some(a.detach().copy());
                 a.select(-1, 1)
             };
@@ -839,7 +860,7 @@ mod tests {
             };
             let mut ac = ActorCritic::new(&model, &cfg, &optim, 2, Device::Cpu);
             let (largest, at_bound) = (Cell::new(0.0f64), Cell::new(0.0f64));
-            let seen = |_: &WorldModel, _: &Tensor, a: &Tensor, _: &Tensor| {
+            let seen = |_: &WorldModel, _: &Features, a: &Tensor, _: &Features| {
                 largest.set(f64::try_from(a.abs().max()).unwrap());
                 let share = a.abs().eq(1.0).to_kind(Kind::Float).mean(Kind::Float);
                 at_bound.set(f64::try_from(share).unwrap());

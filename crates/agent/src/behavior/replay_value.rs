@@ -6,6 +6,7 @@
 use tch::{Kind, Tensor};
 
 use super::ActorCritic;
+use crate::nn::features::Features;
 use crate::nn::returns::replay_lambda_returns;
 
 /// What the replayed batch itself says about returns, for DreamerV3's replay value loss:
@@ -66,7 +67,9 @@ impl ActorCritic {
             boot = before_after(&self.value_of_out(&e_out).detach(), &boot);
             outs = before_after(&e_out, &outs);
             slows = slows.map(|s| {
-                let e_slow = tch::no_grad(|| self.value_with(&self.slow, &e.feat));
+                let e_slow = tch::no_grad(|| {
+                    self.value_with(&self.slow, &Features::dense(e.feat.shallow_clone()))
+                });
                 before_after(&e_slow, &s)
             });
             reward = before_after(&e.reward, &reward);

@@ -87,8 +87,11 @@ impl OneHot {
     }
 
     /// A one-hot sample whose gradient is that of the probabilities (straight-through).
+    /// Its value is exactly 0 and 1: p - sg(p) is exactly 0, where (one-hot + p) - sg(p)
+    /// would leave the hot entry a rounding away from 1, and the layers that gather over
+    /// the state (`nn::features`) take its entries as exactly 0 and 1.
     pub fn sample(&self) -> Tensor {
-        &self.sample_hard() + &self.probs - self.probs.detach()
+        self.sample_hard() + (&self.probs - self.probs.detach())
     }
 
     /// A one-hot sample, exactly 0 and 1, with no gradient.
@@ -110,9 +113,10 @@ impl OneHot {
             .reshape(size.as_slice())
     }
 
-    /// The most likely class of each group, one-hot, with straight-through gradient.
+    /// The most likely class of each group, one-hot (exactly, as `sample`), with
+    /// straight-through gradient.
     pub fn mode(&self) -> Tensor {
-        &self.mode_hard() + &self.probs - self.probs.detach()
+        self.mode_hard() + (&self.probs - self.probs.detach())
     }
 
     /// The most likely class of each group, one-hot, exactly 0 and 1, with no gradient.
@@ -492,11 +496,16 @@ mod tests {
         let w = Tensor::randn([3, 4, 5], (Kind::Float, Device::Cpu));
         let d = OneHot::new(&logits, 0.01);
         let sample = d.sample();
-        // The sample is one-hot in value ...
+        // The sample is one-hot in value, exactly ...
+        let binary = sample.eq(0.0).logical_or(&sample.eq(1.0)).all();
+        assert!(bool::try_from(binary).unwrap());
         let sums = sample.sum_dim_intlist(-1, false, Kind::Float);
-        close(&sums, &[1.0; 12], 1e-6);
-        let maxes = sample.amax(-1, false);
-        close(&maxes, &[1.0; 12], 1e-6);
+        assert_eq!(
+            Vec::<f32>::try_from(sums.flatten(0, -1)).unwrap(),
+            vec![1.0; 12]
+        );
+        let mode = d.mode();
+        assert!(bool::try_from(mode.eq(0.0).logical_or(&mode.eq(1.0)).all()).unwrap());
         // ... and its gradient is exactly that of the probabilities.
         let g1 = Tensor::run_backward(&[(&sample * &w).sum(Kind::Float)], &[&logits], false, false)
             .remove(0);

@@ -7,8 +7,11 @@ use std::collections::HashMap;
 use tch::nn::{self, Module};
 use tch::{Device, Kind, Tensor};
 
-/// (weight's address, copy records gradients) -> (the weight, its bfloat16 copy).
-type CastCache = HashMap<(usize, bool), (Tensor, Tensor)>;
+/// (weight's address, copy records gradients, which copy) -> (the weight, its copy).
+type CastCache = HashMap<(usize, bool, i64), (Tensor, Tensor)>;
+
+/// The copy `scoped_copy` keys a weight's bfloat16 cast by.
+const BF16_COPY: i64 = -1;
 
 /// How this thread's layers compute.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -77,17 +80,24 @@ fn grad_mode() -> bool {
 
 /// `w` (a parameter) in bfloat16: from the open scope's cache when there is one.
 fn bf16_weight(w: &Tensor) -> Tensor {
+    scoped_copy(w, BF16_COPY, || w.to_kind(Kind::BFloat16))
+}
+
+/// `make()`, a copy derived from the parameter `w` (`which` names the kind of copy, as
+/// `BF16_COPY`; other values are the callers' own, >= 0): made once per open `CastOnce`
+/// scope and grad mode and reused, made afresh at every call outside a scope.
+pub(super) fn scoped_copy(w: &Tensor, which: i64, make: impl FnOnce() -> Tensor) -> Tensor {
     CASTS.with(|c| {
         let mut c = c.borrow_mut();
         match c.as_mut() {
-            None => w.to_kind(Kind::BFloat16),
+            None => make(),
             Some(cache) => {
-                let key = (w.data_ptr() as usize, grad_mode());
+                let key = (w.data_ptr() as usize, grad_mode(), which);
                 // The source is kept beside its copy so that its address cannot be reused
                 // by another tensor while the scope is open.
                 let (_, copy) = cache
                     .entry(key)
-                    .or_insert_with(|| (w.shallow_clone(), w.to_kind(Kind::BFloat16)));
+                    .or_insert_with(|| (w.shallow_clone(), make()));
                 copy.shallow_clone()
             }
         }
@@ -106,12 +116,12 @@ fn compute() -> Compute {
     COMPUTE.with(|c| c.get())
 }
 
-fn bf16_products() -> bool {
+pub(super) fn bf16_products() -> bool {
     compute() != Compute::Float32
 }
 
 /// The kind a product's result leaves in: bfloat16 only when activations stay so.
-fn hidden(y: Tensor) -> Tensor {
+pub(super) fn hidden(y: Tensor) -> Tensor {
     if compute() == Compute::Bf16Products {
         y.to_kind(Kind::Float)
     } else {
@@ -120,12 +130,12 @@ fn hidden(y: Tensor) -> Tensor {
 }
 
 /// A head's output: float32 in every mode (losses and distributions are computed in it).
-fn output(y: Tensor) -> Tensor {
+pub(super) fn output(y: Tensor) -> Tensor {
     y.to_kind(Kind::Float)
 }
 
 /// A product's input in the precision this thread's products use.
-fn in_precision(x: &Tensor) -> Tensor {
+pub(super) fn in_precision(x: &Tensor) -> Tensor {
     if bf16_products() {
         x.to_kind(Kind::BFloat16)
     } else {
@@ -134,7 +144,7 @@ fn in_precision(x: &Tensor) -> Tensor {
 }
 
 /// A weight (or bias) in the precision this thread's products use.
-fn weight_in_precision(w: &Tensor) -> Tensor {
+pub(super) fn weight_in_precision(w: &Tensor) -> Tensor {
     if bf16_products() {
         bf16_weight(w)
     } else {
@@ -143,7 +153,7 @@ fn weight_in_precision(w: &Tensor) -> Tensor {
 }
 
 /// `lin` applied to `x`, in the precision this thread's products use; a hidden value.
-fn product(lin: &nn::Linear, x: &Tensor) -> Tensor {
+pub(super) fn product(lin: &nn::Linear, x: &Tensor) -> Tensor {
     hidden(in_precision(x).linear(
         &weight_in_precision(&lin.ws),
         lin.bs.as_ref().map(weight_in_precision),
@@ -171,7 +181,7 @@ impl Act {
 /// Linear, optional LayerNorm, activation.
 #[derive(Debug)]
 pub struct Dense {
-    lin: nn::Linear,
+    pub(super) lin: nn::Linear,
     norm: Option<nn::LayerNorm>,
     act: Act,
 }
@@ -194,7 +204,7 @@ impl Dense {
         self.finish(product(&self.lin, x))
     }
 
-    fn finish(&self, y: Tensor) -> Tensor {
+    pub(super) fn finish(&self, y: Tensor) -> Tensor {
         let y = match &self.norm {
             Some(n) => n.forward(&y),
             None => y,
@@ -231,7 +241,7 @@ impl Dense {
 /// `layers` dense blocks of `units`, then (optionally) a linear output.
 #[derive(Debug)]
 pub struct Mlp {
-    blocks: Vec<Dense>,
+    pub(super) blocks: Vec<Dense>,
     out: Option<nn::Linear>,
 }
 
@@ -290,7 +300,7 @@ impl Mlp {
         self.head(y)
     }
 
-    fn head(&self, y: Tensor) -> Tensor {
+    pub(super) fn head(&self, y: Tensor) -> Tensor {
         match &self.out {
             Some(o) => output(product(o, &y)),
             None => y,
@@ -303,11 +313,16 @@ impl Mlp {
     /// small products (and K norms) per layer. The same values as each member's
     /// `forward`, to float rounding; gradients reach each member's weights.
     pub fn forward_stacked(members: &[Mlp], x: &Tensor) -> Tensor {
-        let k = members.len() as i64;
         let size = x.size();
         let (lead, input) = (&size[..size.len() - 1], size[size.len() - 1]);
         let x = x.reshape([-1, input]);
-        let n = x.size()[0];
+        let (w, b) = Mlp::stacked_first(members);
+        let y = hidden(in_precision(&x).linear(&in_precision(&w), b.as_ref().map(in_precision)));
+        Mlp::stacked_after_first(members, y, lead)
+    }
+
+    /// The first layers' weights of `members` side by side [K * U, I], and their biases.
+    pub(super) fn stacked_first(members: &[Mlp]) -> (Tensor, Option<Tensor>) {
         let first: Vec<&Dense> = members.iter().map(|m| &m.blocks[0]).collect();
         let w = Tensor::cat(&first.iter().map(|d| &d.lin.ws).collect::<Vec<_>>(), 0);
         let b = first[0].lin.bs.as_ref().map(|_| {
@@ -319,7 +334,15 @@ impl Mlp {
                 0,
             )
         });
-        let y = hidden(in_precision(&x).linear(&in_precision(&w), b.as_ref().map(in_precision)));
+        (w, b)
+    }
+
+    /// `forward_stacked` from the first layers' products [N, K * U] (the `stacked_first`
+    /// weights applied to the input), to outputs [K, lead..., O].
+    pub(super) fn stacked_after_first(members: &[Mlp], y: Tensor, lead: &[i64]) -> Tensor {
+        let k = members.len() as i64;
+        let n = y.size()[0];
+        let first: Vec<&Dense> = members.iter().map(|m| &m.blocks[0]).collect();
         // [N, K * U] -> [K, N, U]
         let mut y = Dense::finish_stacked(&first, y.reshape([n, k, -1]).transpose(0, 1));
         for l in 1..members[0].blocks.len() {
