@@ -12,6 +12,7 @@ mod memory;
 mod progress;
 mod report;
 mod run_curves;
+mod seeds_curves;
 mod seeds_report;
 mod settings_table;
 mod sim_cmd;

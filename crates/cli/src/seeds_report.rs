@@ -1,6 +1,6 @@
 //! `indrive report DIR...`: experiments of one plan run with different seeds, merged into
-//! one report: each Table II figure as the mean over seeds and its range, and the
-//! exploration's coverage likewise.
+//! one report: each Table II figure as the mean over seeds and its range, the
+//! exploration's coverage likewise, and the arms' curves of success (`seeds_curves`).
 
 use std::collections::BTreeMap;
 use std::fmt::Write as _;
@@ -68,7 +68,7 @@ fn read_experiment(dir: &Path) -> Result<Experiment> {
 }
 
 /// Mean, least and greatest of `v` (not empty).
-fn spread(v: &[f64]) -> (f64, f64, f64) {
+pub(crate) fn spread(v: &[f64]) -> (f64, f64, f64) {
     let mean = v.iter().sum::<f64>() / v.len() as f64;
     let lo = v.iter().copied().fold(f64::INFINITY, f64::min);
     let hi = v.iter().copied().fold(f64::NEG_INFINITY, f64::max);
@@ -225,7 +225,17 @@ pub fn run(a: ReportArgs) -> Result<()> {
     if exps.iter().all(|e| e.rows.is_empty()) {
         bail!("none of the folders holds an evaluated agent yet (results/ is empty)");
     }
-    let (md, csv) = merge(&exps);
+    if let Some(parent) = a.out.parent().filter(|p| !p.as_os_str().is_empty()) {
+        std::fs::create_dir_all(parent)
+            .with_context(|| format!("creating {} for the report", parent.display()))?;
+    }
+    let (mut md, csv) = merge(&exps);
+    let tasks: Vec<Task> = Task::ALL
+        .into_iter()
+        .filter(|t| first.plan.tasks.iter().any(|x| x == t.short()))
+        .collect();
+    let dirs: Vec<&Path> = exps.iter().map(|e| e.dir.as_path()).collect();
+    crate::seeds_curves::write_section(&dirs, &tasks, &a.out, &mut md)?;
     indrive_world::atomic_write(&a.out, md.as_bytes())
         .with_context(|| format!("writing {}", a.out.display()))?;
     let csv_path = a.out.with_extension("csv");
