@@ -11,9 +11,9 @@ use anyhow::Result;
 use indrive_world::task::Task;
 
 use crate::experiment_plan::task_runs;
-use crate::report::line_plot;
 use crate::run_curves::eval_points;
 use crate::seeds_report::spread;
+use crate::success_curves::plot_pair;
 
 /// One arm's in-run evaluations over the seeds: env steps -> (success %, metres) per seed.
 type BySteps = BTreeMap<u64, Vec<(f64, f64)>>;
@@ -75,29 +75,8 @@ pub fn write_section(dirs: &[&Path], tasks: &[Task], out: &Path, md: &mut String
             continue;
         }
         any = true;
-        for (suffix, title, y, s) in [
-            (
-                format!("success-{t}.png"),
-                "success rate",
-                "% of episodes",
-                &series,
-            ),
-            (
-                format!("distance-{t}.png"),
-                "metres per episode",
-                "m",
-                &metres,
-            ),
-        ] {
-            let png = beside(out, &suffix);
-            let title = format!(
-                "in-run evaluations, mean over {} seeds: {title}",
-                dirs.len()
-            );
-            line_plot(&png, &title, "task env steps", y, s)?;
-            let file = png.file_name().unwrap_or_default().to_string_lossy();
-            writeln!(md, "![{t}]({file})\n")?;
-        }
+        let title = format!("in-run evaluations, mean over {} seeds", dirs.len());
+        plot_pair(t, &series, &metres, &title, |f| beside(out, f), md)?;
     }
     let csv_path = beside(out, "success-curves.csv");
     let csv_name = csv_path.file_name().unwrap_or_default().to_string_lossy();

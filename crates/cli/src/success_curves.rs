@@ -51,25 +51,14 @@ pub fn write_section(
             continue;
         }
         any = true;
-        // A success that stands or creeps shows beside its metres per episode.
-        for (png, title, y, s) in [
-            (
-                format!("success-{t}.png"),
-                "success rate",
-                "% of episodes",
-                &series,
-            ),
-            (
-                format!("distance-{t}.png"),
-                "metres per episode",
-                "m",
-                &metres,
-            ),
-        ] {
-            let title = format!("in-run evaluations: {title}");
-            line_plot(&dir.join(&png), &title, "task env steps", y, s)?;
-            writeln!(md, "![{t}]({png})\n")?;
-        }
+        plot_pair(
+            t,
+            &series,
+            &metres,
+            "in-run evaluations",
+            |f| dir.join(f),
+            md,
+        )?;
     }
     if any {
         writeln!(
@@ -88,6 +77,39 @@ pub fn write_section(
         )?;
     }
     indrive_world::atomic_write(&dir.join("success-curves.csv"), csv.as_bytes())?;
+    Ok(())
+}
+
+/// One task's curves, as PNGs named by `path_of` (from the file name): success rate and,
+/// beside it (a success that stands or creeps shows there), metres per episode, against
+/// task env steps; each linked in `md` by its file name.
+pub fn plot_pair(
+    t: &str,
+    success: &[(String, Vec<(f64, f64)>)],
+    metres: &[(String, Vec<(f64, f64)>)],
+    title: &str,
+    path_of: impl Fn(&str) -> std::path::PathBuf,
+    md: &mut String,
+) -> Result<()> {
+    for (file, what, y, s) in [
+        (
+            format!("success-{t}.png"),
+            "success rate",
+            "% of episodes",
+            success,
+        ),
+        (
+            format!("distance-{t}.png"),
+            "metres per episode",
+            "m",
+            metres,
+        ),
+    ] {
+        let png = path_of(&file);
+        line_plot(&png, &format!("{title}: {what}"), "task env steps", y, s)?;
+        let name = png.file_name().unwrap_or_default().to_string_lossy();
+        writeln!(md, "![{t}]({name})\n")?;
+    }
     Ok(())
 }
 
