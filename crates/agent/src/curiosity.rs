@@ -385,7 +385,13 @@ mod tests {
     fn rnd_target_does_not_learn() {
         let _torch = crate::torch_serial();
         let (model, cfg) = cfgs(Signal::Rnd);
-        let mut c = Rnd::new(&model, &cfg, 12, 0, Device::Cpu);
+        let mut c = Rnd::new(
+            &model,
+            &cfg,
+            model.deter + model.stoch * model.classes,
+            0,
+            Device::Cpu,
+        );
         let snap = |vs: &nn::VarStore, p: &str| -> Vec<Tensor> {
             let mut v: Vec<_> = vs
                 .variables()
