@@ -88,14 +88,15 @@ fn batch_of(agent: &Agent, seqs: &[Vec<&Stored>], task: usize) -> (Batch, Tensor
     (batch, real_reward, last)
 }
 
-/// One update of the whole world model alone on a batch from the replay.
-pub fn update_world_model(
-    agent: &mut Agent,
+/// Update `k`'s batch from the replay, with the generators seeded for it: the world
+/// model's batch, the real rewards and the episodes' last steps (as `batch_of`).
+fn sample_batch(
+    agent: &Agent,
     replay: &Replay,
     seed: u64,
     k: u64,
     task: usize,
-) -> Result<BTreeMap<String, f64>> {
+) -> Result<(Batch, Tensor, Tensor)> {
     let tc = &agent.cfg.train;
     let mut rng = ChaCha8Rng::seed_from_u64(seed_of(seed, 4, k) as u64);
     tch::manual_seed(seed_of(seed, 5, k));
@@ -108,7 +109,18 @@ pub fn update_world_model(
             &mut rng,
         )
         .context("the replay holds no full sequence yet")?;
-    let (batch, _, _) = batch_of(agent, &seqs, task);
+    Ok(batch_of(agent, &seqs, task))
+}
+
+/// One update of the whole world model alone on a batch from the replay.
+pub fn update_world_model(
+    agent: &mut Agent,
+    replay: &Replay,
+    seed: u64,
+    k: u64,
+    task: usize,
+) -> Result<BTreeMap<String, f64>> {
+    let (batch, _, _) = sample_batch(agent, replay, seed, k, task)?;
     Ok(agent.wm.train_step(&batch).0)
 }
 
@@ -123,15 +135,10 @@ pub fn update(
 ) -> Result<BTreeMap<String, f64>> {
     let tc = &agent.cfg.train;
     let (b, t) = (tc.batch as usize, tc.seq as usize);
-    let mut rng = ChaCha8Rng::seed_from_u64(seed_of(seed, 4, k) as u64);
-    tch::manual_seed(seed_of(seed, 5, k));
     // Wall-clock of each part, so a run's metrics say where its updates spend their time.
     let mut m = BTreeMap::new();
-    let (batch, real_reward, last) = part("batch", &mut m, || -> Result<_> {
-        let seqs = replay
-            .sample(b, t, tc.terminal_share, tc.terminal_place, &mut rng)
-            .context("the replay holds no full sequence yet")?;
-        Ok(batch_of(agent, &seqs, task))
+    let (batch, real_reward, last) = part("batch", &mut m, || {
+        sample_batch(agent, replay, seed, k, task)
     })?;
     let end_penalty = agent.cfg.end_penalty();
     let (bi, ti) = (b as i64, t as i64);
