@@ -102,17 +102,7 @@ pub fn write_section(dirs: &[&Path], tasks: &[Task], out: &Path, md: &mut String
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    fn run_with(dir: &Path, run: &str, lines: &[String]) {
-        std::fs::create_dir_all(dir.join(run)).unwrap();
-        std::fs::write(dir.join(run).join("metrics.jsonl"), lines.join("\n") + "\n").unwrap();
-    }
-
-    fn eval(steps: u64, success: f64, metres: f64) -> String {
-        format!(
-            r#"{{"env_steps":{steps},"eval":{{"success_rate":{success},"mean_distance_m":{metres},"mean_return":5.0,"episodes":5}}}}"#
-        )
-    }
+    use crate::success_curves::tests::{eval, run_with};
 
     #[test]
     fn seeds_evaluations_merge_into_means_and_ranges_at_each_step() {

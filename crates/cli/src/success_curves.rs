@@ -114,31 +114,31 @@ pub fn plot_pair(
 }
 
 #[cfg(test)]
-mod tests {
+pub(crate) mod tests {
     use super::*;
 
-    fn run_with(dir: &Path, run: &str, lines: &[&str]) {
+    /// A run folder `run` in `dir` whose metrics are `lines`.
+    pub(crate) fn run_with(dir: &Path, run: &str, lines: &[String]) {
         std::fs::create_dir_all(dir.join(run)).unwrap();
         std::fs::write(dir.join(run).join("metrics.jsonl"), lines.join("\n") + "\n").unwrap();
     }
 
-    fn eval(steps: u64, success: f64) -> String {
+    /// A metrics row of an in-run evaluation at `steps`.
+    pub(crate) fn eval(steps: u64, success: f64, metres: f64) -> String {
         format!(
-            r#"{{"env_steps":{steps},"eval":{{"success_rate":{success},"mean_distance_m":120.0,"mean_return":5.0,"episodes":5}}}}"#
+            r#"{{"env_steps":{steps},"eval":{{"success_rate":{success},"mean_distance_m":{metres},"mean_return":5.0,"episodes":5}}}}"#
         )
     }
+
+    const NOT_AN_EVALUATION: &str = r#"{"env_steps":1000,"updates":10}"#;
 
     #[test]
     fn each_arms_in_run_evaluations_become_a_curve_and_csv_rows() {
         let dir = std::env::temp_dir().join(format!("indrive-success-{}", std::process::id()));
         let _ = std::fs::remove_dir_all(&dir);
-        let (a, b) = (eval(2000, 20.0), eval(4000, 60.0));
-        run_with(
-            &dir,
-            "indrive-lf",
-            &[r#"{"env_steps":1000,"updates":10}"#, &a, &b],
-        );
-        run_with(&dir, "dreamerv3-lf", &[&eval(4000, 0.0)]);
+        let (a, b) = (eval(2000, 20.0, 120.0), eval(4000, 60.0, 120.0));
+        run_with(&dir, "indrive-lf", &[NOT_AN_EVALUATION.to_string(), a, b]);
+        run_with(&dir, "dreamerv3-lf", &[eval(4000, 0.0, 120.0)]);
         let mut md = String::new();
         write_section(&dir, &[Task::LaneFollowing], 30000, &mut md).unwrap();
         assert!(md.contains("![lf](success-lf.png)"), "{md}");
@@ -163,7 +163,7 @@ mod tests {
     fn runs_without_in_run_evaluations_say_so() {
         let dir = std::env::temp_dir().join(format!("indrive-nosuccess-{}", std::process::id()));
         let _ = std::fs::remove_dir_all(&dir);
-        run_with(&dir, "indrive-lf", &[r#"{"env_steps":1000,"updates":10}"#]);
+        run_with(&dir, "indrive-lf", &[NOT_AN_EVALUATION.to_string()]);
         let mut md = String::new();
         write_section(&dir, &[Task::LaneFollowing], 30000, &mut md).unwrap();
         assert!(md.contains("no curves of success"), "{md}");
