@@ -30,7 +30,7 @@ use crate::config::{Config, WorldModelMode};
 use crate::evaluate::{evaluate_side_by_side, EvalResult, Tally, EVAL_WORLDS};
 use crate::replay::{Replay, Stored};
 use crate::tb::EventWriter;
-use crate::update::{update, update_world_model};
+use crate::update::update;
 
 /// What a run shows while it goes, and what it adds to its metrics rows: the command line
 /// draws a progress bar and records the process's memory; the library itself draws
@@ -602,11 +602,8 @@ fn adapt_offline(
             init.display()
         ));
     }
-    let (m, n) = (
-        agent.cfg.adapt.model_updates,
-        agent.cfg.adapt.offline_updates,
-    );
-    if m + n == 0 {
+    let n = agent.cfg.adapt.offline_updates;
+    if n == 0 {
         return Ok(());
     }
     let image_len = (agent.frames * agent.size * agent.size) as usize;
@@ -618,22 +615,8 @@ fn adapt_offline(
     )
     .with_context(|| format!("reading the replay of {}", init.display()))?
     .read_only();
-    let seed = agent.cfg.train.seed;
-    if m > 0 {
-        progress.start("world model updates on the exploration data", m, 0);
-        for k in 0..m {
-            if stop.load(Ordering::SeqCst) {
-                bail!(
-                    "stopped during the world model's updates (they start again on the next run)"
-                );
-            }
-            // Counters apart from every other update's.
-            update_world_model(agent, &replay, seed, k | 1 << 61, task_index(task))?;
-            progress.advance(k + 1);
-        }
-        progress.finish();
-    }
     progress.start("updates in imagination on the exploration data", n, 0);
+    let seed = agent.cfg.train.seed;
     for k in 0..n {
         if stop.load(Ordering::SeqCst) {
             bail!("stopped during the offline updates (they start again on the next run)");

@@ -88,42 +88,6 @@ fn batch_of(agent: &Agent, seqs: &[Vec<&Stored>], task: usize) -> (Batch, Tensor
     (batch, real_reward, last)
 }
 
-/// Update `k`'s batch from the replay, with the generators seeded for it: the world
-/// model's batch, the real rewards and the episodes' last steps (as `batch_of`).
-fn sample_batch(
-    agent: &Agent,
-    replay: &Replay,
-    seed: u64,
-    k: u64,
-    task: usize,
-) -> Result<(Batch, Tensor, Tensor)> {
-    let tc = &agent.cfg.train;
-    let mut rng = ChaCha8Rng::seed_from_u64(seed_of(seed, 4, k) as u64);
-    tch::manual_seed(seed_of(seed, 5, k));
-    let seqs = replay
-        .sample(
-            tc.batch as usize,
-            tc.seq as usize,
-            tc.terminal_share,
-            tc.terminal_place,
-            &mut rng,
-        )
-        .context("the replay holds no full sequence yet")?;
-    Ok(batch_of(agent, &seqs, task))
-}
-
-/// One update of the whole world model alone on a batch from the replay.
-pub fn update_world_model(
-    agent: &mut Agent,
-    replay: &Replay,
-    seed: u64,
-    k: u64,
-    task: usize,
-) -> Result<BTreeMap<String, f64>> {
-    let (batch, _, _) = sample_batch(agent, replay, seed, k, task)?;
-    Ok(agent.wm.train_step(&batch).0)
-}
-
 /// One update: a batch from the replay, the world model, then the actor-critic from the
 /// batch's posterior states.
 pub fn update(
@@ -135,10 +99,15 @@ pub fn update(
 ) -> Result<BTreeMap<String, f64>> {
     let tc = &agent.cfg.train;
     let (b, t) = (tc.batch as usize, tc.seq as usize);
+    let mut rng = ChaCha8Rng::seed_from_u64(seed_of(seed, 4, k) as u64);
+    tch::manual_seed(seed_of(seed, 5, k));
     // Wall-clock of each part, so a run's metrics say where its updates spend their time.
     let mut m = BTreeMap::new();
-    let (batch, real_reward, last) = part("batch", &mut m, || {
-        sample_batch(agent, replay, seed, k, task)
+    let (batch, real_reward, last) = part("batch", &mut m, || -> Result<_> {
+        let seqs = replay
+            .sample(b, t, tc.terminal_share, tc.terminal_place, &mut rng)
+            .context("the replay holds no full sequence yet")?;
+        Ok(batch_of(agent, &seqs, task))
     })?;
     let end_penalty = agent.cfg.end_penalty();
     let (bi, ti) = (b as i64, t as i64);
@@ -282,12 +251,6 @@ mod tests {
     /// `one_update`, with the explorer (the ensemble and the exploration actor-critic)
     /// where `explore`.
     fn one_update_of(sets: &[&str], explore: bool) -> BTreeMap<String, f64> {
-        let (mut agent, replay) = tiny_agent_and_replay(sets, explore);
-        update(&mut agent, &replay, 3, 1, 0).unwrap()
-    }
-
-    /// A tiny agent (with the explorer where `explore`) and a replay of 200 made-up steps.
-    fn tiny_agent_and_replay(sets: &[&str], explore: bool) -> (Agent, Replay) {
         let sets: Vec<String> = sets.iter().map(|s| s.to_string()).collect();
         let cfg = Config::build("tiny", crate::config::Algo::Dreamerv3, &sets).unwrap();
         tch::manual_seed(0);
@@ -327,43 +290,7 @@ mod tests {
                 )
                 .unwrap();
         }
-        (agent, replay)
-    }
-
-    /// Every variable of `vs`, copied, in a fixed order.
-    fn weights(vs: &tch::nn::VarStore) -> Vec<(String, Tensor)> {
-        let mut v: Vec<(String, Tensor)> = vs
-            .variables()
-            .into_iter()
-            .map(|(k, t)| (k, t.copy()))
-            .collect();
-        v.sort_by(|a, b| a.0.cmp(&b.0));
-        v
-    }
-
-    #[test]
-    fn a_world_model_update_trains_the_world_model_and_leaves_the_actor_critic_as_it_was() {
-        let _torch = crate::torch_serial();
-        let (mut agent, replay) = tiny_agent_and_replay(&[], false);
-        agent.freeze_world_model();
-        let (wm0, ac0) = (weights(&agent.wm.vs), weights(&agent.ac.vs));
-        let m = update_world_model(&mut agent, &replay, 3, 1, 0).unwrap();
-        assert!(m["wm/loss"].is_finite() && m["wm/kl_dyn"] > 0.0, "{m:?}");
-        // The whole model learns, frozen for adaptation or not: the encoder, the dynamics
-        // and the decoders as well as the reward head.
-        let moved = |name: &str| {
-            let (a, b) = (&wm0, weights(&agent.wm.vs));
-            a.iter()
-                .zip(&b)
-                .filter(|((k, _), _)| k.starts_with(name))
-                .any(|((_, x), (_, y))| !x.equal(y))
-        };
-        for part in ["enc", "reward.", "cont."] {
-            assert!(moved(part), "{part} did not move");
-        }
-        for ((k, x), (_, y)) in ac0.iter().zip(&weights(&agent.ac.vs)) {
-            assert!(x.equal(y), "the actor-critic's {k} moved");
-        }
+        update(&mut agent, &replay, 3, 1, 0).unwrap()
     }
 
     #[test]

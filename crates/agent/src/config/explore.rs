@@ -97,9 +97,6 @@ pub struct AdaptConfig {
     /// Frozen (the paper): encoder, dynamics and decoders stay as exploration left them;
     /// only the reward head learns the task. Trained: the whole world model keeps learning.
     pub world_model: WorldModelMode,
-    /// Updates of the whole world model on the exploration run's replay before anything
-    /// else: more of phase 1's model learning on phase 1's own steps, with no new ones.
-    pub model_updates: u64,
     /// Updates of the reward head and the task actor-critic on the exploration run's own
     /// replay (its logged task rewards) before any task step: zero-shot in imagination.
     pub offline_updates: u64,
@@ -109,7 +106,6 @@ impl Default for AdaptConfig {
     fn default() -> Self {
         AdaptConfig {
             world_model: WorldModelMode::Frozen,
-            model_updates: 0,
             offline_updates: 500,
         }
     }
