@@ -102,7 +102,7 @@ pub fn write_section(dirs: &[&Path], tasks: &[Task], out: &Path, md: &mut String
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::success_curves::tests::{eval, run_with};
+    use crate::success_curves::tests::{eval, run_with, NOT_AN_EVALUATION};
 
     #[test]
     fn seeds_evaluations_merge_into_means_and_ranges_at_each_step() {
@@ -147,11 +147,7 @@ mod tests {
             std::env::temp_dir().join(format!("indrive-seednocurves-{}", std::process::id()));
         let _ = std::fs::remove_dir_all(&root);
         let a = root.join("s0");
-        run_with(
-            &a,
-            "indrive-lf",
-            &[r#"{"env_steps":1000,"updates":10}"#.to_string()],
-        );
+        run_with(&a, "indrive-lf", &[NOT_AN_EVALUATION.to_string()]);
         let mut md = String::new();
         write_section(&[&a], &[Task::LaneFollowing], &root.join("m.md"), &mut md).unwrap();
         assert!(md.contains("no curves of success"), "{md}");

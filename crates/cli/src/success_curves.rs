@@ -130,7 +130,8 @@ pub(crate) mod tests {
         )
     }
 
-    const NOT_AN_EVALUATION: &str = r#"{"env_steps":1000,"updates":10}"#;
+    /// A metrics row of updates, not of an evaluation.
+    pub(crate) const NOT_AN_EVALUATION: &str = r#"{"env_steps":1000,"updates":10}"#;
 
     #[test]
     fn each_arms_in_run_evaluations_become_a_curve_and_csv_rows() {
