@@ -92,13 +92,16 @@ impl Agent {
             seed,
             self.device,
         );
-        let ac = ActorCritic::new(
+        let mut ac = ActorCritic::new(
             &self.cfg.model,
             &self.cfg.actor_critic,
             &self.cfg.optim,
             ACTION_DIM,
             self.device,
         );
+        // Exploration goes on after a crash or a stall: a new episode begins, and its
+        // intrinsic return with it.
+        ac.restart_after_end = true;
         self.explorer = Some(Explorer { curiosity, ac });
         self.act_explore = true;
         self
@@ -190,6 +193,15 @@ mod tests {
     use indrive_world::env::padded_vector;
 
     use super::*;
+
+    #[test]
+    fn exploration_returns_go_on_past_an_end_and_the_tasks_do_not() {
+        let _torch = crate::torch_serial();
+        let cfg = Config::build("tiny", crate::config::Algo::Dreamerv3, &[]).unwrap();
+        let agent = Agent::new(&cfg, 1, 16, Device::Cpu).with_explorer();
+        assert!(agent.explorer.as_ref().unwrap().ac.restart_after_end);
+        assert!(!agent.ac.restart_after_end);
+    }
 
     #[test]
     fn the_policy_holds_a_held_dimension_between_its_choices() {

@@ -253,7 +253,9 @@ pub fn write(dir: &Path, plan: &Plan, tasks: &[Task]) -> Result<PathBuf> {
         "\nWhat phase 1 learns from: after the {} random steps of the prefill, every action is \
          the exploration policy's own sample (the `overridden` column of Table II counts any \
          other). The exploration actor is paid the intrinsic reward, in units of its mean \
-         over each update's imagined steps, and the steering penalty only (alpha = {}). The \
+         over each update's imagined steps, and the steering penalty only (alpha = {}); its \
+         returns go on past an imagined end at a typical state's value, as a new episode \
+         follows (non-episodic, as RND's intrinsic returns). The \
          world model's reward head learns the first task's ({}) logged reward during \
          exploration, as in Plan2Explore, and a task actor-critic learns that task in \
          imagination beside the exploration policy, which never sees that reward. Zero-shot \

@@ -18,7 +18,7 @@ use crate::nn::dist::{Binned, BoundedNormal, TwoHot};
 use crate::nn::features::Features;
 use crate::nn::layers::{CastOnce, Mlp};
 use crate::nn::optim::Adam;
-use crate::nn::returns::{lambda_returns, PercentileNormalizer};
+use crate::nn::returns::{lambda_returns, with_restart, PercentileNormalizer};
 use crate::world_model::{named_params, State, WorldModel};
 
 mod policy;
@@ -50,6 +50,9 @@ pub struct ActorCritic {
     /// normal.
     bins: Vec<Tensor>,
     unimix: f64,
+    /// Returns go on past an imagined end at the critic's mean value over the
+    /// imagination's starts (`returns::with_restart`): exploration's are non-episodic.
+    pub restart_after_end: bool,
 }
 
 impl ActorCritic {
@@ -155,6 +158,7 @@ impl ActorCritic {
             act_dim,
             bins,
             unimix: model.unimix,
+            restart_after_end: false,
         };
         ac.mix_slow(1.0);
         ac
@@ -346,6 +350,12 @@ impl ActorCritic {
                 Some(out) => self.value_of_out(out),
                 None => self.value_with(&self.slow, &feat),
             };
+            if self.restart_after_end {
+                // A typical state's worth: the critic's mean over the starts, which are
+                // the replay's own posterior states.
+                let restart = values.get(0).mean(Kind::Float);
+                rew = with_restart(&rew, &cont, self.cfg.gamma, &restart);
+            }
             (rew, cont, values)
         };
         // [H, N]

@@ -25,6 +25,18 @@ pub fn lambda_returns(
     Tensor::stack(&out, 0)
 }
 
+/// Rewards [H, ...] for returns that go on past an imagined end (`conts` [H, ...] the
+/// chance each step is not one): where an episode ends a new one begins, worth `restart`,
+/// the value of a typical state. Each step earns gamma (1 - c) restart beside its reward,
+/// so that lambda-returns over them read
+/// R_t = r_{t+1} + gamma (c_{t+1} (...) + (1 - c_{t+1}) restart). Exploration's returns
+/// are so (Burda et al. 2019, non-episodic intrinsic returns): under episodic ones, a
+/// positive intrinsic reward pays a policy for lasting and a crash costs it all that
+/// follows, which teaches it to creep rather than to explore.
+pub fn with_restart(rewards: &Tensor, conts: &Tensor, gamma: f64, restart: &Tensor) -> Tensor {
+    rewards + (1.0 - conts) * restart * gamma
+}
+
 /// lambda-returns along replayed sequences (DreamerV3's replay value loss): the real
 /// rewards, bootstrapped from `boot` (each step's imagined return). All [B, T]; `rewards`,
 /// `terminal` and `last` at t are those of the step that ends at t. Returns the returns
@@ -101,6 +113,29 @@ impl PercentileNormalizer {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn after_an_imagined_end_the_return_goes_on_at_the_restart_value() {
+        let _torch = crate::torch_serial();
+        // Rewards 1 and 2, continuing with 1 and 0.5, restart value 4, gamma 0.9: the
+        // second step earns 2 + 0.9 x 0.5 x 4 = 3.8, the first 1 (it does not end). At
+        // lambda 1 with value 10 after: 1 + 0.9 (3.8 + 0.9 x 0.5 x 10) = 8.47.
+        let r = Tensor::from_slice(&[1.0f32, 2.0]).reshape([2, 1]);
+        let c = Tensor::from_slice(&[1.0f32, 0.5]).reshape([2, 1]);
+        let restart = Tensor::from_slice(&[4.0f32]);
+        let shaped = with_restart(&r, &c, 0.9, &restart);
+        let got = Vec::<f32>::try_from(shaped.reshape([-1])).unwrap();
+        assert!(
+            (got[0] - 1.0).abs() < 1e-6 && (got[1] - 3.8).abs() < 1e-6,
+            "{got:?}"
+        );
+        let v = Tensor::from_slice(&[99.0f32, 99.0, 10.0]).reshape([3, 1]);
+        let got = f64::try_from(lambda_returns(&shaped, &v, &c, 0.9, 1.0).get(0).get(0)).unwrap();
+        assert!((got - 8.47).abs() < 1e-5, "{got}");
+        // Where nothing ends, the rewards stay as they were.
+        let ones = c.ones_like();
+        assert!(with_restart(&r, &ones, 0.9, &restart).equal(&r));
+    }
 
     #[test]
     fn at_lambda_1_the_return_is_the_rewards_then_the_last_value() {
