@@ -521,30 +521,18 @@ impl DrivingEnv {
                 (b, self.lights.state(i, self.time))
             })
             .collect();
-        // The route from a little behind the car to the edge of the view ahead.
-        let ahead = self.cfg.bev.size as f64 * self.cfg.bev.res;
-        let step = self.cfg.bev.res;
-        let lanes = &self.route.lanes[self.route.idx..];
-        // Lane poses every metre, points between them on the chord (under 1.3 cm off the
+        // The route from a little behind the car to the edge of the view ahead: lane poses
+        // every metre, the band drawn along the chords between them (under 1.3 cm off the
         // curve at the towns' sharpest 10 m radius, a twentieth of a pixel).
+        let ahead = self.cfg.bev.size as f64 * self.cfg.bev.res;
+        let lanes = &self.route.lanes[self.route.idx..];
         let metres = (ahead + 4.0).ceil() as usize;
-        let knots: Vec<(f64, f64)> = (0..=metres)
+        let route: Vec<(f64, f64)> = (0..=metres)
             .map(|k| {
                 let (x, y, _) = point_along(map, lanes, (self.route.d - 4.0 + k as f64).max(0.0));
                 (x, y)
             })
             .collect();
-        let per = (1.0 / step).ceil().max(1.0) as usize;
-        let mut route = Vec::with_capacity(metres * per);
-        for w in knots.windows(2) {
-            for j in 0..per {
-                let f = j as f64 / per as f64;
-                route.push((
-                    w[0].0 + f * (w[1].0 - w[0].0),
-                    w[0].1 + f * (w[1].1 - w[0].1),
-                ));
-            }
-        }
         let scene = Scene {
             ego,
             vehicles: &vehicles,

@@ -1,8 +1,9 @@
 //! The ego-centric bird's-eye view: class ids on a square grid, the ego pointing up.
 //!
-//! Static classes are sampled from the map's pre-drawn layers (a lookup per pixel, the
-//! sample point walking across the map in constant steps); route, lights and cars are
-//! stamped on top. Fog and night cut the view at a range; rain adds pixel noise.
+//! Static classes are sampled from the map's pre-drawn layers (the sample point walking
+//! across the map in constant steps; a block of pixels that falls in one class at once,
+//! the rest a lookup per pixel); route, lights and cars are stamped on top. Fog and night
+//! cut the view at a range; rain adds pixel noise.
 
 use rand::Rng;
 use serde::{Deserialize, Serialize};
@@ -47,7 +48,7 @@ pub struct Scene<'a> {
     pub vehicles: &'a [OBox],
     pub obstacles: &'a [OBox],
     pub lights: &'a [(OBox, LightState)],
-    /// The planned route ahead, as points along it.
+    /// The planned route ahead, a polyline through points along it.
     pub route: &'a [(f64, f64)],
     pub range: Option<f64>,
     pub noise: f64,
@@ -88,26 +89,227 @@ fn stamp_box(out: &mut [u8], n: usize, fr: &Frame, b: &OBox, class: u8) {
     }
     let (ci0, ci1) = (c0.floor().max(0.0) as usize, (c1.ceil() as usize).min(n));
     let (ri0, ri1) = (r0.floor().max(0.0) as usize, (r1.ceil() as usize).min(n));
+    let edges: [(f64, f64, f64, f64); 4] =
+        std::array::from_fn(|k| (c[k].0, c[k].1, c[(k + 1) % 4].0, c[(k + 1) % 4].1));
     for r in ri0..ri1 {
         let py = r as f64 + 0.5;
-        for col in ci0..ci1 {
-            let px = col as f64 + 0.5;
-            // Inside a convex quad: the point is on the same side of all four edges.
-            let mut pos = 0;
-            let mut neg = 0;
-            for k in 0..4 {
-                let (ax, ay) = c[k];
-                let (bx, by) = c[(k + 1) % 4];
+        for (col, px_out) in out[r * n + ci0..r * n + ci1].iter_mut().enumerate() {
+            let px = (ci0 + col) as f64 + 0.5;
+            // Inside a convex quad: the point is on no edge's other side (no cross product
+            // of one sign beside one of the other). Branch-free, so that it vectorises.
+            let (mut lo, mut hi) = (f64::MAX, f64::MIN);
+            for &(ax, ay, bx, by) in &edges {
                 let cross = (bx - ax) * (py - ay) - (by - ay) * (px - ax);
-                if cross > 0.0 {
-                    pos += 1;
-                } else if cross < 0.0 {
-                    neg += 1;
+                (lo, hi) = (lo.min(cross), hi.max(cross));
+            }
+            *px_out = if (lo >= 0.0) | (hi <= 0.0) {
+                class
+            } else {
+                *px_out
+            };
+        }
+    }
+}
+
+/// Paints as the route the road pixels whose centres lie within `rad` pixels of the segment
+/// from `a` to `b` (view pixel coordinates, column and row). A centre exactly on the band's
+/// edge, as where the route runs along a pixel edge, is outside: the margin keeps rounding
+/// from deciding.
+fn paint_band(out: &mut [u8], n: usize, a: (f64, f64), b: (f64, f64), rad: f64) {
+    let inside2 = rad * rad - 1e-9;
+    let (lo_u, hi_u) = (a.0.min(b.0) - rad, a.0.max(b.0) + rad);
+    let (lo_v, hi_v) = (a.1.min(b.1) - rad, a.1.max(b.1) + rad);
+    if hi_u < 0.0 || hi_v < 0.0 || lo_u > n as f64 || lo_v > n as f64 {
+        return;
+    }
+    let (c0, c1) = (
+        lo_u.floor().max(0.0) as usize,
+        (hi_u.ceil() as usize).min(n),
+    );
+    let (r0, r1) = (
+        lo_v.floor().max(0.0) as usize,
+        (hi_v.ceil() as usize).min(n),
+    );
+    let (du, dv) = (b.0 - a.0, b.1 - a.1);
+    let inv_len2 = 1.0 / (du * du + dv * dv).max(1e-12);
+    for r in r0..r1 {
+        let pv = r as f64 + 0.5 - a.1;
+        for (c, px) in out[r * n + c0..r * n + c1].iter_mut().enumerate() {
+            let pu = (c0 + c) as f64 + 0.5 - a.0;
+            let t = ((pu * du + pv * dv) * inv_len2).clamp(0.0, 1.0);
+            let (eu, ev) = (pu - t * du, pv - t * dv);
+            // `&`, not `&&`: a select, not a branch the predictor misses at the edges.
+            let hit = (eu * eu + ev * ev < inside2) & (*px == Class::Road as u8);
+            *px = if hit { Class::Route as u8 } else { *px };
+        }
+    }
+}
+
+/// Sides of the square blocks of view pixels that `sample_static` tries to fill at once:
+/// a block that is not of one class is split in four, down to the smallest.
+const BLOCK: usize = 16;
+const SMALLEST_BLOCK: usize = 8;
+
+/// Sets every byte of a block's row: as one store for the blocks' widths, where `fill` on
+/// a row this short calls memset.
+#[inline]
+fn fill_row(row: &mut [u8], class: u8) {
+    if let Ok(whole) = <&mut [u8; BLOCK]>::try_from(&mut *row) {
+        *whole = [class; BLOCK];
+    } else if let Ok(whole) = <&mut [u8; SMALLEST_BLOCK]>::try_from(&mut *row) {
+        *whole = [class; SMALLEST_BLOCK];
+    } else {
+        row.fill(class);
+    }
+}
+
+/// The layer pixel each view pixel samples: an origin plus c column steps and r row
+/// steps, in 32.32 fixed point, so that it is exactly linear in (r, c).
+struct Walk<'a> {
+    layers: &'a StaticLayers,
+    /// The view's side, pixels.
+    n: usize,
+    origin: (i64, i64),
+    column: (i64, i64),
+    row: (i64, i64),
+}
+
+impl Walk<'_> {
+    /// The layer's (column, row) in fixed point that view pixel (r, c) samples.
+    #[inline]
+    fn at(&self, r: usize, c: usize) -> (i64, i64) {
+        let (r, c) = (r as i64, c as i64);
+        (
+            self.origin.0 + c * self.column.0 + r * self.row.0,
+            self.origin.1 + c * self.column.1 + r * self.row.1,
+        )
+    }
+
+    /// Fills view rows r0..r1, columns c0..c1 of `out`. The samples of a linear walk lie
+    /// within the bounds of the block's corners' samples; where the layers' square of one
+    /// class ending at the bounds' far corner covers them, the block is that class.
+    fn fill(
+        &self,
+        out: &mut [u8],
+        (r0, r1): (usize, usize),
+        (c0, c1): (usize, usize),
+        side: usize,
+    ) {
+        let (mut lo_c, mut hi_c, mut lo_r, mut hi_r) = (i64::MAX, i64::MIN, i64::MAX, i64::MIN);
+        for (mc, mr) in [
+            self.at(r0, c0),
+            self.at(r0, c1 - 1),
+            self.at(r1 - 1, c0),
+            self.at(r1 - 1, c1 - 1),
+        ] {
+            (lo_c, hi_c) = (lo_c.min(mc >> 32), hi_c.max(mc >> 32));
+            (lo_r, hi_r) = (lo_r.min(mr >> 32), hi_r.max(mr >> 32));
+        }
+        let l = self.layers;
+        let inside = lo_c >= 0 && lo_r >= 0 && hi_c < l.width as i64 && hi_r < l.height as i64;
+        if inside {
+            let (c, r) = (hi_c as usize, hi_r as usize);
+            let extent = (hi_c - lo_c).max(hi_r - lo_r) + 1;
+            if i64::from(l.square_px(c, r)) >= extent {
+                let class = l.class_px(c, r);
+                for r in r0..r1 {
+                    fill_row(&mut out[r * self.n + c0..r * self.n + c1], class);
+                }
+                return;
+            }
+        }
+        if side > SMALLEST_BLOCK {
+            let half = side / 2;
+            let (rm, cm) = ((r0 + half).min(r1), (c0 + half).min(c1));
+            for rows in [(r0, rm), (rm, r1)].into_iter().filter(|(a, b)| a < b) {
+                for cols in [(c0, cm), (cm, c1)].into_iter().filter(|(a, b)| a < b) {
+                    self.fill(out, rows, cols, half);
                 }
             }
-            if pos == 0 || neg == 0 {
-                out[r * n + col] = class;
+            return;
+        }
+        self.sample_each(out, (r0, r1), (c0, c1), inside);
+    }
+
+    /// Samples view rows r0..r1, columns c0..c1 pixel by pixel; `inside`: all within the
+    /// layers, so no pixel needs the check.
+    fn sample_each(
+        &self,
+        out: &mut [u8],
+        (r0, r1): (usize, usize),
+        (c0, c1): (usize, usize),
+        inside: bool,
+    ) {
+        let l = self.layers;
+        let (w, h) = (l.width as i64, l.height as i64);
+        let (dc, dr) = self.column;
+        for r in r0..r1 {
+            let (mut mc, mut mr) = self.at(r, c0);
+            let row = &mut out[r * self.n + c0..r * self.n + c1];
+            if inside {
+                for px in row {
+                    *px = l.class_px((mc >> 32) as usize, (mr >> 32) as usize);
+                    mc += dc;
+                    mr += dr;
+                }
+                continue;
             }
+            for px in row {
+                let (c, rr) = (mc >> 32, mr >> 32);
+                *px = if c >= 0 && rr >= 0 && c < w && rr < h {
+                    l.class_px(c as usize, rr as usize)
+                } else {
+                    Class::OffRoad as u8
+                };
+                mc += dc;
+                mr += dr;
+            }
+        }
+    }
+}
+
+/// Samples the static layers into the view (`Walk`). With `fill_uniform`, blocks whose
+/// samples all fall in one square of one class are filled with it, pixel for pixel what
+/// sampling each would give; without it, every pixel is sampled.
+fn sample_static(
+    layers: &StaticLayers,
+    cfg: &BevConfig,
+    fr: &Frame,
+    out: &mut [u8],
+    fill_uniform: bool,
+) {
+    let n = cfg.size;
+    let k = cfg.res / layers.res;
+    const ONE: f64 = (1u64 << 32) as f64;
+    // One column right is one res to the right of travel, (sin, -cos) in the map, which is
+    // (sin, cos) in the layer's (column, row); one row down is one res back, (-cos, sin).
+    let (dc, dr) = ((k * fr.sin * ONE) as i64, (k * fr.cos * ONE) as i64);
+    // The map point of pixel (0, 0)'s centre.
+    let (f, l) = ((fr.ego_row - 0.5) * cfg.res, (fr.ego_col - 0.5) * cfg.res);
+    let x = fr.ex + f * fr.cos - l * fr.sin;
+    let y = fr.ey + f * fr.sin + l * fr.cos;
+    let walk = Walk {
+        layers,
+        n,
+        origin: (
+            ((x - layers.x0) / layers.res * ONE) as i64,
+            ((layers.y1 - y) / layers.res * ONE) as i64,
+        ),
+        column: (dc, dr),
+        row: (-dr, dc),
+    };
+    if !fill_uniform {
+        walk.sample_each(out, (0, n), (0, n), false);
+        return;
+    }
+    for r0 in (0..n).step_by(BLOCK) {
+        for c0 in (0..n).step_by(BLOCK) {
+            walk.fill(
+                out,
+                (r0, (r0 + BLOCK).min(n)),
+                (c0, (c0 + BLOCK).min(n)),
+                BLOCK,
+            );
         }
     }
 }
@@ -133,69 +335,17 @@ pub fn render(
         ego_row: n as f64 - cfg.ego_from_bottom / cfg.res,
         ego_col: n as f64 / 2.0,
     };
-    // Static layers: the map point of pixel (r, c) moves by fixed steps along a row. The
-    // walk runs in 32.32 fixed point, and a row wholly inside the layers skips the checks.
-    let k = cfg.res / layers.res;
-    let (w, h) = (layers.width as i64, layers.height as i64);
-    const ONE: f64 = (1u64 << 32) as f64;
-    // One column right is one res to the right of travel: (sin, -cos) in the map.
-    let (dc, dr) = ((k * sin * ONE) as i64, (k * cos * ONE) as i64);
-    for r in 0..n {
-        let f = (fr.ego_row - r as f64 - 0.5) * cfg.res;
-        let l = (fr.ego_col - 0.5) * cfg.res;
-        let x = fr.ex + f * cos - l * sin;
-        let y = fr.ey + f * sin + l * cos;
-        let mut mc = ((x - layers.x0) / layers.res * ONE) as i64;
-        let mut mr = ((layers.y1 - y) / layers.res * ONE) as i64;
-        let row = &mut out[r * n..(r + 1) * n];
-        let (end_c, end_r) = (
-            (mc + dc * (n as i64 - 1)) >> 32,
-            (mr + dr * (n as i64 - 1)) >> 32,
-        );
-        let inside = |c: i64, rr: i64| c >= 0 && rr >= 0 && c < w && rr < h;
-        if inside(mc >> 32, mr >> 32) && inside(end_c, end_r) {
-            for px in row.iter_mut() {
-                *px = layers.class_px((mc >> 32) as usize, (mr >> 32) as usize);
-                mc += dc;
-                mr += dr;
-            }
-        } else {
-            for px in row.iter_mut() {
-                let (c, rr) = (mc >> 32, mr >> 32);
-                *px = if inside(c, rr) {
-                    layers.class_px(c as usize, rr as usize)
-                } else {
-                    Class::OffRoad as u8
-                };
-                mc += dc;
-                mr += dr;
-            }
-        }
-    }
+    sample_static(layers, cfg, &fr, out, true);
     // The route, `route_width` wide (at least a pixel and a half), painted on the road only.
     let rad = (0.5 * cfg.route_width / cfg.res).max(0.75);
-    for &(x, y) in scene.route {
-        let (u, v) = fr.to_px(x, y);
-        if u < -rad || v < -rad || u > n as f64 + rad || v > n as f64 + rad {
-            continue;
-        }
-        let (c0, c1) = (
-            (u - rad).floor().max(0.0) as usize,
-            ((u + rad).ceil() as usize).min(n),
+    for pair in scene.route.windows(2) {
+        paint_band(
+            out,
+            n,
+            fr.to_px(pair[0].0, pair[0].1),
+            fr.to_px(pair[1].0, pair[1].1),
+            rad,
         );
-        let (r0, r1) = (
-            (v - rad).floor().max(0.0) as usize,
-            ((v + rad).ceil() as usize).min(n),
-        );
-        for r in r0..r1 {
-            for c in c0..c1 {
-                let (du, dv) = (c as f64 + 0.5 - u, r as f64 + 0.5 - v);
-                let px = &mut out[r * n + c];
-                if du * du + dv * dv <= rad * rad && *px == Class::Road as u8 {
-                    *px = Class::Route as u8;
-                }
-            }
-        }
     }
     let visible = |b: &OBox| {
         scene
@@ -316,6 +466,57 @@ mod tests {
         // 2 m right is the solid edge, 5 m right the sidewalk.
         assert!((0..128).any(|r| at(r, 64 + 8) == Class::SolidMarking as u8));
         assert_eq!(at(100, 64 + 20), Class::OffRoad as u8);
+    }
+
+    #[test]
+    fn filling_uniform_blocks_gives_every_pixel_its_own_sample() {
+        use rand::Rng;
+        let map = towns::builtin("carla-town01").unwrap().unwrap();
+        let layers = StaticLayers::build(&map, 0.25);
+        let e = map.extent();
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(7);
+        // The view as rendered, one whose side is not a multiple of the block, and a
+        // coarser one that steps over layer pixels; poses anywhere over the map and up to
+        // 60 m beyond it, where blocks fall partly outside the layers.
+        let views = [
+            BevConfig::default(),
+            BevConfig {
+                size: 100,
+                ..BevConfig::default()
+            },
+            BevConfig {
+                size: 32,
+                res: 1.0,
+                ego_from_bottom: 12.0,
+                ..BevConfig::default()
+            },
+        ];
+        let (mut filled, mut total) = (0usize, 0usize);
+        for cfg in &views {
+            let n = cfg.size;
+            for _ in 0..150 {
+                let (sin, cos) = rng.gen_range(-3.2..3.2f64).sin_cos();
+                let fr = Frame {
+                    ex: rng.gen_range(e[0] - 60.0..e[2] + 60.0),
+                    ey: rng.gen_range(e[1] - 60.0..e[3] + 60.0),
+                    sin,
+                    cos,
+                    res: cfg.res,
+                    ego_row: n as f64 - cfg.ego_from_bottom / cfg.res,
+                    ego_col: n as f64 / 2.0,
+                };
+                let (mut fast, mut each) = (vec![255u8; n * n], vec![255u8; n * n]);
+                sample_static(&layers, cfg, &fr, &mut fast, true);
+                sample_static(&layers, cfg, &fr, &mut each, false);
+                assert_eq!(fast, each, "view {n} px at ({:.1}, {:.1})", fr.ex, fr.ey);
+                total += n * n;
+                filled += (0..n * n)
+                    .filter(|&i| i % n < n - 1 && fast[i] == fast[i + 1])
+                    .count();
+            }
+        }
+        // The views are not all one class: most neighbours agree, many do not.
+        assert!(filled < total && filled > total / 2, "{filled} of {total}");
     }
 
     #[test]

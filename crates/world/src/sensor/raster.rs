@@ -1,7 +1,8 @@
 //! The static layers of a map drawn once: a class raster at the sensor's resolution (road,
 //! markings; everything else off-road) and the drivable mask (driving lanes only) that the
 //! off-road check reads, at `DRIVABLE_RES_M` or finer. The sensor then only samples them,
-//! so a step costs a lookup per pixel instead of geometry.
+//! so a step costs lookups instead of geometry; the squares of one class ending at each
+//! pixel let it fill a block of its view with one.
 
 use tiny_skia::{FillRule, Mask as Coverage, Paint, Pixmap, Stroke, StrokeDash, Transform};
 
@@ -38,6 +39,10 @@ pub struct StaticLayers {
     /// Class ids, row-major. (Storing them in 8 x 8 tiles, one cache line each, was
     /// measured slower: the index arithmetic costs more than the misses it saves.)
     classes: Vec<u8>,
+    /// Per pixel, the side of the largest square of one class whose bottom-right pixel it
+    /// is (at most 255): the sensor fills a block of its view at once where the block's
+    /// samples all fall in such a square.
+    squares: Vec<u8>,
     /// The drivable mask over the same extent, at its own resolution.
     drivable: Mask,
 }
@@ -164,6 +169,7 @@ impl StaticLayers {
                 *c = Class::Road as u8;
             }
         }
+        let squares = uniform_squares(&classes, width, height);
         let mut cells: Vec<bool> = drive_px.data().iter().map(|&a| a > 0).collect();
         drop(drive_px);
         close_seams(
@@ -189,6 +195,7 @@ impl StaticLayers {
             width,
             height,
             classes,
+            squares,
             drivable,
         }
     }
@@ -197,6 +204,13 @@ impl StaticLayers {
     #[inline]
     pub fn class_px(&self, c: usize, r: usize) -> u8 {
         self.classes[r * self.width + c]
+    }
+
+    /// The side of the largest square of pixels of one class whose bottom-right pixel is
+    /// (column, row), which must be inside the layers; at most 255.
+    #[inline]
+    pub fn square_px(&self, c: usize, r: usize) -> u8 {
+        self.squares[r * self.width + c]
     }
 
     #[inline]
@@ -215,6 +229,24 @@ impl StaticLayers {
         let d = &self.drivable;
         cell(self.x0, self.y1, d.res, d.width, d.height, x, y).is_some_and(|i| d.cells[i])
     }
+}
+
+/// Per pixel of a `width` x `height` class raster, the side of the largest square of its
+/// class whose bottom-right pixel it is, saturated at 255: one more than the least of its
+/// left, upper and upper-left neighbours' where all three are of its class, else 1.
+fn uniform_squares(classes: &[u8], width: usize, height: usize) -> Vec<u8> {
+    let mut sq = vec![1u8; classes.len()];
+    for r in 1..height {
+        for c in 1..width {
+            let i = r * width + c;
+            let (up, left, diag) = (i - width, i - 1, i - width - 1);
+            let k = classes[i];
+            if classes[up] == k && classes[left] == k && classes[diag] == k {
+                sq[i] = sq[up].min(sq[left]).min(sq[diag]).saturating_add(1);
+            }
+        }
+    }
+    sq
 }
 
 /// Sets every run of at most `k` unset cells, along a row or a column of a `width` x
@@ -298,6 +330,24 @@ mod tests {
         close_seams(&mut cells, 6, 1, 1, &|i| i >= 3);
         assert_eq!(cells, vec![true, false, true, true, true, true]);
         assert_eq!(corner, vec![true, true, true, false]);
+    }
+
+    #[test]
+    fn uniform_squares_are_the_largest_of_one_class_ending_at_each_pixel() {
+        // 5 x 4, class 1 except a 2 at (column 3, row 1).
+        let (w, h) = (5, 4);
+        let mut classes = vec![1u8; w * h];
+        classes[w + 3] = 2;
+        let sq = uniform_squares(&classes, w, h);
+        let rows: Vec<&[u8]> = sq.chunks(w).collect();
+        assert_eq!(rows[0], [1, 1, 1, 1, 1]);
+        assert_eq!(rows[1], [1, 2, 2, 1, 1]);
+        assert_eq!(rows[2], [1, 2, 3, 1, 1]);
+        assert_eq!(rows[3], [1, 2, 3, 2, 2]);
+        // Saturates: a 300 x 300 raster of one class.
+        let big = uniform_squares(&vec![0u8; 300 * 300], 300, 300);
+        assert_eq!(big[299 * 300 + 299], 255);
+        assert_eq!(big[100 * 300 + 299], 101);
     }
 
     #[test]

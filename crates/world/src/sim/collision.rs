@@ -38,24 +38,19 @@ pub fn overlap(a: &OBox, b: &OBox) -> bool {
     if dx * dx + dy * dy > r * r {
         return false;
     }
-    for axis_yaw in [
-        a.yaw,
-        a.yaw + std::f64::consts::FRAC_PI_2,
-        b.yaw,
-        b.yaw + std::f64::consts::FRAC_PI_2,
-    ] {
-        let (s, c) = axis_yaw.sin_cos();
-        let project = |o: &OBox| {
-            // Half extent of box o along the axis (c, s).
-            let (os, oc) = o.yaw.sin_cos();
-            o.half_len * (oc * c + os * s).abs() + o.half_wid * (-os * c + oc * s).abs()
-        };
-        let dist = (dx * c + dy * s).abs();
-        if dist > project(a) + project(b) {
-            return false;
-        }
-    }
-    true
+    // Each box's heading and its normal are the axes that can separate them.
+    let (sa, ca) = a.yaw.sin_cos();
+    let (sb, cb) = b.yaw.sin_cos();
+    // Half extent along the axis (c, s) of a box with heading (oc, os).
+    let project = |o: &OBox, (os, oc): (f64, f64), (s, c): (f64, f64)| {
+        o.half_len * (oc * c + os * s).abs() + o.half_wid * (-os * c + oc * s).abs()
+    };
+    [(sa, ca), (ca, -sa), (sb, cb), (cb, -sb)]
+        .into_iter()
+        .all(|(s, c)| {
+            let dist = (dx * c + dy * s).abs();
+            dist <= project(a, (sa, ca), (s, c)) + project(b, (sb, cb), (s, c))
+        })
 }
 
 #[cfg(test)]
