@@ -298,6 +298,10 @@ impl Geometry {
 
 /// Angle wrapped to (-pi, pi].
 pub fn wrap_angle(a: f64) -> f64 {
+    // Most angles are in range already: no `%`, which is a call to fmod.
+    if -std::f64::consts::PI < a && a <= std::f64::consts::PI {
+        return a;
+    }
     let mut a = a % std::f64::consts::TAU;
     if a > std::f64::consts::PI {
         a -= std::f64::consts::TAU;
@@ -310,6 +314,17 @@ pub fn wrap_angle(a: f64) -> f64 {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn angles_wrap_into_minus_pi_exclusive_to_pi() {
+        use std::f64::consts::PI;
+        assert_eq!(wrap_angle(0.5), 0.5);
+        assert_eq!(wrap_angle(PI), PI);
+        assert_eq!(wrap_angle(-PI), PI);
+        assert!((wrap_angle(1.5 * PI) + 0.5 * PI).abs() < 1e-12);
+        assert!((wrap_angle(-7.0) - (2.0 * PI - 7.0)).abs() < 1e-12);
+        assert!((wrap_angle(13.0) - (13.0 - 4.0 * PI)).abs() < 1e-12);
+    }
     use std::f64::consts::PI;
 
     fn close(a: f64, b: f64, tol: f64) {
