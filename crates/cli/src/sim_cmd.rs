@@ -246,13 +246,13 @@ fn sim_run(
     Ok(())
 }
 
-fn bench_one_thread(town: &Arc<Town>, cfg: &WorldConfig, steps: u64) -> Result<f64> {
+fn bench_one_thread(town: &Arc<Town>, cfg: &WorldConfig, steps: u64, seed: u64) -> Result<f64> {
     let mut env = DrivingEnv::new(Arc::clone(town), cfg.clone())?;
-    let mut rng = ChaCha8Rng::seed_from_u64(0);
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
     // The observation goes into buffers kept from step to step, as the Python worlds and
     // `VecEnv::step_into` write it.
     let (mut view, mut vector) = (vec![0u8; env.view_len()], vec![0f32; VECTOR]);
-    env.reset_into(0, &mut view, &mut vector);
+    env.reset_into(seed, &mut view, &mut vector);
     let t0 = Instant::now();
     for _ in 0..steps {
         // A mostly sensible driver so episodes last; each step renders the full observation.
@@ -268,6 +268,36 @@ fn bench_one_thread(town: &Arc<Town>, cfg: &WorldConfig, steps: u64) -> Result<f
         }
     }
     Ok(steps as f64 / t0.elapsed().as_secs_f64())
+}
+
+/// Steps per second of one world per thread, each stepped by its own thread as in
+/// `bench_one_thread`, started together and sharing nothing but the town, summed: the
+/// machine's own ceiling for `VecEnv`, whose threads share its caches, memory and host.
+fn bench_independent(
+    town: &Arc<Town>,
+    cfg: &WorldConfig,
+    steps: u64,
+    threads: usize,
+) -> Result<f64> {
+    let start = std::sync::Barrier::new(threads);
+    let rates: Vec<Result<f64>> = std::thread::scope(|s| {
+        let runs: Vec<_> = (0..threads as u64)
+            .map(|k| {
+                let start = &start;
+                s.spawn(move || {
+                    start.wait();
+                    bench_one_thread(town, cfg, steps, k)
+                })
+            })
+            .collect();
+        runs.into_iter()
+            .map(|r| {
+                r.join()
+                    .unwrap_or_else(|_| bail!("a bench thread panicked"))
+            })
+            .collect()
+    });
+    rates.into_iter().sum()
 }
 
 /// The bench's other action: straight ahead at a third of the throttle.
@@ -310,10 +340,12 @@ fn sim_bench(
     };
     let town = Town::new(load_map(map)?, cfg.bev.res);
     let spec = DrivingEnv::new(Arc::clone(&town), cfg.clone())?.spec();
-    let (mut one, mut all) = (0f64, 0f64);
+    let threads = rayon::current_num_threads();
+    let (mut one, mut all, mut independent) = (0f64, 0f64, 0f64);
     for _ in 0..BENCH_ROUNDS {
-        one = one.max(bench_one_thread(&town, &cfg, steps)?);
+        one = one.max(bench_one_thread(&town, &cfg, steps, 0)?);
         all = all.max(bench_all_threads(&town, &cfg, steps * 2, worlds)?);
+        independent = independent.max(bench_independent(&town, &cfg, steps, threads)?);
     }
 
     let mut v = serde_json::json!({
@@ -324,7 +356,9 @@ fn sim_bench(
         "steps_per_s_all_threads": all,
         "worlds": worlds,
         "all_threads_ratio": all / one,
-        "threads": rayon::current_num_threads(),
+        "steps_per_s_independent": independent,
+        "independent_ratio": independent / one,
+        "threads": threads,
     });
     if let Some(p) = peer {
         v["highway_env_steps_per_s"] = p.into();
@@ -337,9 +371,12 @@ fn sim_bench(
         );
         println!("one thread     {one:.0} steps/s");
         println!(
-            "all threads    {all:.0} steps/s ({worlds} worlds on {} threads: {:.2}x one thread)",
-            rayon::current_num_threads(),
+            "all threads    {all:.0} steps/s ({worlds} worlds on {threads} threads: {:.2}x one thread)",
             all / one
+        );
+        println!(
+            "independent    {independent:.0} steps/s (one world per thread, nothing shared: {:.2}x one thread, the machine's ceiling)",
+            independent / one
         );
         match peer {
             Some(p) => println!(

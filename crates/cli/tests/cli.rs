@@ -148,6 +148,9 @@ fn sim_bench_reports_one_thread_all_threads_and_their_ratio() {
     assert!(one > 0.0 && all > 0.0, "{v}");
     assert_eq!(v["worlds"], 3);
     assert!((v["all_threads_ratio"].as_f64().unwrap() - all / one).abs() < 1e-9);
+    let independent = v["steps_per_s_independent"].as_f64().unwrap();
+    assert!(independent > 0.0, "{v}");
+    assert!((v["independent_ratio"].as_f64().unwrap() - independent / one).abs() < 1e-9);
     let (code, _, err) = indrive(&["sim", "bench", "town-unseen", "--worlds", "0"]);
     assert_eq!(code, 2, "{err}");
     assert!(err.contains("--worlds"), "{err}");
