@@ -5,8 +5,9 @@
 //! beside highway-env.
 
 use criterion::{black_box, criterion_group, criterion_main, Criterion};
-use indrive_world::env::{Action, DrivingEnv, Env, Town, WorldConfig};
+use indrive_world::env::{Action, DrivingEnv, Env, Town, WorldConfig, VECTOR};
 use indrive_world::map::towns;
+use rand::{Rng, SeedableRng};
 
 fn step(c: &mut Criterion) {
     let town = Town::new(towns::builtin("town-seen").unwrap().unwrap(), 0.25);
@@ -42,6 +43,39 @@ fn step(c: &mut Criterion) {
                 env.reset(seed);
             }
             black_box(s.obs.bev.len())
+        })
+    });
+}
+
+/// The loop `indrive sim bench` times: CARLA's Town01, the observation written into kept
+/// buffers, the autopilot on half the steps at random and a steady cruise on the others.
+fn step_as_sim_bench(c: &mut Criterion) {
+    let town = Town::new(towns::builtin("carla-town01").unwrap().unwrap(), 0.25);
+    let cfg = WorldConfig {
+        cars: Some(50),
+        ..Default::default()
+    };
+    let mut env = DrivingEnv::new(town, cfg).unwrap();
+    let (mut view, mut vector) = (vec![0u8; env.view_len()], vec![0f32; VECTOR]);
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(0);
+    env.reset_into(0, &mut view, &mut vector);
+    const CRUISE: Action = Action {
+        steer: 0.0,
+        throttle: 0.3,
+        brake: 0.0,
+    };
+    c.bench_function("step carla-town01 50 cars, sim bench's driver", |b| {
+        b.iter(|| {
+            let a = if rng.gen_bool(0.5) {
+                env.autopilot()
+            } else {
+                CRUISE
+            };
+            let out = env.step_into(&a, &mut view, &mut vector).unwrap();
+            if out.end.is_some() {
+                env.reset_into(rng.gen(), &mut view, &mut vector);
+            }
+            black_box(view[0])
         })
     });
 }
@@ -95,5 +129,5 @@ fn render(c: &mut Criterion) {
     }
 }
 
-criterion_group!(benches, step, render);
+criterion_group!(benches, step, step_as_sim_bench, render);
 criterion_main!(benches);

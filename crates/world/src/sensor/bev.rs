@@ -114,18 +114,14 @@ fn stamp_box(out: &mut [u8], n: usize, fr: &Frame, b: &OBox, class: u8) {
 /// Paints as the route the road pixels whose centres lie within `rad` pixels of the segment
 /// from `a` to `b` (view pixel coordinates, column and row). A centre exactly on the band's
 /// edge, as where the route runs along a pixel edge, is outside: the margin keeps rounding
-/// from deciding.
+/// from deciding. Each row tests only the columns within `rad` of the part of the segment
+/// within `rad` of the row, which holds every pixel of the band.
 fn paint_band(out: &mut [u8], n: usize, a: (f64, f64), b: (f64, f64), rad: f64) {
     let inside2 = rad * rad - 1e-9;
-    let (lo_u, hi_u) = (a.0.min(b.0) - rad, a.0.max(b.0) + rad);
     let (lo_v, hi_v) = (a.1.min(b.1) - rad, a.1.max(b.1) + rad);
-    if hi_u < 0.0 || hi_v < 0.0 || lo_u > n as f64 || lo_v > n as f64 {
+    if hi_v < 0.0 || lo_v > n as f64 || a.0.max(b.0) + rad < 0.0 || a.0.min(b.0) - rad > n as f64 {
         return;
     }
-    let (c0, c1) = (
-        lo_u.floor().max(0.0) as usize,
-        (hi_u.ceil() as usize).min(n),
-    );
     let (r0, r1) = (
         lo_v.floor().max(0.0) as usize,
         (hi_v.ceil() as usize).min(n),
@@ -133,7 +129,28 @@ fn paint_band(out: &mut [u8], n: usize, a: (f64, f64), b: (f64, f64), rad: f64) 
     let (du, dv) = (b.0 - a.0, b.1 - a.1);
     let inv_len2 = 1.0 / (du * du + dv * dv).max(1e-12);
     for r in r0..r1 {
-        let pv = r as f64 + 0.5 - a.1;
+        let v = r as f64 + 0.5;
+        // The segment's points within rad of the row: t where |a.v + t dv - v| <= rad.
+        let (t0, t1) = if dv.abs() > 1e-12 {
+            let (p, q) = ((v - rad - a.1) / dv, (v + rad - a.1) / dv);
+            (p.min(q).max(0.0), p.max(q).min(1.0))
+        } else {
+            (0.0, 1.0)
+        };
+        if t0 > t1 {
+            continue;
+        }
+        let (u0, u1) = (a.0 + t0 * du, a.0 + t1 * du);
+        // Columns whose centres c + 0.5 lie within rad of [u0, u1], and a hair beyond
+        // against rounding (the test below decides).
+        let lo = (u0.min(u1) - rad - 0.5 - 1e-6).clamp(-1.0, n as f64);
+        let hi = (u0.max(u1) + rad - 0.5 + 1e-6).clamp(-1.0, n as f64);
+        let c0 = floor_to_int(lo).max(0) as usize;
+        let c1 = ((floor_to_int(hi) + 1).max(0) as usize).min(n);
+        if c0 >= c1 {
+            continue;
+        }
+        let pv = v - a.1;
         for (c, px) in out[r * n + c0..r * n + c1].iter_mut().enumerate() {
             let pu = (c0 + c) as f64 + 0.5 - a.0;
             let t = ((pu * du + pv * dv) * inv_len2).clamp(0.0, 1.0);
@@ -145,9 +162,44 @@ fn paint_band(out: &mut [u8], n: usize, a: (f64, f64), b: (f64, f64), rad: f64) 
     }
 }
 
+/// The largest integer not above x, for |x| well within i64's range: a truncation and a
+/// compare, where `f64::floor` is a call to libm on the baseline x86-64.
+#[inline]
+fn floor_to_int(x: f64) -> i64 {
+    let t = x as i64;
+    t - i64::from((t as f64) > x)
+}
+
+/// How far (pixels) a point may lie off a chord and still count as on it when knots are
+/// joined: the route's knots along a straight lane lie on one line up to rounding.
+const COLLINEAR: f64 = 1e-6;
+
+/// The knots of a polyline that end its straight runs: a knot is dropped where the next
+/// one lies on the line of the run so far (within `COLLINEAR`) and beyond it, so that a
+/// straight stretch is painted as one band rather than one per chord. Repeated knots go.
+fn straight_runs(knots: &[(f64, f64)]) -> Vec<(f64, f64)> {
+    let mut out: Vec<(f64, f64)> = Vec::with_capacity(knots.len());
+    for &k in knots {
+        if let [.., start, last] = out[..] {
+            let (du, dv) = (last.0 - start.0, last.1 - start.1);
+            let len = (du * du + dv * dv).sqrt();
+            let (pu, pv) = (k.0 - start.0, k.1 - start.1);
+            let (off, along) = ((pu * dv - pv * du) / len, (pu * du + pv * dv) / len);
+            if off.abs() <= COLLINEAR && along > len {
+                *out.last_mut().expect("a run has two knots") = k;
+                continue;
+            }
+        }
+        if out.last() != Some(&k) {
+            out.push(k);
+        }
+    }
+    out
+}
+
 /// Sides of the square blocks of view pixels that `sample_static` tries to fill at once:
 /// a block that is not of one class is split in four, down to the smallest.
-const BLOCK: usize = 16;
+const BLOCK: usize = 32;
 const SMALLEST_BLOCK: usize = 8;
 
 /// Sets every byte of a block's row: as one store for the blocks' widths, where `fill` on
@@ -156,6 +208,8 @@ const SMALLEST_BLOCK: usize = 8;
 fn fill_row(row: &mut [u8], class: u8) {
     if let Ok(whole) = <&mut [u8; BLOCK]>::try_from(&mut *row) {
         *whole = [class; BLOCK];
+    } else if let Ok(whole) = <&mut [u8; BLOCK / 2]>::try_from(&mut *row) {
+        *whole = [class; BLOCK / 2];
     } else if let Ok(whole) = <&mut [u8; SMALLEST_BLOCK]>::try_from(&mut *row) {
         *whole = [class; SMALLEST_BLOCK];
     } else {
@@ -338,19 +392,16 @@ pub fn render(
     sample_static(layers, cfg, &fr, out, true);
     // The route, `route_width` wide (at least a pixel and a half), painted on the road only.
     let rad = (0.5 * cfg.route_width / cfg.res).max(0.75);
-    for pair in scene.route.windows(2) {
-        paint_band(
-            out,
-            n,
-            fr.to_px(pair[0].0, pair[0].1),
-            fr.to_px(pair[1].0, pair[1].1),
-            rad,
-        );
+    let knots: Vec<(f64, f64)> = scene.route.iter().map(|&(x, y)| fr.to_px(x, y)).collect();
+    for pair in straight_runs(&knots).windows(2) {
+        paint_band(out, n, pair[0], pair[1], rad);
     }
+    // Boxes wholly beyond the range are skipped; the range's mask below would cover them.
     let visible = |b: &OBox| {
-        scene
-            .range
-            .is_none_or(|rg| (b.cx - fr.ex).hypot(b.cy - fr.ey) <= rg + b.radius())
+        scene.range.is_none_or(|rg| {
+            let (dx, dy, reach) = (b.cx - fr.ex, b.cy - fr.ey, rg + b.radius());
+            dx * dx + dy * dy <= reach * reach
+        })
     };
     for (b, state) in scene.lights {
         if visible(b) {
@@ -395,6 +446,7 @@ mod tests {
     use super::*;
     use crate::map::towns;
     use rand::SeedableRng;
+    use std::f64::consts::{FRAC_PI_2, PI};
 
     fn setup() -> (crate::RoadMap, StaticLayers) {
         let map = towns::builtin("town-unseen").unwrap().unwrap();
@@ -466,6 +518,103 @@ mod tests {
         // 2 m right is the solid edge, 5 m right the sidewalk.
         assert!((0..128).any(|r| at(r, 64 + 8) == Class::SolidMarking as u8));
         assert_eq!(at(100, 64 + 20), Class::OffRoad as u8);
+    }
+
+    /// The route band by definition: every road pixel whose centre lies within `rad` of
+    /// some chord of the polyline, less the margin.
+    fn band_by_definition(out: &mut [u8], n: usize, knots: &[(f64, f64)], rad: f64) {
+        for r in 0..n {
+            for c in 0..n {
+                let (u, v) = (c as f64 + 0.5, r as f64 + 0.5);
+                let near = knots.windows(2).any(|w| {
+                    let ((au, av), (bu, bv)) = (w[0], w[1]);
+                    let (du, dv) = (bu - au, bv - av);
+                    let t = (((u - au) * du + (v - av) * dv) / (du * du + dv * dv).max(1e-12))
+                        .clamp(0.0, 1.0);
+                    let (eu, ev) = (u - au - t * du, v - av - t * dv);
+                    eu * eu + ev * ev < rad * rad - 1e-9
+                });
+                if near && out[r * n + c] == Class::Road as u8 {
+                    out[r * n + c] = Class::Route as u8;
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn the_route_band_covers_the_pixels_near_its_chords_and_no_others() {
+        use rand::Rng;
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
+        let n = 64;
+        let mut routes = 0;
+        for case in 0..300 {
+            // Knots every 1 to 5 px from somewhere in or around the view: straight lines
+            // (joined into runs), arcs (not joined), and a mix with repeated knots.
+            let (mut u, mut v) = (rng.gen_range(-10.0..74.0), rng.gen_range(-10.0..74.0));
+            let mut heading = rng.gen_range(-3.2..3.2f64);
+            let step = rng.gen_range(1.0..5.0);
+            let turn = match case % 3 {
+                0 => 0.0,
+                1 => rng.gen_range(-0.3..0.3),
+                _ => 0.0,
+            };
+            if case % 10 == 9 {
+                // Along the pixel grid from a pixel's centre or corner, where rounding and
+                // the margin decide the band's edges.
+                (u, v) = (
+                    (u as i32) as f64 + 0.5 * (case % 4) as f64,
+                    (v as i32) as f64,
+                );
+                heading = [0.0, FRAC_PI_2, PI, -FRAC_PI_2][case % 4];
+            }
+            let mut knots = vec![];
+            for k in 0..40 {
+                knots.push((u, v));
+                if case % 3 == 2 && k % 7 == 3 {
+                    knots.push((u, v));
+                    heading += rng.gen_range(-1.0..1.0);
+                }
+                heading += turn;
+                (u, v) = (u + step * heading.cos(), v + step * heading.sin());
+            }
+            let rad = [0.75, 1.5, 3.0][case % 3];
+            // A view of road with other classes scattered over it.
+            let base: Vec<u8> = (0..n * n)
+                .map(|_| {
+                    if rng.gen_bool(0.8) {
+                        Class::Road as u8
+                    } else {
+                        Class::BrokenMarking as u8
+                    }
+                })
+                .collect();
+            let (mut fast, mut want) = (base.clone(), base.clone());
+            for pair in straight_runs(&knots).windows(2) {
+                paint_band(&mut fast, n, pair[0], pair[1], rad);
+            }
+            band_by_definition(&mut want, n, &knots, rad);
+            assert_eq!(fast, want, "case {case}: {knots:?}");
+            routes += usize::from(want.contains(&(Class::Route as u8)));
+        }
+        assert!(routes > 150, "{routes} of 300 views hold some route");
+    }
+
+    #[test]
+    fn straight_runs_join_the_knots_of_a_line_and_keep_its_corners() {
+        let line: Vec<(f64, f64)> = (0..10).map(|k| (64.0, 96.0 - 4.0 * k as f64)).collect();
+        assert_eq!(straight_runs(&line), vec![(64.0, 96.0), (64.0, 60.0)]);
+        // An L: the corner stays; a repeated knot goes; a step back is a new run.
+        let l = [
+            (0.0, 0.0),
+            (1.0, 0.0),
+            (1.0, 0.0),
+            (2.0, 0.0),
+            (2.0, 1.0),
+            (2.0, 2.0),
+        ];
+        assert_eq!(straight_runs(&l), vec![(0.0, 0.0), (2.0, 0.0), (2.0, 2.0)]);
+        let back = [(0.0, 0.0), (2.0, 0.0), (1.0, 0.0)];
+        assert_eq!(straight_runs(&back), back.to_vec());
     }
 
     #[test]

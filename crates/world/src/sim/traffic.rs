@@ -242,12 +242,18 @@ pub fn point_along(map: &RoadMap, route: &[usize], mut d: f64) -> (f64, f64, f64
 }
 
 /// Pure pursuit: the steer command in [-1, 1] that turns the rear axle onto the arc
-/// through (tx, ty).
+/// through (tx, ty). The sine of the target's bearing from the heading is the cross
+/// product of the heading and the unit vector to the target (no atan2 and sine of it).
 pub fn pure_pursuit(s: &VehicleState, p: &VehicleParams, tx: f64, ty: f64) -> f64 {
     let (dx, dy) = (tx - s.x, ty - s.y);
-    let ld = dx.hypot(dy).max(0.5);
-    let alpha = dy.atan2(dx) - s.yaw;
-    let delta = (2.0 * p.wheelbase * alpha.sin() / ld).atan();
+    let dist = (dx * dx + dy * dy).sqrt();
+    let (sin_yaw, cos_yaw) = s.yaw.sin_cos();
+    let sin_bearing = if dist > 0.0 {
+        (dy * cos_yaw - dx * sin_yaw) / dist
+    } else {
+        0.0
+    };
+    let delta = (2.0 * p.wheelbase * sin_bearing / dist.max(0.5)).atan();
     (delta / p.max_steer).clamp(-1.0, 1.0)
 }
 
@@ -716,5 +722,45 @@ impl Traffic {
             }
         }
         out
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::f64::consts::{FRAC_PI_2, PI};
+
+    #[test]
+    fn pure_pursuit_steers_by_the_bearing_of_the_target_from_the_rear_axle() {
+        // atan(2 L sin(bearing) / distance) / max_steer with L = 2.9 m, max 35 degrees.
+        let p = VehicleParams::default();
+        let at = |x, y, yaw| VehicleState {
+            x,
+            y,
+            yaw,
+            ..Default::default()
+        };
+        let cases = [
+            // 1 m left of a point 10 m ahead, heading east; the same to the right.
+            (at(0.0, 0.0, 0.0), (10.0, 1.0), 0.0939040871849703),
+            (at(0.0, 0.0, 0.0), (10.0, -1.0), -0.0939040871849703),
+            // Heading north, 1 m to the west is to the left.
+            (at(0.0, 0.0, FRAC_PI_2), (-1.0, 10.0), 0.0939040871849703),
+            // Behind and to the left: the bearing's sine is 2 / sqrt(29).
+            (at(0.0, 0.0, 0.0), (-5.0, 2.0), 0.6228974138957664),
+            // Nearer than 0.5 m, heading west: the distance counts as 0.5 m.
+            (at(5.0, 5.0, PI), (4.6, 5.02), -0.8595056707948645),
+            // Beyond the largest steer.
+            (at(0.0, 0.0, 0.0), (3.0, 3.0), 1.0),
+            // On the rear axle itself: straight on.
+            (at(2.0, 1.0, 0.3), (2.0, 1.0), 0.0),
+        ];
+        for (state, (tx, ty), want) in cases {
+            let got = pure_pursuit(&state, &p, tx, ty);
+            assert!(
+                (got - want).abs() < 1e-12,
+                "{state:?} to {tx},{ty}: {got} vs {want}"
+            );
+        }
     }
 }

@@ -1,0 +1,49 @@
+//! A fixed amount of stepping for profilers, which want the same work on every run:
+//! `cargo run --release -p indrive-world --example steps -- [TOWN] [STEPS]` steps one world
+//! of TOWN (default `carla-town01`) with 50 cars STEPS times (default 20,000) with the
+//! driver `indrive sim bench` uses, and prints the episodes and a checksum of the last view.
+
+use indrive_world::env::{Action, DrivingEnv, Town, WorldConfig, VECTOR};
+use indrive_world::map::towns;
+use rand::{Rng, SeedableRng};
+
+fn main() -> Result<(), Box<dyn std::error::Error>> {
+    let mut args = std::env::args().skip(1);
+    let name = args.next().unwrap_or_else(|| "carla-town01".into());
+    let steps: u64 = match args.next() {
+        Some(s) => s.parse().map_err(|e| format!("STEPS {s:?}: {e}"))?,
+        None => 20_000,
+    };
+    let map = towns::builtin(&name).ok_or_else(|| format!("no built-in town {name:?}"))??;
+    let cfg = WorldConfig {
+        cars: Some(50),
+        ..Default::default()
+    };
+    let mut env = DrivingEnv::new(Town::new(map, cfg.bev.res), cfg)?;
+    let (mut view, mut vector) = (vec![0u8; env.view_len()], vec![0f32; VECTOR]);
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(0);
+    env.reset_into(0, &mut view, &mut vector);
+    let cruise = Action {
+        steer: 0.0,
+        throttle: 0.3,
+        brake: 0.0,
+    };
+    let mut episodes = 1;
+    for _ in 0..steps {
+        let a = if rng.gen_bool(0.5) {
+            env.autopilot()
+        } else {
+            cruise
+        };
+        if env.step_into(&a, &mut view, &mut vector)?.end.is_some() {
+            env.reset_into(rng.gen(), &mut view, &mut vector);
+            episodes += 1;
+        }
+        std::hint::black_box(&view);
+    }
+    let checksum = view
+        .iter()
+        .fold(0u64, |h, &b| h.wrapping_mul(31).wrapping_add(b.into()));
+    println!("{name}: {steps} steps in {episodes} episodes, last view's checksum {checksum:016x}");
+    Ok(())
+}
