@@ -1,9 +1,13 @@
 //! A fixed amount of stepping for profilers, which want the same work on every run:
-//! `cargo run --release -p indrive-world --example steps -- [TOWN] [STEPS]` steps one world
-//! of TOWN (default `carla-town01`) with 50 cars STEPS times (default 20,000) with the
-//! driver `indrive sim bench` uses, and prints the episodes and a checksum of the last view.
+//! `cargo run --release -p indrive-world --example steps -- [TOWN] [STEPS] [WORLDS]` steps
+//! one world of TOWN (default `carla-town01`) with 50 cars STEPS times (default 20,000)
+//! with the driver `indrive sim bench` uses, and prints the episodes and a checksum of
+//! the last view; with WORLDS, a `VecEnv` of that many worlds steps them STEPS times in
+//! all, as `sim bench`'s all-threads run does.
 
-use indrive_world::env::{Action, DrivingEnv, Town, WorldConfig, VECTOR};
+use std::sync::Arc;
+
+use indrive_world::env::{Action, Autoreset, DrivingEnv, Town, VecEnv, WorldConfig, VECTOR};
 use indrive_world::map::towns;
 use rand::{Rng, SeedableRng};
 
@@ -19,15 +23,34 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         cars: Some(50),
         ..Default::default()
     };
-    let mut env = DrivingEnv::new(Town::new(map, cfg.bev.res), cfg)?;
-    let (mut view, mut vector) = (vec![0u8; env.view_len()], vec![0f32; VECTOR]);
-    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(0);
-    env.reset_into(0, &mut view, &mut vector);
+    let town = Town::new(map, cfg.bev.res);
     let cruise = Action {
         steer: 0.0,
         throttle: 0.3,
         brake: 0.0,
     };
+    if let Some(w) = args.next() {
+        let worlds: usize = w.parse().map_err(|e| format!("WORLDS {w:?}: {e}"))?;
+        let mut venv = VecEnv::new(Arc::clone(&town), cfg, worlds)?;
+        let (mut view, mut vector) = (
+            vec![0u8; worlds * venv.view_len()],
+            vec![0f32; worlds * VECTOR],
+        );
+        venv.reset_into(0, &mut view, &mut vector);
+        for k in 0..steps / worlds as u64 {
+            let policy = |e: &mut DrivingEnv, _| if k % 2 == 0 { e.autopilot() } else { cruise };
+            venv.step_into_with(policy, &mut view, &mut vector, Autoreset::NextStep)?;
+        }
+        let checksum = view
+            .iter()
+            .fold(0u64, |h, &b| h.wrapping_mul(31).wrapping_add(b.into()));
+        println!("{name}: {steps} steps in {worlds} worlds, last views' checksum {checksum:016x}");
+        return Ok(());
+    }
+    let mut env = DrivingEnv::new(town, cfg)?;
+    let (mut view, mut vector) = (vec![0u8; env.view_len()], vec![0f32; VECTOR]);
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(0);
+    env.reset_into(0, &mut view, &mut vector);
     let mut episodes = 1;
     for _ in 0..steps {
         let a = if rng.gen_bool(0.5) {

@@ -52,6 +52,53 @@ pub struct Vectored {
     pub reset_obs: Option<Observation>,
 }
 
+/// One world's part of a `step_into`: the world, its rows of the caller's arrays, and the
+/// seed of the episode it starts instead of stepping, if it does.
+struct World<'a> {
+    index: usize,
+    env: &'a mut DrivingEnv,
+    view: &'a mut [u8],
+    vector: &'a mut [f32],
+    seed: Option<u64>,
+}
+
+/// `work` on every item, handed out one at a time to the calling thread and to one task
+/// per other thread of the pool, whichever asks first: the caller starts at once
+/// instead of waiting for the pool to wake, and a slow item holds up no one else's.
+/// The results are in the items' order.
+fn shared_out<T: Send, R: Send>(items: Vec<T>, work: &(impl Fn(T) -> R + Sync)) -> Vec<R> {
+    use std::sync::atomic::{AtomicUsize, Ordering};
+    use std::sync::Mutex;
+    let n = items.len();
+    let items: Vec<Mutex<Option<T>>> = items.into_iter().map(|t| Mutex::new(Some(t))).collect();
+    let results: Vec<Mutex<Option<R>>> = (0..n).map(|_| Mutex::new(None)).collect();
+    let next = AtomicUsize::new(0);
+    let drain = || loop {
+        let i = next.fetch_add(1, Ordering::Relaxed);
+        let Some(cell) = items.get(i) else { break };
+        let item = cell.lock().expect("no panic holds it").take();
+        let result = work(item.expect("each item is taken once"));
+        *results[i].lock().expect("no panic holds it") = Some(result);
+    };
+    let helpers = rayon::current_num_threads()
+        .saturating_sub(1)
+        .min(n.saturating_sub(1));
+    rayon::in_place_scope(|scope| {
+        for _ in 0..helpers {
+            scope.spawn(|_| drain());
+        }
+        drain();
+    });
+    results
+        .into_iter()
+        .map(|r| {
+            r.into_inner()
+                .expect("no panic holds it")
+                .expect("every item ran")
+        })
+        .collect()
+}
+
 impl VecEnv {
     pub fn new(town: Arc<Town>, cfg: WorldConfig, n: usize) -> Result<Self, EnvError> {
         let envs = (0..n)
@@ -152,24 +199,32 @@ impl VecEnv {
             .collect();
         let clock = self.steps;
         self.steps += self.envs.len() as u64;
-        let slots: Vec<Result<Slot, EnvError>> = self
+        let worlds: Vec<World> = self
             .envs
-            .par_iter_mut()
-            .zip(view.par_chunks_exact_mut(len))
-            .zip(vector.par_chunks_exact_mut(VECTOR))
-            .zip(seeds.into_par_iter().enumerate())
-            .map(|(((e, b), v), (i, seed))| match seed {
-                Some(s) => {
-                    e.set_clock(clock);
-                    e.reset_into(s, b, v);
-                    Ok(Slot::Restarted)
-                }
-                None => {
-                    let a = policy(e, i);
-                    e.step_into(&a, b, v).map(Slot::Stepped)
-                }
+            .iter_mut()
+            .zip(view.chunks_exact_mut(len))
+            .zip(vector.chunks_exact_mut(VECTOR))
+            .zip(seeds)
+            .enumerate()
+            .map(|(index, (((env, view), vector), seed))| World {
+                index,
+                env,
+                view,
+                vector,
+                seed,
             })
             .collect();
+        let slots = shared_out(worlds, &|w: World| match w.seed {
+            Some(s) => {
+                w.env.set_clock(clock);
+                w.env.reset_into(s, w.view, w.vector);
+                Ok(Slot::Restarted)
+            }
+            None => {
+                let a = policy(w.env, w.index);
+                w.env.step_into(&a, w.view, w.vector).map(Slot::Stepped)
+            }
+        });
         let slots = slots.into_iter().collect::<Result<Vec<Slot>, EnvError>>()?;
         let ended: Vec<bool> = slots
             .iter()
@@ -245,6 +300,18 @@ impl VecEnv {
 mod tests {
     use super::*;
     use crate::map::towns;
+
+    #[test]
+    fn shared_out_returns_each_items_result_in_the_items_order() {
+        // Items of uneven cost, so the threads take them out of order.
+        let items: Vec<u64> = (0..37).collect();
+        let out = shared_out(items, &|i: u64| {
+            std::hint::black_box((0..(i % 5) * 20_000).sum::<u64>());
+            i * i
+        });
+        assert_eq!(out, (0..37).map(|i| i * i).collect::<Vec<u64>>());
+        assert!(shared_out(Vec::<u64>::new(), &|i: u64| i).is_empty());
+    }
 
     /// Worlds whose episodes end every 5 steps, with a small view.
     fn worlds(n: usize) -> VecEnv {
