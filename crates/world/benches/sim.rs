@@ -9,13 +9,18 @@ use indrive_world::env::{Action, DrivingEnv, Env, Town, WorldConfig, VECTOR};
 use indrive_world::map::towns;
 use rand::{Rng, SeedableRng};
 
-fn step(c: &mut Criterion) {
-    let town = Town::new(towns::builtin("town-seen").unwrap().unwrap(), 0.25);
+/// A world of the built-in `town` with 50 cars and the default observation.
+fn world_with_50_cars(town: &str) -> DrivingEnv {
+    let town = Town::new(towns::builtin(town).unwrap().unwrap(), 0.25);
     let cfg = WorldConfig {
         cars: Some(50),
         ..Default::default()
     };
-    let mut env = DrivingEnv::new(town, cfg).unwrap();
+    DrivingEnv::new(town, cfg).unwrap()
+}
+
+fn step(c: &mut Criterion) {
+    let mut env = world_with_50_cars("town-seen");
     env.reset(0);
     let mut seed = 0;
     c.bench_function("step town-seen 50 cars, autopilot", |b| {
@@ -50,12 +55,7 @@ fn step(c: &mut Criterion) {
 /// The loop `indrive sim bench` times: CARLA's Town01, the observation written into kept
 /// buffers, the autopilot on half the steps at random and a steady cruise on the others.
 fn step_as_sim_bench(c: &mut Criterion) {
-    let town = Town::new(towns::builtin("carla-town01").unwrap().unwrap(), 0.25);
-    let cfg = WorldConfig {
-        cars: Some(50),
-        ..Default::default()
-    };
-    let mut env = DrivingEnv::new(town, cfg).unwrap();
+    let mut env = world_with_50_cars("carla-town01");
     let (mut view, mut vector) = (vec![0u8; env.view_len()], vec![0f32; VECTOR]);
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(0);
     env.reset_into(0, &mut view, &mut vector);

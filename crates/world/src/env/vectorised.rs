@@ -270,15 +270,11 @@ impl VecEnv {
         &mut self,
         policy: impl Fn(&mut DrivingEnv, usize) -> Action + Sync,
     ) -> Result<Vec<Vectored>, EnvError> {
-        let results: Vec<Result<Step, EnvError>> = self
-            .envs
-            .par_iter_mut()
-            .enumerate()
-            .map(|(i, e)| {
-                let a = policy(e, i);
-                e.step(&a)
-            })
-            .collect();
+        let worlds: Vec<(usize, &mut DrivingEnv)> = self.envs.iter_mut().enumerate().collect();
+        let results = shared_out(worlds, &|(i, e): (usize, &mut DrivingEnv)| {
+            let a = policy(e, i);
+            e.step(&a)
+        });
         self.steps += self.envs.len() as u64;
         let mut out = Vec::with_capacity(results.len());
         for (i, r) in results.into_iter().enumerate() {
