@@ -31,6 +31,9 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     };
     if let Some(w) = args.next() {
         let worlds: usize = w.parse().map_err(|e| format!("WORLDS {w:?}: {e}"))?;
+        if worlds == 0 {
+            return Err("WORLDS must be at least 1".into());
+        }
         let mut venv = VecEnv::new(Arc::clone(&town), cfg, worlds)?;
         let (mut view, mut vector) = (
             vec![0u8; worlds * venv.view_len()],
@@ -41,10 +44,8 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             let policy = |e: &mut DrivingEnv, _| if k % 2 == 0 { e.autopilot() } else { cruise };
             venv.step_into_with(policy, &mut view, &mut vector, Autoreset::NextStep)?;
         }
-        let checksum = view
-            .iter()
-            .fold(0u64, |h, &b| h.wrapping_mul(31).wrapping_add(b.into()));
-        println!("{name}: {steps} steps in {worlds} worlds, last views' checksum {checksum:016x}");
+        let sum = checksum(&view);
+        println!("{name}: {steps} steps in {worlds} worlds, last views' checksum {sum:016x}");
         return Ok(());
     }
     let mut env = DrivingEnv::new(town, cfg)?;
@@ -64,9 +65,13 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         }
         std::hint::black_box(&view);
     }
-    let checksum = view
-        .iter()
-        .fold(0u64, |h, &b| h.wrapping_mul(31).wrapping_add(b.into()));
-    println!("{name}: {steps} steps in {episodes} episodes, last view's checksum {checksum:016x}");
+    let sum = checksum(&view);
+    println!("{name}: {steps} steps in {episodes} episodes, last view's checksum {sum:016x}");
     Ok(())
+}
+
+/// A hash of the views' bytes, to see that two builds rendered the same.
+fn checksum(view: &[u8]) -> u64 {
+    view.iter()
+        .fold(0u64, |h, &b| h.wrapping_mul(31).wrapping_add(b.into()))
 }
