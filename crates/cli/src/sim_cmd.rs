@@ -255,12 +255,8 @@ fn bench_one_thread(town: &Arc<Town>, cfg: &WorldConfig, steps: u64, seed: u64) 
     env.reset_into(seed, &mut view, &mut vector);
     let t0 = Instant::now();
     for _ in 0..steps {
-        // A mostly sensible driver so episodes last; each step renders the full observation.
-        let a = if rand::Rng::gen_bool(&mut rng, 0.5) {
-            env.autopilot()
-        } else {
-            CRUISE
-        };
+        // Each step renders the full observation.
+        let a = env.bench_action(rand::Rng::gen_bool(&mut rng, 0.5));
         let out = env.step_into(&a, &mut view, &mut vector)?;
         std::hint::black_box((&view, &vector));
         if out.end.is_some() {
@@ -300,13 +296,6 @@ fn bench_independent(
     rates.into_iter().sum()
 }
 
-/// The bench's other action: straight ahead at a third of the throttle.
-const CRUISE: Action = Action {
-    steer: 0.0,
-    throttle: 0.3,
-    brake: 0.0,
-};
-
 fn bench_all_threads(town: &Arc<Town>, cfg: &WorldConfig, steps: u64, n: usize) -> Result<f64> {
     let mut venv = VecEnv::new(Arc::clone(town), cfg.clone(), n)?;
     let (mut view, mut vector) = (vec![0u8; n * venv.view_len()], vec![0f32; n * VECTOR]);
@@ -315,7 +304,7 @@ fn bench_all_threads(town: &Arc<Town>, cfg: &WorldConfig, steps: u64, n: usize) 
     let t0 = Instant::now();
     for k in 0..rounds {
         // The same driver mix as the one-thread run: autopilot every other step.
-        let policy = |e: &mut DrivingEnv, _| if k % 2 == 0 { e.autopilot() } else { CRUISE };
+        let policy = |e: &mut DrivingEnv, _| e.bench_action(k % 2 == 0);
         let out = venv.step_into_with(policy, &mut view, &mut vector, Autoreset::NextStep)?;
         std::hint::black_box((out, &view, &vector));
     }

@@ -59,18 +59,9 @@ fn step_as_sim_bench(c: &mut Criterion) {
     let (mut view, mut vector) = (vec![0u8; env.view_len()], vec![0f32; VECTOR]);
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(0);
     env.reset_into(0, &mut view, &mut vector);
-    const CRUISE: Action = Action {
-        steer: 0.0,
-        throttle: 0.3,
-        brake: 0.0,
-    };
     c.bench_function("step carla-town01 50 cars, sim bench's driver", |b| {
         b.iter(|| {
-            let a = if rng.gen_bool(0.5) {
-                env.autopilot()
-            } else {
-                CRUISE
-            };
+            let a = env.bench_action(rng.gen_bool(0.5));
             let out = env.step_into(&a, &mut view, &mut vector).unwrap();
             if out.end.is_some() {
                 env.reset_into(rng.gen(), &mut view, &mut vector);

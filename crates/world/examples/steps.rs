@@ -7,7 +7,7 @@
 
 use std::sync::Arc;
 
-use indrive_world::env::{Action, Autoreset, DrivingEnv, Town, VecEnv, WorldConfig, VECTOR};
+use indrive_world::env::{Autoreset, DrivingEnv, Town, VecEnv, WorldConfig, VECTOR};
 use indrive_world::map::towns;
 use rand::{Rng, SeedableRng};
 
@@ -24,11 +24,6 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         ..Default::default()
     };
     let town = Town::new(map, cfg.bev.res);
-    let cruise = Action {
-        steer: 0.0,
-        throttle: 0.3,
-        brake: 0.0,
-    };
     if let Some(w) = args.next() {
         let worlds: usize = w.parse().map_err(|e| format!("WORLDS {w:?}: {e}"))?;
         if worlds == 0 {
@@ -41,7 +36,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         );
         venv.reset_into(0, &mut view, &mut vector);
         for k in 0..steps / worlds as u64 {
-            let policy = |e: &mut DrivingEnv, _| if k % 2 == 0 { e.autopilot() } else { cruise };
+            let policy = |e: &mut DrivingEnv, _| e.bench_action(k % 2 == 0);
             venv.step_into_with(policy, &mut view, &mut vector, Autoreset::NextStep)?;
         }
         let sum = checksum(&view);
@@ -54,11 +49,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     env.reset_into(0, &mut view, &mut vector);
     let mut episodes = 1;
     for _ in 0..steps {
-        let a = if rng.gen_bool(0.5) {
-            env.autopilot()
-        } else {
-            cruise
-        };
+        let a = env.bench_action(rng.gen_bool(0.5));
         if env.step_into(&a, &mut view, &mut vector)?.end.is_some() {
             env.reset_into(rng.gen(), &mut view, &mut vector);
             episodes += 1;

@@ -8,7 +8,25 @@ use crate::env::{Action, DrivingEnv};
 use crate::sim::idm::{idm_accel, IdmParams};
 use crate::sim::traffic::{pedals_for, point_along, pure_pursuit, EGO};
 
+/// The speed benches' other action: straight ahead at a third of the throttle.
+pub const CRUISE: Action = Action {
+    steer: 0.0,
+    throttle: 0.3,
+    brake: 0.0,
+};
+
 impl DrivingEnv {
+    /// The action of the driver that `indrive sim bench`, the world's benches and its
+    /// profiling example step with: the rule-based driver's where `autopilot` (half the
+    /// steps, so that episodes last), else `CRUISE`.
+    pub fn bench_action(&mut self, autopilot: bool) -> Action {
+        if autopilot {
+            self.autopilot()
+        } else {
+            CRUISE
+        }
+    }
+
     /// The rule-based driver's action for the present state.
     pub fn autopilot(&mut self) -> Action {
         let route: Vec<usize> = self.route_ahead().to_vec();

@@ -14,7 +14,7 @@ use serde::{Deserialize, Serialize};
 use super::collision::OBox;
 use super::idm::{idm_accel, IdmParams};
 use super::lights::{LightState, TrafficLights};
-use super::vehicle::{self, VehicleParams, VehicleState};
+use super::vehicle::{self, Heading, VehicleParams, VehicleState};
 use crate::map::RoadMap;
 
 /// Lanes a car keeps planned, its own included.
@@ -245,11 +245,15 @@ pub fn point_along(map: &RoadMap, route: &[usize], mut d: f64) -> (f64, f64, f64
 /// through (tx, ty). The sine of the target's bearing from the heading is the cross
 /// product of the heading and the unit vector to the target (no atan2 and sine of it).
 pub fn pure_pursuit(s: &VehicleState, p: &VehicleParams, tx: f64, ty: f64) -> f64 {
+    pure_pursuit_from(s, Heading::of(s.yaw), p, tx, ty)
+}
+
+/// `pure_pursuit` with the sine and cosine `h` of `s.yaw` already known.
+pub fn pure_pursuit_from(s: &VehicleState, h: Heading, p: &VehicleParams, tx: f64, ty: f64) -> f64 {
     let (dx, dy) = (tx - s.x, ty - s.y);
     let dist = (dx * dx + dy * dy).sqrt();
-    let (sin_yaw, cos_yaw) = s.yaw.sin_cos();
     let sin_bearing = if dist > 0.0 {
-        (dy * cos_yaw - dx * sin_yaw) / dist
+        (dy * h.cos - dx * h.sin) / dist
     } else {
         0.0
     };
@@ -651,10 +655,13 @@ impl Traffic {
             let (tx, ty, _) = point_along(map, &route, d - self.vehicle.rear_to_centre + look);
             let car = &mut self.cars[i];
             car.route = route;
-            let steer = pure_pursuit(&car.state, &self.vehicle, tx, ty);
-            vehicle::step(
+            // The heading's sine and cosine serve the steering, the motion and the box.
+            let heading = Heading::of(car.state.yaw);
+            let steer = pure_pursuit_from(&car.state, heading, &self.vehicle, tx, ty);
+            let (_, heading) = vehicle::step_from(
                 &mut car.state,
                 &self.vehicle,
+                heading,
                 steer,
                 throttle,
                 brake,
@@ -663,7 +670,7 @@ impl Traffic {
             );
             car.reserved = reserved;
             // Where the centre now is along the lane: one Newton step from the guess.
-            let (cx, cy) = car.state.centre(&self.vehicle);
+            let (cx, cy) = car.state.centre_at(&self.vehicle, heading);
             self.boxes.push(OBox {
                 cx,
                 cy,

@@ -65,12 +65,32 @@ pub struct StepReport {
     pub accel: f64,
 }
 
+/// The sine and cosine of a heading, computed once for every part of a step that needs
+/// them (the traffic's steering, motion and box): sin_cos is a large share of a step.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Heading {
+    pub sin: f64,
+    pub cos: f64,
+}
+
+impl Heading {
+    pub fn of(yaw: f64) -> Self {
+        let (sin, cos) = yaw.sin_cos();
+        Heading { sin, cos }
+    }
+}
+
 impl VehicleState {
     /// Centre of the car's box.
     pub fn centre(&self, p: &VehicleParams) -> (f64, f64) {
+        self.centre_at(p, Heading::of(self.yaw))
+    }
+
+    /// `centre` with the heading's sine and cosine `h` (of `yaw`) already known.
+    pub fn centre_at(&self, p: &VehicleParams, h: Heading) -> (f64, f64) {
         (
-            self.x + p.rear_to_centre * self.yaw.cos(),
-            self.y + p.rear_to_centre * self.yaw.sin(),
+            self.x + p.rear_to_centre * h.cos,
+            self.y + p.rear_to_centre * h.sin,
         )
     }
 
@@ -107,6 +127,22 @@ pub fn step(
     mu: f64,
     dt: f64,
 ) -> StepReport {
+    step_from(s, p, Heading::of(s.yaw), steer, throttle, brake, mu, dt).0
+}
+
+/// `step` with the sine and cosine `h` of `s.yaw` already known; also returns those of
+/// the new heading, exactly as `Heading::of(s.yaw)` would give them.
+#[allow(clippy::too_many_arguments)]
+pub fn step_from(
+    s: &mut VehicleState,
+    p: &VehicleParams,
+    h: Heading,
+    steer: f64,
+    throttle: f64,
+    brake: f64,
+    mu: f64,
+    dt: f64,
+) -> (StepReport, Heading) {
     let grip = mu * GRAVITY;
     let mut accel = commanded_accel(p, throttle, brake, s.speed);
     // Braking (and traction) beyond grip: the wheels lock or spin, the car gets mu g.
@@ -137,17 +173,22 @@ pub fn step(
         skidding = true;
     }
     let turn = curvature * distance;
+    let turned = s.yaw + turn;
+    let mut after = if turn == 0.0 { h } else { Heading::of(turned) };
     if turn.abs() < 1e-9 {
-        s.x += distance * s.yaw.cos();
-        s.y += distance * s.yaw.sin();
+        s.x += distance * h.cos;
+        s.y += distance * h.sin;
     } else {
         let r = 1.0 / curvature;
-        s.x += r * ((s.yaw + turn).sin() - s.yaw.sin());
-        s.y += r * (s.yaw.cos() - (s.yaw + turn).cos());
+        s.x += r * (after.sin - h.sin);
+        s.y += r * (h.cos - after.cos);
     }
-    s.yaw = crate::map::geometry::wrap_angle(s.yaw + turn);
+    s.yaw = crate::map::geometry::wrap_angle(turned);
+    if s.yaw != turned {
+        after = Heading::of(s.yaw);
+    }
     s.speed = v1;
-    StepReport { skidding, accel }
+    (StepReport { skidding, accel }, after)
 }
 
 #[cfg(test)]
@@ -157,6 +198,45 @@ mod tests {
 
     fn close(a: f64, b: f64, tol: f64) {
         assert!((a - b).abs() < tol, "{a} vs {b}");
+    }
+
+    #[test]
+    fn step_from_hands_on_the_new_headings_sine_and_cosine_exactly() {
+        // Straight, turning either way, across the wrap at +-pi, braking to a stop, and
+        // turns too small to count as arcs: the state is `step`'s and the heading returned
+        // is bit for bit the sine and cosine of the new yaw.
+        let p = VehicleParams::default();
+        let yaws = [0.0, 0.7, -2.0, PI - 1e-3, -PI + 1e-3, PI];
+        let steers = [0.0, 1e-12, -0.3, 0.3, 1.0, -1.0];
+        for yaw in yaws {
+            for steer in steers {
+                for (speed, throttle, brake) in [(0.0, 1.0, 0.0), (12.0, 0.2, 0.0), (3.0, 0.0, 1.0)]
+                {
+                    let start = VehicleState {
+                        x: 3.0,
+                        y: -1.0,
+                        yaw,
+                        speed,
+                        steer: 0.0,
+                    };
+                    let (mut a, mut b) = (start, start);
+                    let report = step(&mut a, &p, steer, throttle, brake, 1.0, 0.5);
+                    let (report_from, h) = step_from(
+                        &mut b,
+                        &p,
+                        Heading::of(yaw),
+                        steer,
+                        throttle,
+                        brake,
+                        1.0,
+                        0.5,
+                    );
+                    assert_eq!((a, report), (b, report_from), "{start:?} steer {steer}");
+                    assert_eq!(h, Heading::of(b.yaw), "{start:?} steer {steer}");
+                    assert_eq!(b.centre_at(&p, h), b.centre(&p));
+                }
+            }
+        }
     }
 
     #[test]
