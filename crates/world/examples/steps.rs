@@ -34,11 +34,15 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             vec![0u8; worlds * venv.view_len()],
             vec![0f32; worlds * VECTOR],
         );
-        venv.reset_into(0, &mut view, &mut vector);
-        for k in 0..steps / worlds as u64 {
-            let policy = |e: &mut DrivingEnv, _| e.bench_action(k % 2 == 0);
-            venv.step_into_with(policy, &mut view, &mut vector, Autoreset::NextStep)?;
-        }
+        // On a thread of rayon's pool, as `indrive` runs its commands.
+        rayon::scope(|_| -> Result<(), indrive_world::env::EnvError> {
+            venv.reset_into(0, &mut view, &mut vector);
+            for k in 0..steps / worlds as u64 {
+                let policy = |e: &mut DrivingEnv, _| e.bench_action(k % 2 == 0);
+                venv.step_into_with(policy, &mut view, &mut vector, Autoreset::NextStep)?;
+            }
+            Ok(())
+        })?;
         let sum = checksum(&view);
         println!("{name}: {steps} steps in {worlds} worlds, last views' checksum {sum:016x}");
         return Ok(());
