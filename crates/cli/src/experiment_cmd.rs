@@ -217,6 +217,7 @@ impl Runner<'_> {
                 end_causes: r.end_causes,
                 collisions: r.collisions,
                 overridden_decisions: self.overridden_behind(model, run)?,
+                success_distance_m: None,
             };
             indrive_world::atomic_write(&path, serde_json::to_string_pretty(&row)?.as_bytes())?;
             self.timing.add("evaluation", t.elapsed().as_secs_f64())?;
@@ -414,6 +415,11 @@ pub fn run(a: ExperimentArgs) -> Result<()> {
                 .get(task.short())
                 .copied()
                 .unwrap_or(f64::NAN);
+            // Its episode ends too, which the report reads for the metres per success.
+            let ends = |t: Task| dir.join("ends").join(format!("{}.csv", id(t)));
+            if let Ok(bytes) = std::fs::read(ends(first)) {
+                indrive_world::atomic_write(&ends(task), &bytes)?;
+            }
             indrive_world::atomic_write(&path, serde_json::to_string_pretty(&row)?.as_bytes())?;
         }
     }

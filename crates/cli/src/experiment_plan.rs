@@ -92,6 +92,11 @@ pub struct Row {
     /// own sample.
     #[serde(default)]
     pub overridden_decisions: u64,
+    /// Mean metres of the successful episodes, read from the evaluation's episode ends
+    /// (`ends/ID.csv`) by the report: a success that creeps drives little. None where no
+    /// episode succeeded or the ends were not written.
+    #[serde(skip)]
+    pub success_distance_m: Option<f64>,
 }
 
 /// The agents of Table II, in the report's order.

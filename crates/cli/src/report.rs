@@ -37,8 +37,12 @@ pub fn read_rows(dir: &Path) -> Result<Vec<Row>> {
         if p.extension().is_some_and(|x| x == "json") {
             let text =
                 std::fs::read_to_string(&p).with_context(|| format!("reading {}", p.display()))?;
-            let row: Row = serde_json::from_str(&text)
+            let mut row: Row = serde_json::from_str(&text)
                 .with_context(|| format!("{}: not a result row", p.display()))?;
+            let ends = dir.join("ends").join(format!("{}.csv", row.id));
+            if ends.exists() {
+                row.success_distance_m = success_metres(&ends)?;
+            }
             rows.push(row);
         }
     }
@@ -49,6 +53,36 @@ pub fn read_rows(dir: &Path) -> Result<Vec<Row>> {
     };
     rows.sort_by_key(order);
     Ok(rows)
+}
+
+/// Mean `metres` of the episodes whose `end` is `success` in an episode-ends CSV (as
+/// `indrive eval --ends` writes it); None where none succeeded.
+pub fn success_metres(path: &Path) -> Result<Option<f64>> {
+    let text =
+        std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+    let mut lines = text.lines();
+    let header: Vec<&str> = lines.next().unwrap_or("").split(',').collect();
+    let column = |name: &str| {
+        header
+            .iter()
+            .position(|h| *h == name)
+            .ok_or_else(|| anyhow!("{}: no `{name}` column in its header", path.display()))
+    };
+    let (end, metres) = (column("end")?, column("metres")?);
+    let (mut sum, mut n) = (0.0, 0u64);
+    for (i, line) in lines.enumerate() {
+        let fields: Vec<&str> = line.split(',').collect();
+        if fields.get(end) != Some(&"success") {
+            continue;
+        }
+        let m: f64 = fields
+            .get(metres)
+            .and_then(|m| m.parse().ok())
+            .ok_or_else(|| anyhow!("{} line {}: no number of metres", path.display(), i + 2))?;
+        sum += m;
+        n += 1;
+    }
+    Ok((n > 0).then(|| sum / n as f64))
 }
 
 /// (env steps, value) of `key` in each line of a run's metrics.jsonl that has it.
@@ -140,6 +174,12 @@ fn by_collider(collisions: &std::collections::BTreeMap<String, u64>) -> String {
         .map(|(k, v)| format!("{k} {v}"))
         .collect::<Vec<_>>()
         .join(", ")
+}
+
+/// A row's metres per successful episode, or "-" where none succeeded.
+fn success_cell(r: &Row) -> String {
+    r.success_distance_m
+        .map_or("-".into(), |m| format!("{m:.0}"))
 }
 
 fn pct(x: f64) -> String {
@@ -291,18 +331,19 @@ pub fn write(dir: &Path, plan: &Plan, tasks: &[Task]) -> Result<PathBuf> {
         "SR: episodes that reach their step budget with no infraction (%); IR: episodes ended by \
          a collision, wrong-way driving or leaving the road (%); stalls end an episode too and \
          count in neither. Return: mean episode return under the task's reward; m driven: mean \
-         distance per episode. Overridden: decisions after the random prefill, in the training \
+         distance per episode; m per success: mean distance of the successful episodes (a \
+         success that creeps drives little). Overridden: decisions after the random prefill, in the training \
          runs behind the agent, whose action was not its policy's own sample.\n"
     )?;
     for &task in tasks {
         writeln!(md, "### {}\n", task_title(task))?;
         writeln!(
             md,
-            "| model | exploration steps | task steps | eval episodes | SR seen | IR seen | return seen | m driven seen | SR unseen | IR unseen | return unseen | m driven unseen | overridden | end causes (seen; unseen) |"
+            "| model | exploration steps | task steps | eval episodes | SR seen | IR seen | return seen | m driven seen | m per success seen | SR unseen | IR unseen | return unseen | m driven unseen | m per success unseen | overridden | end causes (seen; unseen) |"
         )?;
         writeln!(
             md,
-            "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"
+            "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"
         )?;
         for (key, name) in MODELS {
             let get = |town: &str| {
@@ -326,7 +367,7 @@ pub fn write(dir: &Path, plan: &Plan, tasks: &[Task]) -> Result<PathBuf> {
             };
             writeln!(
                 md,
-                "| {name} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {}; {} |",
+                "| {name} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {}; {} |",
                 any.explore_steps,
                 any.task_steps,
                 any.eval_episodes,
@@ -334,10 +375,12 @@ pub fn write(dir: &Path, plan: &Plan, tasks: &[Task]) -> Result<PathBuf> {
                 cell(s, |r| pct(r.infraction_rate)),
                 cell(s, |r| format!("{:.1}", r.mean_return)),
                 cell(s, |r| format!("{:.0}", r.mean_distance_m)),
+                cell(s, success_cell),
                 cell(u, |r| pct(r.success_rate)),
                 cell(u, |r| pct(r.infraction_rate)),
                 cell(u, |r| format!("{:.1}", r.mean_return)),
                 cell(u, |r| format!("{:.0}", r.mean_distance_m)),
+                cell(u, success_cell),
                 any.overridden_decisions,
                 cell(s, causes),
                 cell(u, causes),
@@ -459,7 +502,7 @@ pub fn write(dir: &Path, plan: &Plan, tasks: &[Task]) -> Result<PathBuf> {
 
     // Every number as CSV.
     let mut csv = String::from(
-        "model,task,town,map,explore_steps,task_steps,eval_episodes,success_rate,infraction_rate,mean_return,mean_distance_m,overridden_decisions,end_causes\n",
+        "model,task,town,map,explore_steps,task_steps,eval_episodes,success_rate,infraction_rate,mean_return,mean_distance_m,overridden_decisions,end_causes,success_distance_m\n",
     );
     for r in &rows {
         let causes: Vec<String> = r
@@ -469,7 +512,7 @@ pub fn write(dir: &Path, plan: &Plan, tasks: &[Task]) -> Result<PathBuf> {
             .collect();
         writeln!(
             csv,
-            "{},{},{},{},{},{},{},{},{},{},{},{},{}",
+            "{},{},{},{},{},{},{},{},{},{},{},{},{},{}",
             r.model,
             r.task,
             r.town,
@@ -482,7 +525,9 @@ pub fn write(dir: &Path, plan: &Plan, tasks: &[Task]) -> Result<PathBuf> {
             r.mean_return,
             r.mean_distance_m,
             r.overridden_decisions,
-            causes.join(";")
+            causes.join(";"),
+            r.success_distance_m
+                .map_or(String::new(), |m| m.to_string()),
         )?;
     }
     indrive_world::atomic_write(&dir.join("results.csv"), csv.as_bytes())?;
@@ -539,12 +584,44 @@ fn task_title(t: Task) -> &'static str {
 
 #[cfg(test)]
 mod tests {
-    use super::by_collider;
+    use super::{by_collider, success_metres};
     use std::collections::BTreeMap;
 
     #[test]
     fn collisions_read_by_what_was_hit() {
         let c = BTreeMap::from([("parked car".to_string(), 1), ("car ahead".to_string(), 3)]);
         assert_eq!(by_collider(&c), "car ahead 3, parked car 1");
+    }
+
+    #[test]
+    fn metres_per_success_average_the_successful_episodes_only() {
+        let dir = std::env::temp_dir().join(format!("indrive-ends-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let file = |name: &str, text: &str| {
+            let p = dir.join(name);
+            std::fs::write(&p, text).unwrap();
+            p
+        };
+        // The columns in another order than `eval --ends` writes them: found by name.
+        let ok = file(
+            "ok.csv",
+            "metres,episode,end\n120.5,0,success\n400,1,collision\n79.5,2,success\n",
+        );
+        assert_eq!(success_metres(&ok).unwrap(), Some(100.0));
+        let none = file("none.csv", "episode,end,metres\n0,off_road,12\n");
+        assert_eq!(success_metres(&none).unwrap(), None);
+        let bad = file(
+            "bad.csv",
+            "episode,end,metres\n0,success,12\n1,success,far\n",
+        );
+        let e = success_metres(&bad).unwrap_err().to_string();
+        assert!(e.contains("bad.csv line 3") && e.contains("metres"), "{e}");
+        let no_column = file("cols.csv", "episode,end\n0,success\n");
+        let e = success_metres(&no_column).unwrap_err().to_string();
+        assert!(
+            e.contains("cols.csv") && e.contains("no `metres` column"),
+            "{e}"
+        );
+        std::fs::remove_dir_all(&dir).ok();
     }
 }

@@ -335,6 +335,15 @@ fn experiment_smoke_writes_the_report_and_resumes() {
     ] {
         assert_eq!(md.matches(&format!("| {model} |")).count(), 3, "{model}");
     }
+    // The exploration policy's one evaluation per town serves every task: its episode
+    // ends too, from which the report reads the metres per success.
+    let ends =
+        |t: &str| std::fs::read(dir.join(format!("ends/indrive-zeroshot-explore-{t}-seen.csv")));
+    let lf = ends("lf").unwrap();
+    assert!(lf.starts_with(b"episode,end,metres"));
+    assert_eq!(ends("ca").unwrap(), lf);
+    assert_eq!(ends("lfca").unwrap(), lf);
+    assert!(md.contains("| m per success seen |"));
     for png in [
         "coverage.png",
         "curves-lf.png",
