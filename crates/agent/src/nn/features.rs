@@ -343,6 +343,35 @@ mod tests {
     }
 
     #[test]
+    fn gathered_layers_in_bfloat16_reuse_their_table_within_a_scope() {
+        use crate::nn::layers::{set_compute, CastOnce, Compute};
+        let _torch = crate::torch_serial();
+        tch::manual_seed(4);
+        let vs = nn::VarStore::new(Device::Cpu);
+        let dense = Dense::new(vs.root(), 19, 6, true, Act::Silu);
+        let (x, f) = features(8);
+        let exact = tch::no_grad(|| dense.forward(&x));
+        for mode in [Compute::Bf16Products, Compute::Bf16] {
+            set_compute(mode);
+            // The table is made from the weight's bfloat16 copy, both cached by the scope:
+            // the second product takes both from the cache.
+            let (first, second) = {
+                let _scope = CastOnce::open();
+                tch::no_grad(|| (dense.forward_features(&f), dense.forward_features(&f)))
+            };
+            set_compute(Compute::Float32);
+            let first = first.to_kind(Kind::Float);
+            assert_eq!(
+                max_diff(&first, &second.to_kind(Kind::Float)),
+                0.0,
+                "{mode:?}"
+            );
+            let scale = f64::try_from(exact.abs().max()).unwrap();
+            assert!(max_diff(&first, &exact) < 0.05 * scale, "{mode:?}");
+        }
+    }
+
+    #[test]
     fn stacked_members_gather_alike() {
         let _torch = crate::torch_serial();
         tch::manual_seed(5);

@@ -87,21 +87,29 @@ fn bf16_weight(w: &Tensor) -> Tensor {
 /// `BF16_COPY`; other values are the callers' own, >= 0): made once per open `CastOnce`
 /// scope and grad mode and reused, made afresh at every call outside a scope.
 pub(super) fn scoped_copy(w: &Tensor, which: i64, make: impl FnOnce() -> Tensor) -> Tensor {
+    let open = CASTS.with(|c| c.borrow().is_some());
+    if !open {
+        return make();
+    }
+    let key = (w.data_ptr() as usize, grad_mode(), which);
+    if let Some(copy) = CASTS.with(|c| {
+        c.borrow()
+            .as_ref()
+            .and_then(|cache| cache.get(&key).map(|(_, copy)| copy.shallow_clone()))
+    }) {
+        return copy;
+    }
+    // `make` may take copies of its own from the cache (a table of a bfloat16 weight), so
+    // no borrow of it is held while it runs.
+    let copy = make();
     CASTS.with(|c| {
-        let mut c = c.borrow_mut();
-        match c.as_mut() {
-            None => make(),
-            Some(cache) => {
-                let key = (w.data_ptr() as usize, grad_mode(), which);
-                // The source is kept beside its copy so that its address cannot be reused
-                // by another tensor while the scope is open.
-                let (_, copy) = cache
-                    .entry(key)
-                    .or_insert_with(|| (w.shallow_clone(), make()));
-                copy.shallow_clone()
-            }
+        if let Some(cache) = c.borrow_mut().as_mut() {
+            // The source is kept beside its copy so that its address cannot be reused by
+            // another tensor while the scope is open.
+            cache.insert(key, (w.shallow_clone(), copy.shallow_clone()));
         }
-    })
+    });
+    copy
 }
 
 /// How this thread's layers compute; the weights stay float32 whatever the mode. On CPUs
