@@ -353,8 +353,8 @@ mod tests {
         let exact = tch::no_grad(|| dense.forward(&x));
         for mode in [Compute::Bf16Products, Compute::Bf16] {
             set_compute(mode);
-            // The table is made from the weight's bfloat16 copy, both cached by the scope:
-            // the second product takes both from the cache.
+            // Inside a scope the table is a cached copy made from another (the weight's
+            // bfloat16 cast); the second product, from the cache, equals the first.
             let (first, second) = {
                 let _scope = CastOnce::open();
                 tch::no_grad(|| (dense.forward_features(&f), dense.forward_features(&f)))
