@@ -344,7 +344,7 @@ mod tests {
 
     #[test]
     fn gathered_layers_in_bfloat16_reuse_their_table_within_a_scope() {
-        use crate::nn::layers::{set_compute, CastOnce, Compute};
+        use crate::nn::layers::{scoped_copies, set_compute, CastOnce, Compute};
         let _torch = crate::torch_serial();
         tch::manual_seed(4);
         let vs = nn::VarStore::new(Device::Cpu);
@@ -354,12 +354,24 @@ mod tests {
         for mode in [Compute::Bf16Products, Compute::Bf16] {
             set_compute(mode);
             // Inside a scope the table is a cached copy made from another (the weight's
-            // bfloat16 cast); the second product, from the cache, equals the first.
-            let (first, second) = {
+            // bfloat16 cast): the first product (a normed layer, without a bias) caches
+            // both, and the second takes both from the cache.
+            let (first, second, cached) = {
                 let _scope = CastOnce::open();
-                tch::no_grad(|| (dense.forward_features(&f), dense.forward_features(&f)))
+                let first = tch::no_grad(|| dense.forward_features(&f));
+                let cached = scoped_copies();
+                let second = tch::no_grad(|| dense.forward_features(&f));
+                assert_eq!(scoped_copies(), cached, "{mode:?}");
+                let hot = f.gatherable().expect("a gatherable block");
+                assert_eq!(
+                    table_of(&dense.lin.ws, hot).data_ptr(),
+                    table_of(&dense.lin.ws, hot).data_ptr(),
+                    "{mode:?}: the table is made once"
+                );
+                (first, second, cached)
             };
             set_compute(Compute::Float32);
+            assert_eq!(cached, 2, "{mode:?}");
             let first = first.to_kind(Kind::Float);
             assert_eq!(
                 max_diff(&first, &second.to_kind(Kind::Float)),

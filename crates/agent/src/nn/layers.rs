@@ -74,6 +74,12 @@ impl Drop for CastOnce {
     }
 }
 
+/// How many copies the open `CastOnce` scope holds (0 outside a scope).
+#[cfg(test)]
+pub(super) fn scoped_copies() -> usize {
+    CASTS.with(|c| c.borrow().as_ref().map_or(0, |m| m.len()))
+}
+
 fn grad_mode() -> bool {
     GRAD_PROBE.with(|p| (p * 1.0).requires_grad())
 }
@@ -887,7 +893,7 @@ mod tests {
             let _scope = CastOnce::open();
             let _ = tch::no_grad(unroll);
             let y = unroll();
-            let cached = CASTS.with(|c| c.borrow().as_ref().map_or(0, |m| m.len()));
+            let cached = scoped_copies();
             (y, cached)
         };
         let g_once = grad_of(&once);
