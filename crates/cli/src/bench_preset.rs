@@ -107,6 +107,14 @@ pub(crate) fn time_updates(agent: &mut Agent, replay: &Replay, n: usize) -> Resu
     Ok(median(times))
 }
 
+/// An update's metrics without its timings: what the learner computed.
+fn learner_figures(m: &BTreeMap<String, f64>) -> BTreeMap<String, f64> {
+    m.iter()
+        .filter(|(k, _)| !k.starts_with("time/") && !k.ends_with("_ms"))
+        .map(|(k, v)| (k.clone(), *v))
+        .collect()
+}
+
 fn median(mut v: Vec<f64>) -> f64 {
     if v.is_empty() {
         return f64::NAN;
@@ -134,11 +142,17 @@ pub fn run(b: PresetBench) -> Result<()> {
     let threads = tch::get_num_threads();
     let mut totals = Vec::new();
     let mut parts: BTreeMap<&str, Vec<f64>> = BTreeMap::new();
+    // The first updates' losses and statistics, on the same seeded batches every call: two
+    // builds whose learners compute the same give the same figures, to float rounding.
+    let mut figures = Vec::new();
     for k in 0..b.updates + 2 {
         let t = Instant::now();
         let m = update(&mut agent, &replay, 0, k as u64, 0)?;
         if b.device.is_cuda() {
             tch::Cuda::synchronize(0);
+        }
+        if k < 2 {
+            figures.push(learner_figures(&m));
         }
         if k >= 2 {
             totals.push(t.elapsed().as_secs_f64() * 1e3);
@@ -204,7 +218,7 @@ pub fn run(b: PresetBench) -> Result<()> {
         "ops": counted.total.ops(), "gflop": flops / 1e9,
         "matmul_gflops_f32": rate_f32 / 1e9, "matmul_gflops_bf16": rate_bf16 / 1e9,
         "floor_ms": floor_ms, "update_over_floor": total_ms / floor_ms,
-        "parts": rows, "top_ops": top,
+        "parts": rows, "top_ops": top, "figures": figures,
     });
     if !b.json {
         println!(
