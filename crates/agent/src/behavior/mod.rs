@@ -279,33 +279,51 @@ impl ActorCritic {
         let no_graph = || (!through_dynamics).then(tch::no_grad_guard);
         let mut s = start.detach();
         let mut feats = vec![s.feat()];
+        // The actions as the model and the reward take them (clipped), and under REINFORCE
+        // alone as drawn, for their log-densities.
         let mut actions = Vec::new();
+        let mut drawn = Vec::new();
         let mut entropies = Vec::new();
         let mut logps = Vec::new();
-        // Per step, 1 for each dimension the policy chooses there and 0 for each it holds
-        // (`action_hold`; all 1 without it): held dimensions take neither REINFORCE's
-        // score nor the entropy bonus, their choice was made before.
-        let mut chosen = Vec::new();
+        // [H, A]: per step, 1 for each dimension the policy chooses there and 0 for each
+        // it holds (`action_hold`; all 1 without it): held dimensions take neither
+        // REINFORCE's score nor the entropy bonus, their choice was made before.
+        let chosen: Vec<f32> = (0..h as u64)
+            .flat_map(|t| self.hold.chosen_mask(self.act_dim as usize, t))
+            .collect();
+        let chosen = Tensor::from_slice(&chosen)
+            .reshape([h, self.act_dim])
+            .to_device(start.h.device());
         for t in 0..h {
-            let pi = self.policy_of_features(&wm.features(&feats.last().unwrap().detach()));
-            let mut a = match &dyn_scale {
-                _ if !through_dynamics => pi.rsample().detach(),
-                None => pi.rsample(),
-                Some(w) => scale_gradient(&pi.rsample(), w),
+            let feat_t = wm.features(&feats.last().unwrap().detach());
+            let mut a = if through_dynamics {
+                let pi = self.policy_of_features(&feat_t);
+                let a = match &dyn_scale {
+                    None => pi.rsample(),
+                    Some(w) => scale_gradient(&pi.rsample(), w),
+                };
+                entropies.push(pi.entropy_dims());
+                if reinforce {
+                    // The density of the sample as drawn: its gradient reaches the
+                    // policy's mean and spread only, not the sample (that is the
+                    // dynamics' share).
+                    let lp = pi.log_prob_dims(&a.detach()) * score_w * chosen.get(t);
+                    logps.push(lp.sum_dim_intlist(-1, false, Kind::Float));
+                }
+                a
+            } else {
+                // REINFORCE alone: the rollout only draws; the policy's densities and
+                // entropies are taken after it in one pass over all its steps, whose
+                // backward is then one graph instead of one per step.
+                let _g = tch::no_grad_guard();
+                self.policy_of_features(&feat_t).sample()
             };
             if let Some(prev) = actions.last().filter(|_| self.hold.is_active()) {
                 a = self.hold.apply(&a, prev, None, t as u64);
             }
-            let mask = Tensor::from_slice(&self.hold.chosen_mask(self.act_dim as usize, t as u64))
-                .to_device(a.device());
-            entropies.push(pi.entropy_dims());
-            if reinforce {
-                // The density of the sample as drawn: its gradient reaches the policy's
-                // mean and spread only, not the sample (that is the dynamics' share).
-                let lp = pi.log_prob_dims(&a.detach()) * score_w * &mask;
-                logps.push(lp.sum_dim_intlist(-1, false, Kind::Float));
+            if !through_dynamics {
+                drawn.push(a.shallow_clone());
             }
-            chosen.push(mask);
             // The world clips actions to [-1, 1] and the replay holds them clipped, so the
             // model has never seen an action beyond its range: imagination clips too, or
             // the policy could exploit what the model makes up for a steer of 1.5. The
@@ -326,6 +344,18 @@ impl ActorCritic {
         let feat = wm.features(&Tensor::stack(&feats, 0));
         let act = Tensor::stack(&actions, 0); // [H, N, A]
         let next = feat.narrow0(1, h);
+        // [H, N, A] and [H, N].
+        let (ent, logp) = if through_dynamics {
+            let logp = reinforce.then(|| Tensor::stack(&logps, 0));
+            (Tensor::stack(&entropies, 0), logp)
+        } else {
+            let pi = self.policy_of_features(&feat.narrow0(0, h));
+            let logp = reinforce.then(|| {
+                let lp = pi.log_prob_dims(&Tensor::stack(&drawn, 0)) * score_w;
+                (lp * chosen.unsqueeze(1)).sum_dim_intlist(-1, false, Kind::Float)
+            });
+            (pi.entropy_dims(), logp)
+        };
         // DreamerV3's returns take their values from the critic itself (DreamerV2's from
         // the slow one): then one forward of the critic over every imagined state serves
         // both the returns (its value, with the states' gradient through the dynamics)
@@ -374,15 +404,14 @@ impl ActorCritic {
         };
         let base = values.narrow(0, 0, h).detach();
         let adv = (&ret - &base) / scale;
-        let ent = Tensor::stack(&entropies, 0);
         // [H, 1, A]: the entropies that count toward the bonus.
-        let ent_chosen = &ent * Tensor::stack(&chosen, 0).unsqueeze(1);
+        let ent_chosen = &ent * chosen.unsqueeze(1);
         // REINFORCE's score, weighted in the log-probabilities, and the advantage itself,
         // whose gradient reaches the policy through the samples only, scaled there.
-        let actor_obj = match (reinforce, through_dynamics) {
-            (true, true) => Tensor::stack(&logps, 0) * adv.detach() + &adv,
-            (true, false) => Tensor::stack(&logps, 0) * adv.detach(),
-            _ => adv.shallow_clone(),
+        let actor_obj = match (&logp, through_dynamics) {
+            (Some(lp), true) => lp * adv.detach() + &adv,
+            (Some(lp), false) => lp * adv.detach(),
+            (None, _) => adv.shallow_clone(),
         };
         // [H, N, A] -> the bonus [H, N].
         let bonus = ent_chosen.sum_dim_intlist(-1, false, Kind::Float) * self.cfg.entropy;
@@ -783,6 +812,38 @@ mod tests {
         assert!(m["ac/return"] > 0.0);
         // The slow critic follows the critic.
         assert!(ac.updates == updates);
+    }
+
+    /// Imagination under REINFORCE takes the policy's densities and entropies in one pass
+    /// over all its steps: the policy over [H, N] features must give, step by step, those
+    /// of the policy over each step's [N], binned and normal alike.
+    #[test]
+    fn the_policy_over_all_steps_is_the_policy_of_each_step() {
+        let _torch = crate::torch_serial();
+        let (model, optim, wm) = tiny_setup(8);
+        for bins in [vec![], vec![vec![-0.5, 0.0, 0.5], vec![-1.0, 1.0]]] {
+            let cfg = ActorCriticConfig {
+                action_bins: bins,
+                ..Default::default()
+            };
+            let ac = ActorCritic::new(&model, &cfg, &optim, 2, Device::Cpu);
+            let (h, n) = (3, 8);
+            let s = wm.initial(h * n).detach();
+            let feat =
+                s.feat().reshape([h, n, -1]) + Tensor::randn([h, n, 1], (Kind::Float, Device::Cpu));
+            let all = ac.policy(&feat);
+            let acts: Vec<Tensor> = (0..h).map(|t| ac.policy(&feat.get(t)).sample()).collect();
+            let a = Tensor::stack(&acts, 0);
+            let (lp, ent) = (all.log_prob_dims(&a), all.entropy_dims());
+            assert_eq!(lp.size(), [h, n, 2]);
+            for t in 0..h {
+                let one = ac.policy(&feat.get(t));
+                let close =
+                    |x: &Tensor, y: &Tensor| f64::try_from((x - y).abs().max()).unwrap() < 1e-5;
+                assert!(close(&lp.get(t), &one.log_prob_dims(&acts[t as usize])));
+                assert!(close(&ent.get(t), &one.entropy_dims()));
+            }
+        }
     }
 
     #[test]

@@ -20,6 +20,14 @@ impl Policy {
         }
     }
 
+    /// A sample with no gradient path, from the same draws as `rsample`.
+    pub fn sample(&self) -> Tensor {
+        match self {
+            Policy::Normal(d) => d.rsample().detach(),
+            Policy::Binned(d) => d.sample(),
+        }
+    }
+
     /// The greedy action: the normal's mean, or each dimension's most likely value.
     pub fn mode(&self) -> Tensor {
         match self {

@@ -242,10 +242,8 @@ impl Binned {
             .zip(&self.dims)
             .zip(&self.values)
             .map(|((h, dist), v)| {
-                let pick =
-                    |w: &Tensor| (w.squeeze_dim(-2) * v).sum_dim_intlist(-1, true, Kind::Float);
-                let ev = pick(&dist.probs);
-                pick(h) + (&ev - ev.detach())
+                let ev = pick(&dist.probs, v);
+                pick(h, v) + (&ev - ev.detach())
             })
             .collect();
         Tensor::cat(&cols, -1)
@@ -254,6 +252,18 @@ impl Binned {
     /// A sample [N, A]; its gradient reaches the probabilities (straight-through).
     pub fn rsample(&self) -> Tensor {
         self.to_values(self.dims.iter().map(OneHot::sample_hard).collect())
+    }
+
+    /// A sample [N, A] with no gradient path: `rsample`'s values from the same draws,
+    /// without its straight-through term.
+    pub fn sample(&self) -> Tensor {
+        let cols: Vec<Tensor> = self
+            .dims
+            .iter()
+            .zip(&self.values)
+            .map(|(dist, v)| pick(&dist.sample_hard(), v))
+            .collect();
+        Tensor::cat(&cols, -1)
     }
 
     /// The most likely value of each dimension [N, A].
@@ -316,6 +326,12 @@ impl Binned {
             .collect();
         Tensor::cat(&cols, -1)
     }
+}
+
+/// The value [N, 1] that weights `w` [N, 1, K] put on values `v` [K]: the chosen one where
+/// `w` is one-hot.
+fn pick(w: &Tensor, v: &Tensor) -> Tensor {
+    (w.squeeze_dim(-2) * v).sum_dim_intlist(-1, true, Kind::Float)
 }
 
 /// The index [N, 1] of the value in `v` [K] nearest to dimension `d` of actions `a` [N, A].
@@ -443,6 +459,26 @@ mod tests {
         let (d, logits, _) = binned(0.0);
         d.rsample().sum(Kind::Float).backward();
         close(&logits.grad(), &[-0.25, 0.0, 0.25, -0.1875, 0.1875], 1e-6);
+    }
+
+    #[test]
+    fn binned_sample_is_rsample_without_its_gradient_path() {
+        let _torch = crate::torch_serial();
+        let (d, _, _) = binned(0.01);
+        let values = vec![t(&[-1.0, 0.0, 1.0]), t(&[-0.5, 0.5])];
+        let logits = t(&[0.0, 2f32.ln(), 0.0, 0.0, 3f32.ln()])
+            .unsqueeze(0)
+            .repeat([500, 1])
+            .set_requires_grad(true);
+        let many = Binned::new(&logits, &values, 0.01);
+        for d in [&d, &many] {
+            tch::manual_seed(21);
+            let r = d.rsample();
+            tch::manual_seed(21);
+            let s = d.sample();
+            assert!(r.requires_grad() && !s.requires_grad());
+            assert!(s.equal(&r.detach()), "{s:?} against {r:?}");
+        }
     }
 
     #[test]
