@@ -204,10 +204,10 @@ pub fn run(b: PresetBench) -> Result<()> {
     }
     let flops = counted.total.flops() as f64;
     let floor_ms = flops / rate * 1e3;
-    let top: Vec<_> = counted
+    // Every operation by name, the most time first; the text output shows the first 15.
+    let by_name: Vec<_> = counted
         .by_name
         .iter()
-        .take(25)
         .map(|o| serde_json::json!({"op": o.name, "calls": o.calls, "ms": o.ms}))
         .collect();
     let v = serde_json::json!({
@@ -218,7 +218,7 @@ pub fn run(b: PresetBench) -> Result<()> {
         "ops": counted.total.ops(), "gflop": flops / 1e9,
         "matmul_gflops_f32": rate_f32 / 1e9, "matmul_gflops_bf16": rate_bf16 / 1e9,
         "floor_ms": floor_ms, "update_over_floor": total_ms / floor_ms,
-        "parts": rows, "top_ops": top, "figures": figures,
+        "parts": rows, "ops_by_name": by_name, "figures": figures,
     });
     if !b.json {
         println!(
