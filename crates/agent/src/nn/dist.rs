@@ -464,13 +464,8 @@ mod tests {
     #[test]
     fn binned_sample_is_rsample_without_its_gradient_path() {
         let _torch = crate::torch_serial();
-        let (d, _, _) = binned(0.01);
-        let values = vec![t(&[-1.0, 0.0, 1.0]), t(&[-0.5, 0.5])];
-        let logits = t(&[0.0, 2f32.ln(), 0.0, 0.0, 3f32.ln()])
-            .unsqueeze(0)
-            .repeat([500, 1])
-            .set_requires_grad(true);
-        let many = Binned::new(&logits, &values, 0.01);
+        let (d, logits, values) = binned(0.01);
+        let many = Binned::new(&logits.repeat([500, 1]), &values, 0.01);
         for d in [&d, &many] {
             tch::manual_seed(21);
             let r = d.rsample();
