@@ -88,6 +88,15 @@ fn batch_of(agent: &Agent, seqs: &[Vec<&Stored>], task: usize) -> (Batch, Tensor
     (batch, real_reward, last)
 }
 
+/// An update's metrics without its timings (`time/...`, `..._ms`): what the learner
+/// computed, which two builds of the same learner give alike on the same batches.
+pub fn learner_figures(m: &BTreeMap<String, f64>) -> BTreeMap<String, f64> {
+    m.iter()
+        .filter(|(k, _)| !k.starts_with("time/") && !k.ends_with("_ms"))
+        .map(|(k, v)| (k.clone(), *v))
+        .collect()
+}
+
 /// One update: a batch from the replay, the world model, then the actor-critic from the
 /// batch's posterior states.
 pub fn update(
@@ -375,10 +384,7 @@ mod tests {
             assert!(n >= at_least, "{sets:?}, exploring {explore}: {n} gathered");
             assert!(gathered.contains_key("ac/return"));
             assert_eq!(explore, gathered.contains_key("explore/curiosity_loss"));
-            for (k, v) in &whole {
-                if k.starts_with("time/") || k.ends_with("_ms") {
-                    continue;
-                }
+            for (k, v) in &learner_figures(&whole) {
                 let g = gathered[k];
                 assert!(
                     (v - g).abs() <= 1e-4 * v.abs().max(1.0),

@@ -13,7 +13,7 @@ use indrive_agent::config::{Algo, Config};
 use indrive_agent::nn::layers::Compute;
 use indrive_agent::profile::{self, OpCount};
 use indrive_agent::replay::{Replay, Stored};
-use indrive_agent::update::update;
+use indrive_agent::update::{learner_figures, update};
 use indrive_world::env::VECTOR;
 use indrive_world::sensor::classes::NUM_CLASSES;
 use rand::{Rng, SeedableRng};
@@ -105,14 +105,6 @@ pub(crate) fn time_updates(agent: &mut Agent, replay: &Replay, n: usize) -> Resu
         }
     }
     Ok(median(times))
-}
-
-/// An update's metrics without its timings: what the learner computed.
-fn learner_figures(m: &BTreeMap<String, f64>) -> BTreeMap<String, f64> {
-    m.iter()
-        .filter(|(k, _)| !k.starts_with("time/") && !k.ends_with("_ms"))
-        .map(|(k, v)| (k.clone(), *v))
-        .collect()
 }
 
 fn median(mut v: Vec<f64>) -> f64 {
