@@ -100,7 +100,9 @@ enum SimCommand {
         map: String,
         #[arg(long, default_value_t = 50)]
         vehicles: usize,
-        #[arg(long, default_value_t = 5000)]
+        /// Steps of the one-thread run (the all-threads run takes twice as many), taken in
+        /// slices in turn with the others
+        #[arg(long, default_value_t = 20000)]
         steps: u64,
         /// A Python with highway-env, to measure the peer in the same run (default:
         /// python3 when it can import highway_env)
@@ -246,74 +248,158 @@ fn sim_run(
     Ok(())
 }
 
-fn bench_one_thread(town: &Arc<Town>, cfg: &WorldConfig, steps: u64, seed: u64) -> Result<f64> {
-    let mut env = DrivingEnv::new(Arc::clone(town), cfg.clone())?;
-    let mut rng = ChaCha8Rng::seed_from_u64(seed);
-    // The observation goes into buffers kept from step to step, as the Python worlds and
-    // `VecEnv::step_into` write it.
-    let (mut view, mut vector) = (vec![0u8; env.view_len()], vec![0f32; VECTOR]);
-    env.reset_into(seed, &mut view, &mut vector);
-    let t0 = Instant::now();
-    for _ in 0..steps {
-        // Each step renders the full observation.
-        let a = env.bench_action(rand::Rng::gen_bool(&mut rng, 0.5));
-        let out = env.step_into(&a, &mut view, &mut vector)?;
-        std::hint::black_box((&view, &vector));
-        if out.end.is_some() {
-            env.reset_into(rand::Rng::gen(&mut rng), &mut view, &mut vector);
-        }
-    }
-    Ok(steps as f64 / t0.elapsed().as_secs_f64())
+/// One world stepped on the calling thread, its observation written into buffers kept from
+/// step to step, as the Python worlds and `VecEnv::step_into` write it.
+struct OneWorld {
+    env: DrivingEnv,
+    rng: ChaCha8Rng,
+    view: Vec<u8>,
+    vector: Vec<f32>,
 }
 
-/// Steps per second of one world per thread, each stepped by its own thread as in
-/// `bench_one_thread`, started together and sharing nothing but the town, summed: the
-/// machine's own ceiling for `VecEnv`, whose threads share its caches, memory and host.
-fn bench_independent(
+impl OneWorld {
+    fn new(town: &Arc<Town>, cfg: &WorldConfig, seed: u64) -> Result<Self> {
+        let mut env = DrivingEnv::new(Arc::clone(town), cfg.clone())?;
+        let (mut view, mut vector) = (vec![0u8; env.view_len()], vec![0f32; VECTOR]);
+        env.reset_into(seed, &mut view, &mut vector);
+        let rng = ChaCha8Rng::seed_from_u64(seed);
+        Ok(OneWorld {
+            env,
+            rng,
+            view,
+            vector,
+        })
+    }
+
+    /// Seconds for `steps` steps, each rendering the full observation.
+    fn run(&mut self, steps: u64) -> Result<f64> {
+        let t0 = Instant::now();
+        for _ in 0..steps {
+            let a = self
+                .env
+                .bench_action(rand::Rng::gen_bool(&mut self.rng, 0.5));
+            let out = self.env.step_into(&a, &mut self.view, &mut self.vector)?;
+            std::hint::black_box((&self.view, &self.vector));
+            if out.end.is_some() {
+                let seed = rand::Rng::gen(&mut self.rng);
+                self.env.reset_into(seed, &mut self.view, &mut self.vector);
+            }
+        }
+        Ok(t0.elapsed().as_secs_f64())
+    }
+}
+
+/// `n` worlds stepped by `VecEnv` on all the pool's threads.
+struct AllWorlds {
+    venv: VecEnv,
+    view: Vec<u8>,
+    vector: Vec<f32>,
+    round: u64,
+}
+
+impl AllWorlds {
+    fn new(town: &Arc<Town>, cfg: &WorldConfig, n: usize) -> Result<Self> {
+        let mut venv = VecEnv::new(Arc::clone(town), cfg.clone(), n)?;
+        let (mut view, mut vector) = (vec![0u8; n * venv.view_len()], vec![0f32; n * VECTOR]);
+        venv.reset_into(0, &mut view, &mut vector);
+        Ok(AllWorlds {
+            venv,
+            view,
+            vector,
+            round: 0,
+        })
+    }
+
+    /// Seconds for `rounds` steps of every world.
+    fn run(&mut self, rounds: u64) -> Result<f64> {
+        let t0 = Instant::now();
+        for _ in 0..rounds {
+            // The same driver mix as the one-thread run: autopilot every other step.
+            let autopilot = self.round.is_multiple_of(2);
+            self.round += 1;
+            let policy = |e: &mut DrivingEnv, _| e.bench_action(autopilot);
+            let out = self.venv.step_into_with(
+                policy,
+                &mut self.view,
+                &mut self.vector,
+                Autoreset::NextStep,
+            )?;
+            std::hint::black_box((out, &self.view, &self.vector));
+        }
+        Ok(t0.elapsed().as_secs_f64())
+    }
+}
+
+/// Slices the runs are cut into, taken in turn: a neighbour's burst or a change of clock
+/// on a shared machine then slows every run alike, and their ratios hold where runs seconds
+/// apart differ by tens of percent.
+const BENCH_SLICES: u64 = 40;
+
+/// Steps per second, measured in alternating slices of `steps` steps in all for one world
+/// on the calling thread, twice that for `n` worlds on all threads (`VecEnv`), and `steps`
+/// per thread for one world per thread stepped by its own thread, sharing nothing but the
+/// town (the machine's own ceiling for `VecEnv`, whose threads share its caches, memory
+/// and host), their rates summed.
+struct BenchRates {
+    one: f64,
+    all: f64,
+    independent: f64,
+}
+
+fn bench_rates(
     town: &Arc<Town>,
     cfg: &WorldConfig,
     steps: u64,
+    n: usize,
     threads: usize,
-) -> Result<f64> {
-    let start = std::sync::Barrier::new(threads);
-    let rates: Vec<Result<f64>> = std::thread::scope(|s| {
-        let runs: Vec<_> = (0..threads as u64)
-            .map(|k| {
-                let start = &start;
-                s.spawn(move || {
-                    start.wait();
-                    bench_one_thread(town, cfg, steps, k)
+) -> Result<BenchRates> {
+    let mut one = OneWorld::new(town, cfg, 0)?;
+    let mut all = AllWorlds::new(town, cfg, n)?;
+    let mut apart = (0..threads as u64)
+        .map(|k| OneWorld::new(town, cfg, k + 1))
+        .collect::<Result<Vec<_>>>()?;
+    let one_steps = (steps / BENCH_SLICES).max(1);
+    let all_rounds = (2 * steps / BENCH_SLICES / n as u64).max(1);
+    let (mut one_s, mut all_s) = (0.0, 0.0);
+    let mut apart_s = vec![0.0; threads];
+    // Slice 0 warms the caches and the pool, untimed.
+    for slice in 0..=BENCH_SLICES {
+        let o = one.run(one_steps)?;
+        let a = all.run(all_rounds)?;
+        let start = std::sync::Barrier::new(threads);
+        let p: Vec<Result<f64>> = std::thread::scope(|s| {
+            let runs: Vec<_> = apart
+                .iter_mut()
+                .map(|w| {
+                    let start = &start;
+                    s.spawn(move || {
+                        start.wait();
+                        w.run(one_steps)
+                    })
                 })
-            })
-            .collect();
-        runs.into_iter()
-            .map(|r| {
-                r.join()
-                    .unwrap_or_else(|_| bail!("a bench thread panicked"))
-            })
-            .collect()
-    });
-    rates.into_iter().sum()
-}
-
-fn bench_all_threads(town: &Arc<Town>, cfg: &WorldConfig, steps: u64, n: usize) -> Result<f64> {
-    let mut venv = VecEnv::new(Arc::clone(town), cfg.clone(), n)?;
-    let (mut view, mut vector) = (vec![0u8; n * venv.view_len()], vec![0f32; n * VECTOR]);
-    venv.reset_into(0, &mut view, &mut vector);
-    let rounds = (steps / n as u64).max(1);
-    let t0 = Instant::now();
-    for k in 0..rounds {
-        // The same driver mix as the one-thread run: autopilot every other step.
-        let policy = |e: &mut DrivingEnv, _| e.bench_action(k % 2 == 0);
-        let out = venv.step_into_with(policy, &mut view, &mut vector, Autoreset::NextStep)?;
-        std::hint::black_box((out, &view, &vector));
+                .collect();
+            runs.into_iter()
+                .map(|r| {
+                    r.join()
+                        .unwrap_or_else(|_| bail!("a bench thread panicked"))
+                })
+                .collect()
+        });
+        if slice > 0 {
+            one_s += o;
+            all_s += a;
+            for (t, p) in apart_s.iter_mut().zip(p) {
+                *t += p?;
+            }
+        }
     }
-    Ok((rounds * n as u64) as f64 / t0.elapsed().as_secs_f64())
+    let timed = BENCH_SLICES as f64;
+    Ok(BenchRates {
+        one: timed * one_steps as f64 / one_s,
+        all: timed * (all_rounds * n as u64) as f64 / all_s,
+        independent: apart_s.iter().map(|t| timed * one_steps as f64 / t).sum(),
+    })
 }
-
-/// Rounds of the bench: each runs one thread, then all threads, and the best of each
-/// counts, so that a neighbour's burst on a shared machine slows one round, not the figure.
-const BENCH_ROUNDS: usize = 3;
 
 fn sim_bench(
     map: &str,
@@ -330,12 +416,11 @@ fn sim_bench(
     let town = Town::new(load_map(map)?, cfg.bev.res);
     let spec = DrivingEnv::new(Arc::clone(&town), cfg.clone())?.spec();
     let threads = rayon::current_num_threads();
-    let (mut one, mut all, mut independent) = (0f64, 0f64, 0f64);
-    for _ in 0..BENCH_ROUNDS {
-        one = one.max(bench_one_thread(&town, &cfg, steps, 0)?);
-        all = all.max(bench_all_threads(&town, &cfg, steps * 2, worlds)?);
-        independent = independent.max(bench_independent(&town, &cfg, steps, threads)?);
-    }
+    let BenchRates {
+        one,
+        all,
+        independent,
+    } = bench_rates(&town, &cfg, steps, worlds, threads)?;
 
     let mut v = serde_json::json!({
         "map": map,
