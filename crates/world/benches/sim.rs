@@ -1,6 +1,6 @@
 //! One step of the driving world with 50 cars and the full 4 x 128 x 128 observation, and
 //! the view's rendering alone at four headings (the raster walk runs along the layer's rows
-//! heading east and across them heading north).
+//! heading east and across them heading north), and an episode's start.
 //! `cargo bench -p indrive-world --bench sim`; `indrive sim bench MAP` prints steps/s
 //! beside highway-env.
 
@@ -71,6 +71,22 @@ fn step_as_sim_bench(c: &mut Criterion) {
     });
 }
 
+/// An episode's start in CARLA's Town01: spawning the 50 cars, planning the route and
+/// drawing the first frames. `VecEnv` steps a world that starts an episode beside the
+/// others that step, so a start far above a step leaves the other threads waiting.
+fn reset_as_sim_bench(c: &mut Criterion) {
+    let mut env = world_with_50_cars("carla-town01");
+    let (mut view, mut vector) = (vec![0u8; env.view_len()], vec![0f32; VECTOR]);
+    let mut seed = 0;
+    c.bench_function("reset carla-town01 50 cars", |b| {
+        b.iter(|| {
+            seed += 1;
+            env.reset_into(seed, &mut view, &mut vector);
+            black_box(view[0])
+        })
+    });
+}
+
 fn render(c: &mut Criterion) {
     use indrive_world::sensor::bev::{render, BevConfig, Scene};
     use indrive_world::sensor::raster::StaticLayers;
@@ -120,5 +136,5 @@ fn render(c: &mut Criterion) {
     }
 }
 
-criterion_group!(benches, step, step_as_sim_bench, render);
+criterion_group!(benches, step, step_as_sim_bench, reset_as_sim_bench, render);
 criterion_main!(benches);
