@@ -218,6 +218,7 @@ impl Runner<'_> {
                 collisions: r.collisions,
                 overridden_decisions: self.overridden_behind(model, run)?,
                 success_distance_m: None,
+                success_speed_m_s: None,
             };
             indrive_world::atomic_write(&path, serde_json::to_string_pretty(&row)?.as_bytes())?;
             self.timing.add("evaluation", t.elapsed().as_secs_f64())?;

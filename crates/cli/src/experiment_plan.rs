@@ -97,6 +97,10 @@ pub struct Row {
     /// episode succeeded or the ends were not written.
     #[serde(skip)]
     pub success_distance_m: Option<f64>,
+    /// The successful episodes' speed, their metres over their seconds (m/s), read with
+    /// `success_distance_m`.
+    #[serde(skip)]
+    pub success_speed_m_s: Option<f64>,
 }
 
 /// The agents of Table II, in the report's order.

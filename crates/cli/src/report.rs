@@ -41,7 +41,10 @@ pub fn read_rows(dir: &Path) -> Result<Vec<Row>> {
                 .with_context(|| format!("{}: not a result row", p.display()))?;
             let ends = dir.join("ends").join(format!("{}.csv", row.id));
             if ends.exists() {
-                row.success_distance_m = success_metres(&ends)?;
+                if let Some(d) = success_drive(&ends)? {
+                    row.success_distance_m = Some(d.metres);
+                    row.success_speed_m_s = Some(d.speed_m_s);
+                }
             }
             rows.push(row);
         }
@@ -55,9 +58,10 @@ pub fn read_rows(dir: &Path) -> Result<Vec<Row>> {
     Ok(rows)
 }
 
-/// Mean `metres` of the episodes whose `end` is `success` in an episode-ends CSV (as
-/// `indrive eval --ends` writes it); None where none succeeded.
-pub fn success_metres(path: &Path) -> Result<Option<f64>> {
+/// How the successful episodes of an episode-ends CSV (as `indrive eval --ends` writes
+/// it) drove: their mean `metres`, and their speed (their metres over their `seconds`, all
+/// of them together, m/s). None where none succeeded.
+pub fn success_drive(path: &Path) -> Result<Option<SuccessDrive>> {
     let text =
         std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
     let mut lines = text.lines();
@@ -68,21 +72,34 @@ pub fn success_metres(path: &Path) -> Result<Option<f64>> {
             .position(|h| *h == name)
             .ok_or_else(|| anyhow!("{}: no `{name}` column in its header", path.display()))
     };
-    let (end, metres) = (column("end")?, column("metres")?);
-    let (mut sum, mut n) = (0.0, 0u64);
+    let (end, metres, seconds) = (column("end")?, column("metres")?, column("seconds")?);
+    let (mut m_sum, mut s_sum, mut n) = (0.0, 0.0, 0u64);
     for (i, line) in lines.enumerate() {
         let fields: Vec<&str> = line.split(',').collect();
         if fields.get(end) != Some(&"success") {
             continue;
         }
-        let m: f64 = fields
-            .get(metres)
-            .and_then(|m| m.parse().ok())
-            .ok_or_else(|| anyhow!("{} line {}: no number of metres", path.display(), i + 2))?;
-        sum += m;
+        let number = |col: usize, what: &str| -> Result<f64> {
+            fields
+                .get(col)
+                .and_then(|v| v.parse().ok())
+                .ok_or_else(|| anyhow!("{} line {}: no number of {what}", path.display(), i + 2))
+        };
+        m_sum += number(metres, "metres")?;
+        s_sum += number(seconds, "seconds")?;
         n += 1;
     }
-    Ok((n > 0).then(|| sum / n as f64))
+    Ok((n > 0).then(|| SuccessDrive {
+        metres: m_sum / n as f64,
+        speed_m_s: if s_sum > 0.0 { m_sum / s_sum } else { 0.0 },
+    }))
+}
+
+/// The successful episodes' mean distance and speed (`success_drive`).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SuccessDrive {
+    pub metres: f64,
+    pub speed_m_s: f64,
 }
 
 /// (env steps, value) of `key` in each line of a run's metrics.jsonl that has it.
@@ -180,6 +197,12 @@ fn by_collider(collisions: &std::collections::BTreeMap<String, u64>) -> String {
 fn success_cell(r: &Row) -> String {
     r.success_distance_m
         .map_or("-".into(), |m| format!("{m:.0}"))
+}
+
+/// A row's speed over its successful episodes (m/s), or "-" where none succeeded.
+fn success_speed_cell(r: &Row) -> String {
+    r.success_speed_m_s
+        .map_or("-".into(), |v| format!("{v:.1}"))
 }
 
 fn pct(x: f64) -> String {
@@ -331,19 +354,19 @@ pub fn write(dir: &Path, plan: &Plan, tasks: &[Task]) -> Result<PathBuf> {
         "SR: episodes that reach their step budget with no infraction (%); IR: episodes ended by \
          a collision, wrong-way driving or leaving the road (%); stalls end an episode too and \
          count in neither. Return: mean episode return under the task's reward; m driven: mean \
-         distance per episode; m per success: mean distance of the successful episodes (a \
-         success that creeps drives little). Overridden: decisions after the random prefill, in the training \
+         distance per episode; m per success and m/s per success: mean distance of the \
+         successful episodes and their speed (a success that creeps drives little, slowly). Overridden: decisions after the random prefill, in the training \
          runs behind the agent, whose action was not its policy's own sample.\n"
     )?;
     for &task in tasks {
         writeln!(md, "### {}\n", task_title(task))?;
         writeln!(
             md,
-            "| model | exploration steps | task steps | eval episodes | SR seen | IR seen | return seen | m driven seen | m per success seen | SR unseen | IR unseen | return unseen | m driven unseen | m per success unseen | overridden | end causes (seen; unseen) |"
+            "| model | exploration steps | task steps | eval episodes | SR seen | IR seen | return seen | m driven seen | m per success seen | m/s per success seen | SR unseen | IR unseen | return unseen | m driven unseen | m per success unseen | m/s per success unseen | overridden | end causes (seen; unseen) |"
         )?;
         writeln!(
             md,
-            "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"
+            "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"
         )?;
         for (key, name) in MODELS {
             let get = |town: &str| {
@@ -367,7 +390,7 @@ pub fn write(dir: &Path, plan: &Plan, tasks: &[Task]) -> Result<PathBuf> {
             };
             writeln!(
                 md,
-                "| {name} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {}; {} |",
+                "| {name} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {}; {} |",
                 any.explore_steps,
                 any.task_steps,
                 any.eval_episodes,
@@ -376,11 +399,13 @@ pub fn write(dir: &Path, plan: &Plan, tasks: &[Task]) -> Result<PathBuf> {
                 cell(s, |r| format!("{:.1}", r.mean_return)),
                 cell(s, |r| format!("{:.0}", r.mean_distance_m)),
                 cell(s, success_cell),
+                cell(s, success_speed_cell),
                 cell(u, |r| pct(r.success_rate)),
                 cell(u, |r| pct(r.infraction_rate)),
                 cell(u, |r| format!("{:.1}", r.mean_return)),
                 cell(u, |r| format!("{:.0}", r.mean_distance_m)),
                 cell(u, success_cell),
+                cell(u, success_speed_cell),
                 any.overridden_decisions,
                 cell(s, causes),
                 cell(u, causes),
@@ -502,7 +527,7 @@ pub fn write(dir: &Path, plan: &Plan, tasks: &[Task]) -> Result<PathBuf> {
 
     // Every number as CSV.
     let mut csv = String::from(
-        "model,task,town,map,explore_steps,task_steps,eval_episodes,success_rate,infraction_rate,mean_return,mean_distance_m,overridden_decisions,end_causes,success_distance_m\n",
+        "model,task,town,map,explore_steps,task_steps,eval_episodes,success_rate,infraction_rate,mean_return,mean_distance_m,overridden_decisions,end_causes,success_distance_m,success_speed_m_s\n",
     );
     for r in &rows {
         let causes: Vec<String> = r
@@ -512,7 +537,7 @@ pub fn write(dir: &Path, plan: &Plan, tasks: &[Task]) -> Result<PathBuf> {
             .collect();
         writeln!(
             csv,
-            "{},{},{},{},{},{},{},{},{},{},{},{},{},{}",
+            "{},{},{},{},{},{},{},{},{},{},{},{},{},{},{}",
             r.model,
             r.task,
             r.town,
@@ -528,6 +553,7 @@ pub fn write(dir: &Path, plan: &Plan, tasks: &[Task]) -> Result<PathBuf> {
             causes.join(";"),
             r.success_distance_m
                 .map_or(String::new(), |m| m.to_string()),
+            r.success_speed_m_s.map_or(String::new(), |v| v.to_string()),
         )?;
     }
     indrive_world::atomic_write(&dir.join("results.csv"), csv.as_bytes())?;
@@ -584,7 +610,7 @@ fn task_title(t: Task) -> &'static str {
 
 #[cfg(test)]
 mod tests {
-    use super::{by_collider, success_metres};
+    use super::{by_collider, success_drive, SuccessDrive};
     use std::collections::BTreeMap;
 
     #[test]
@@ -594,7 +620,7 @@ mod tests {
     }
 
     #[test]
-    fn metres_per_success_average_the_successful_episodes_only() {
+    fn metres_and_speed_per_success_count_the_successful_episodes_only() {
         let dir = std::env::temp_dir().join(format!("indrive-ends-{}", std::process::id()));
         std::fs::create_dir_all(&dir).unwrap();
         let file = |name: &str, text: &str| {
@@ -603,23 +629,36 @@ mod tests {
             p
         };
         // The columns in another order than `eval --ends` writes them: found by name.
+        // Successes of 120.5 m in 100 s and 79.5 m in 50 s: 100 m each on average, and
+        // 200 m in 150 s together; the collision's 400 m in 20 s count in neither.
         let ok = file(
             "ok.csv",
-            "metres,episode,end\n120.5,0,success\n400,1,collision\n79.5,2,success\n",
+            "metres,episode,end,seconds\n120.5,0,success,100\n400,1,collision,20\n79.5,2,success,50\n",
         );
-        assert_eq!(success_metres(&ok).unwrap(), Some(100.0));
-        let none = file("none.csv", "episode,end,metres\n0,off_road,12\n");
-        assert_eq!(success_metres(&none).unwrap(), None);
+        let d = success_drive(&ok).unwrap().unwrap();
+        assert_eq!(d.metres, 100.0);
+        assert!((d.speed_m_s - 200.0 / 150.0).abs() < 1e-12, "{d:?}");
+        let none = file("none.csv", "episode,end,metres,seconds\n0,off_road,12,3\n");
+        assert_eq!(success_drive(&none).unwrap(), None::<SuccessDrive>);
         let bad = file(
             "bad.csv",
-            "episode,end,metres\n0,success,12\n1,success,far\n",
+            "episode,end,metres,seconds\n0,success,12,100\n1,success,far,100\n",
         );
-        let e = success_metres(&bad).unwrap_err().to_string();
+        let e = success_drive(&bad).unwrap_err().to_string();
         assert!(e.contains("bad.csv line 3") && e.contains("metres"), "{e}");
-        let no_column = file("cols.csv", "episode,end\n0,success\n");
-        let e = success_metres(&no_column).unwrap_err().to_string();
+        let slow = file(
+            "slow.csv",
+            "episode,end,metres,seconds\n0,success,12,long\n",
+        );
+        let e = success_drive(&slow).unwrap_err().to_string();
         assert!(
-            e.contains("cols.csv") && e.contains("no `metres` column"),
+            e.contains("slow.csv line 2") && e.contains("seconds"),
+            "{e}"
+        );
+        let no_column = file("cols.csv", "episode,end,metres\n0,success,3\n");
+        let e = success_drive(&no_column).unwrap_err().to_string();
+        assert!(
+            e.contains("cols.csv") && e.contains("no `seconds` column"),
             "{e}"
         );
         std::fs::remove_dir_all(&dir).ok();

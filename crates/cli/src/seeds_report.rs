@@ -104,8 +104,8 @@ fn merge(exps: &[Experiment]) -> (String, String) {
         "Seeds {} (folders {}). Each figure is the mean over the seeds whose experiment has it, \
          with the least and the greatest in brackets; `seeds` says how many have it. Seen town \
          `{}`, unseen town `{}` (evaluation only); {} episodes per agent, town and seed. m per \
-         success: the mean distance of the successful episodes, over the seeds that had one (a \
-         success that creeps drives little).\n",
+         success and m/s per success: the mean distance of the successful episodes and their \
+         speed, over the seeds that had one (a success that creeps drives little, slowly).\n",
         seeds.join(", "),
         exps.iter()
             .map(|e| format!("`{}`", e.dir.display()))
@@ -116,7 +116,7 @@ fn merge(exps: &[Experiment]) -> (String, String) {
         plan.eval_episodes
     );
     let mut csv = String::from(
-        "model,task,town,seeds,success_mean,success_min,success_max,infraction_mean,infraction_min,infraction_max,distance_mean,distance_min,distance_max,overridden_decisions,success_distance_mean,success_distance_min,success_distance_max\n",
+        "model,task,town,seeds,success_mean,success_min,success_max,infraction_mean,infraction_min,infraction_max,distance_mean,distance_min,distance_max,overridden_decisions,success_distance_mean,success_distance_min,success_distance_max,success_speed_mean,success_speed_min,success_speed_max\n",
     );
     for task in Task::ALL {
         let t = task.short();
@@ -126,7 +126,7 @@ fn merge(exps: &[Experiment]) -> (String, String) {
         let _ = writeln!(md, "## {}\n", t.to_uppercase());
         let _ = writeln!(
             md,
-            "| model | seeds | SR seen | IR seen | m driven seen | m per success seen | SR unseen | IR unseen | m driven unseen | m per success unseen | overridden |\n|---|---|---|---|---|---|---|---|---|---|---|"
+            "| model | seeds | SR seen | IR seen | m driven seen | m per success seen | m/s per success seen | SR unseen | IR unseen | m driven unseen | m per success unseen | m/s per success unseen | overridden |\n|---|---|---|---|---|---|---|---|---|---|---|---|---|"
         );
         for (key, name) in MODELS {
             let of = |town: &str| -> Vec<&Row> {
@@ -148,19 +148,24 @@ fn merge(exps: &[Experiment]) -> (String, String) {
             let per_success = |rows: &[&Row]| -> Vec<f64> {
                 rows.iter().filter_map(|r| r.success_distance_m).collect()
             };
+            let speed_of_success = |rows: &[&Row]| -> Vec<f64> {
+                rows.iter().filter_map(|r| r.success_speed_m_s).collect()
+            };
             let overridden: u64 = s.iter().chain(&u).map(|r| r.overridden_decisions).sum();
             let _ = writeln!(
                 md,
-                "| {name} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {overridden} |",
+                "| {name} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {overridden} |",
                 s.len().max(u.len()),
                 cell(&vals(&s, |r| r.success_rate), 1),
                 cell(&vals(&s, |r| r.infraction_rate), 1),
                 cell(&vals(&s, |r| r.mean_distance_m), 0),
                 cell(&per_success(&s), 0),
+                cell(&speed_of_success(&s), 1),
                 cell(&vals(&u, |r| r.success_rate), 1),
                 cell(&vals(&u, |r| r.infraction_rate), 1),
                 cell(&vals(&u, |r| r.mean_distance_m), 0),
                 cell(&per_success(&u), 0),
+                cell(&speed_of_success(&u), 1),
             );
             for (town, rows) in [("seen", &s), ("unseen", &u)] {
                 if rows.is_empty() {
@@ -170,16 +175,19 @@ fn merge(exps: &[Experiment]) -> (String, String) {
                 let (im, ilo, ihi) = spread(&vals(rows, |r| r.infraction_rate));
                 let (dm, dlo, dhi) = spread(&vals(rows, |r| r.mean_distance_m));
                 let over: u64 = rows.iter().map(|r| r.overridden_decisions).sum();
-                let succ = per_success(rows);
-                let succ = if succ.is_empty() {
-                    ",,".to_string()
-                } else {
-                    let (m, lo, hi) = spread(&succ);
-                    format!("{m},{lo},{hi}")
+                let triple = |v: Vec<f64>| {
+                    if v.is_empty() {
+                        ",,".to_string()
+                    } else {
+                        let (m, lo, hi) = spread(&v);
+                        format!("{m},{lo},{hi}")
+                    }
                 };
+                let succ = triple(per_success(rows));
+                let speed = triple(speed_of_success(rows));
                 let _ = writeln!(
                     csv,
-                    "{key},{t},{town},{},{sm},{slo},{shi},{im},{ilo},{ihi},{dm},{dlo},{dhi},{over},{succ}",
+                    "{key},{t},{town},{},{sm},{slo},{shi},{im},{ilo},{ihi},{dm},{dlo},{dhi},{over},{succ},{speed}",
                     rows.len()
                 );
             }
@@ -304,6 +312,7 @@ mod tests {
                 collisions: BTreeMap::new(),
                 overridden_decisions: 0,
                 success_distance_m: None,
+                success_speed_m_s: None,
             };
             std::fs::write(
                 dir.join(format!("results/dreamerv3-lf-{town}.json")),
@@ -344,20 +353,22 @@ mod tests {
         assert!(md.contains("Seeds 1, 2"), "{md}");
         // SR seen: mean 67 of 48 and 86; m driven seen: 134 of 96 and 172; m per success
         // seen: 200 for seed 1 ((100 + 300) / 2), 400 for seed 2, so 300 (200-400); none
-        // in the unseen town.
+        // in the unseen town. m/s per success seen: 400 m in 200 s for seed 1, 800 m in
+        // 200 s for seed 2, so 3.0 (2.0-4.0).
         assert!(
-            md.contains("| DreamerV3 from scratch | 2 | 67.0 (48.0-86.0) | 33.0 (14.0-52.0) | 134 (96-172) | 300 (200-400) | 40.0 (30.0-50.0) | 60.0 (50.0-70.0) | 80 (60-100) | - | 0 |"),
+            md.contains("| DreamerV3 from scratch | 2 | 67.0 (48.0-86.0) | 33.0 (14.0-52.0) | 134 (96-172) | 300 (200-400) | 3.0 (2.0-4.0) | 40.0 (30.0-50.0) | 60.0 (50.0-70.0) | 80 (60-100) | - | - | 0 |"),
             "{md}"
         );
         let csv = std::fs::read_to_string(root.join("merged.csv")).unwrap();
         assert!(
-            csv.lines()
-                .any(|l| l == "dreamerv3,lf,seen,2,67,48,86,33,14,52,134,96,172,0,300,200,400"),
+            csv.lines().any(
+                |l| l == "dreamerv3,lf,seen,2,67,48,86,33,14,52,134,96,172,0,300,200,400,3,2,4"
+            ),
             "{csv}"
         );
         assert!(
             csv.lines()
-                .any(|l| l == "dreamerv3,lf,unseen,2,40,30,50,60,50,70,80,60,100,0,,,"),
+                .any(|l| l == "dreamerv3,lf,unseen,2,40,30,50,60,50,70,80,60,100,0,,,,,,"),
             "{csv}"
         );
         // The same seed twice, another plan, a folder that is no experiment: refused.
