@@ -217,8 +217,7 @@ impl Runner<'_> {
                 end_causes: r.end_causes,
                 collisions: r.collisions,
                 overridden_decisions: self.overridden_behind(model, run)?,
-                success_distance_m: None,
-                success_speed_m_s: None,
+                success: None,
             };
             indrive_world::atomic_write(&path, serde_json::to_string_pretty(&row)?.as_bytes())?;
             self.timing.add("evaluation", t.elapsed().as_secs_f64())?;

@@ -92,15 +92,19 @@ pub struct Row {
     /// own sample.
     #[serde(default)]
     pub overridden_decisions: u64,
-    /// Mean metres of the successful episodes, read from the evaluation's episode ends
-    /// (`ends/ID.csv`) by the report: a success that creeps drives little. None where no
-    /// episode succeeded or the ends were not written.
+    /// How the successful episodes drove, read from the evaluation's episode ends
+    /// (`ends/ID.csv`) by the report: a success that creeps drives little, slowly. None
+    /// where no episode succeeded or the ends were not written.
     #[serde(skip)]
-    pub success_distance_m: Option<f64>,
-    /// The successful episodes' speed, their metres over their seconds (m/s), read with
-    /// `success_distance_m`.
-    #[serde(skip)]
-    pub success_speed_m_s: Option<f64>,
+    pub success: Option<SuccessDrive>,
+}
+
+/// The successful episodes of an evaluation: their mean distance, and their speed (their
+/// metres over their seconds, all of them together).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SuccessDrive {
+    pub metres: f64,
+    pub speed_m_s: f64,
 }
 
 /// The agents of Table II, in the report's order.

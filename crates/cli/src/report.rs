@@ -10,7 +10,7 @@ use anyhow::{anyhow, Context, Result};
 use indrive_world::task::Task;
 use plotters::prelude::*;
 
-use crate::experiment_plan::{task_runs, Plan, Row, MODELS};
+use crate::experiment_plan::{task_runs, Plan, Row, SuccessDrive, MODELS};
 use indrive_agent::checkpoint::read_run_config as read_config;
 
 /// DejaVu Sans Mono (Bitstream Vera licence, assets/LICENSE_DEJAVU): the curves carry their
@@ -41,10 +41,7 @@ pub fn read_rows(dir: &Path) -> Result<Vec<Row>> {
                 .with_context(|| format!("{}: not a result row", p.display()))?;
             let ends = dir.join("ends").join(format!("{}.csv", row.id));
             if ends.exists() {
-                if let Some(d) = success_drive(&ends)? {
-                    row.success_distance_m = Some(d.metres);
-                    row.success_speed_m_s = Some(d.speed_m_s);
-                }
+                row.success = success_drive(&ends)?;
             }
             rows.push(row);
         }
@@ -59,8 +56,7 @@ pub fn read_rows(dir: &Path) -> Result<Vec<Row>> {
 }
 
 /// How the successful episodes of an episode-ends CSV (as `indrive eval --ends` writes
-/// it) drove: their mean `metres`, and their speed (their metres over their `seconds`, all
-/// of them together, m/s). None where none succeeded.
+/// it) drove, from its `end`, `metres` and `seconds` columns. None where none succeeded.
 pub fn success_drive(path: &Path) -> Result<Option<SuccessDrive>> {
     let text =
         std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
@@ -93,13 +89,6 @@ pub fn success_drive(path: &Path) -> Result<Option<SuccessDrive>> {
         metres: m_sum / n as f64,
         speed_m_s: if s_sum > 0.0 { m_sum / s_sum } else { 0.0 },
     }))
-}
-
-/// The successful episodes' mean distance and speed (`success_drive`).
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct SuccessDrive {
-    pub metres: f64,
-    pub speed_m_s: f64,
 }
 
 /// (env steps, value) of `key` in each line of a run's metrics.jsonl that has it.
@@ -195,14 +184,13 @@ fn by_collider(collisions: &std::collections::BTreeMap<String, u64>) -> String {
 
 /// A row's metres per successful episode, or "-" where none succeeded.
 fn success_cell(r: &Row) -> String {
-    r.success_distance_m
-        .map_or("-".into(), |m| format!("{m:.0}"))
+    r.success.map_or("-".into(), |d| format!("{:.0}", d.metres))
 }
 
 /// A row's speed over its successful episodes (m/s), or "-" where none succeeded.
 fn success_speed_cell(r: &Row) -> String {
-    r.success_speed_m_s
-        .map_or("-".into(), |v| format!("{v:.1}"))
+    r.success
+        .map_or("-".into(), |d| format!("{:.1}", d.speed_m_s))
 }
 
 fn pct(x: f64) -> String {
@@ -551,9 +539,8 @@ pub fn write(dir: &Path, plan: &Plan, tasks: &[Task]) -> Result<PathBuf> {
             r.mean_distance_m,
             r.overridden_decisions,
             causes.join(";"),
-            r.success_distance_m
-                .map_or(String::new(), |m| m.to_string()),
-            r.success_speed_m_s.map_or(String::new(), |v| v.to_string()),
+            r.success.map_or(String::new(), |d| d.metres.to_string()),
+            r.success.map_or(String::new(), |d| d.speed_m_s.to_string()),
         )?;
     }
     indrive_world::atomic_write(&dir.join("results.csv"), csv.as_bytes())?;

@@ -146,10 +146,14 @@ fn merge(exps: &[Experiment]) -> (String, String) {
                 rows.iter().map(|r| f(r)).collect()
             };
             let per_success = |rows: &[&Row]| -> Vec<f64> {
-                rows.iter().filter_map(|r| r.success_distance_m).collect()
+                rows.iter()
+                    .filter_map(|r| r.success.map(|d| d.metres))
+                    .collect()
             };
             let speed_of_success = |rows: &[&Row]| -> Vec<f64> {
-                rows.iter().filter_map(|r| r.success_speed_m_s).collect()
+                rows.iter()
+                    .filter_map(|r| r.success.map(|d| d.speed_m_s))
+                    .collect()
             };
             let overridden: u64 = s.iter().chain(&u).map(|r| r.overridden_decisions).sum();
             let _ = writeln!(
@@ -311,8 +315,7 @@ mod tests {
                 end_causes: BTreeMap::new(),
                 collisions: BTreeMap::new(),
                 overridden_decisions: 0,
-                success_distance_m: None,
-                success_speed_m_s: None,
+                success: None,
             };
             std::fs::write(
                 dir.join(format!("results/dreamerv3-lf-{town}.json")),
