@@ -9,7 +9,9 @@
 //! least gap to the car ahead over the horizon, as the model decodes it and as the
 //! physics gives it with the car ahead holding its speed, tells whether the model's
 //! dynamics see the car ahead coming; the continue head's chance of an end then says
-//! whether it reads a crash from a gap it does see.
+//! whether it reads a crash from a gap it does see. The states before a bend are probed
+//! apart too: there the imagined chance of going on, held against what really happened,
+//! tells whether the model sees the car leaving its lane where the lane turns.
 
 use anyhow::Result;
 use indrive_world::control::Controls;
@@ -36,12 +38,31 @@ fn closing_in(obs: &Observation) -> bool {
     (obs.vector[slot::GAP] as f64) < CLOSING_GAP && obs.vector[slot::CLOSING] as f64 > CLOSING_SPEED
 }
 
+/// A bend ahead: the route `BEARING_AHEAD` (8 m) on lies more than this off the car's
+/// heading (rad, about 14 degrees). On a straight lane a car 0.5 m off its centre sees
+/// the route at 0.06 rad; along an arc of 8 to 12 m radius, at 0.3 to 0.5.
+const BEND_BEARING: f64 = 0.25;
+
+/// Whether the route bends ahead (`BEND_BEARING`; never without a driving state).
+fn bend_ahead(obs: &Observation) -> bool {
+    (obs.vector[slot::BEARING] as f64).abs() > BEND_BEARING
+}
+
+/// The states a row is over: one in `every` of all, or every state closing in on the car
+/// ahead, or every state before a bend.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, serde::Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ProbeGroup {
+    All,
+    ClosingIn,
+    BendAhead,
+}
+
 /// One acceleration value's means over the probed states of one speed band.
 #[derive(Debug, Clone, PartialEq, serde::Serialize)]
 pub struct ProbeRow {
     pub speed_band: (f64, f64),
-    /// The band's states closing in on the car ahead (all met), or one in `every` of all.
-    pub closing_in: bool,
+    pub group: ProbeGroup,
     pub accel: f64,
     pub states: usize,
     /// The real speed at the probed states, m/s.
@@ -103,7 +124,7 @@ fn went_on(decisions: usize, end: Option<EndCause>, k: usize, horizon: usize) ->
 
 /// Drives `episodes` greedy episodes of `env` (seeds `seed`, `seed` + 1, ...), takes the
 /// posterior state every `every` decisions and at every decision closing in on the car
-/// ahead, and probes each of `accels` from all of them.
+/// ahead or before a bend, and probes each of `accels` from all of them.
 pub fn probe_accelerations(
     agent: &Agent,
     env: &mut dyn Env,
@@ -123,10 +144,12 @@ pub fn probe_accelerations(
         let mut taken_at: Vec<usize> = vec![];
         let (decisions, end) =
             greedy_episode(agent, env, seed.wrapping_add(ep), usize::MAX, &mut |d| {
-                // A state can be in both groups.
-                for (closing, taken) in
-                    [(false, d.k % every == every - 1), (true, closing_in(d.obs))]
-                {
+                // A state can be in several groups.
+                for (group, taken) in [
+                    (ProbeGroup::All, d.k % every == every - 1),
+                    (ProbeGroup::ClosingIn, closing_in(d.obs)),
+                    (ProbeGroup::BendAhead, bend_ahead(d.obs)),
+                ] {
                     if taken {
                         hs.push(d.state.h.shallow_clone());
                         zs.push(d.state.z.shallow_clone());
@@ -134,7 +157,7 @@ pub fn probe_accelerations(
                         gaps.push(d.obs.vector[slot::GAP] as f64);
                         closings.push(d.obs.vector[slot::CLOSING] as f64);
                         laterals.push((d.obs.vector[slot::LATERAL] as f64).abs());
-                        groups.push(closing);
+                        groups.push(group);
                         taken_at.push(d.k);
                     }
                 }
@@ -203,10 +226,14 @@ pub fn probe_accelerations(
         let physics_gap: Vec<f64> = (0..n)
             .map(|i| physics_gap_min(&controls, accel, speeds[i], gaps[i], closings[i], periods))
             .collect();
-        for closing in [false, true] {
+        for group in [
+            ProbeGroup::All,
+            ProbeGroup::ClosingIn,
+            ProbeGroup::BendAhead,
+        ] {
             for (lo, hi) in SPEED_BANDS {
                 let idx: Vec<usize> = (0..n)
-                    .filter(|&i| groups[i] == closing && (lo..hi).contains(&speeds[i]))
+                    .filter(|&i| groups[i] == group && (lo..hi).contains(&speeds[i]))
                     .collect();
                 if idx.is_empty() {
                     continue;
@@ -214,7 +241,7 @@ pub fn probe_accelerations(
                 let mean = |v: &[f64]| idx.iter().map(|&i| v[i]).sum::<f64>() / idx.len() as f64;
                 rows.push(ProbeRow {
                     speed_band: (lo, hi),
-                    closing_in: closing,
+                    group,
                     accel,
                     states: idx.len(),
                     speed_now: mean(&speeds),
@@ -233,10 +260,11 @@ pub fn probe_accelerations(
             }
         }
     }
-    // All states band by band, then those closing in; each band's values in the order given.
+    // All states band by band, then those closing in, then those before a bend; each
+    // band's values in the order given.
     rows.sort_by(|a, b| {
-        a.closing_in
-            .cmp(&b.closing_in)
+        a.group
+            .cmp(&b.group)
             .then(a.speed_band.0.total_cmp(&b.speed_band.0))
     });
     Ok(rows)
@@ -254,8 +282,10 @@ pub fn probe_table(rows: &[ProbeRow], horizon: usize) -> String {
         } else {
             format!("{lo:.0}+")
         };
-        if r.closing_in {
-            band += ", closing in";
+        match r.group {
+            ProbeGroup::All => {}
+            ProbeGroup::ClosingIn => band += ", closing in",
+            ProbeGroup::BendAhead => band += ", bend ahead",
         }
         out += &format!(
             "| {band} | {:+.2} | {} | {:.2} | {:.2} | {:.2} | {:.2} | {:.2} | {:.2} | {:.2} | {:.1} | {:.1} | {:.1} | {:.2} | {:.2} |\n",
@@ -349,6 +379,18 @@ mod tests {
         assert!(!closing_in(&obs(30.0, 0.0)));
         // No driving state: zeros.
         assert!(!closing_in(&obs(0.0, 0.0)));
+    }
+
+    #[test]
+    fn a_bend_ahead_is_read_from_the_route_bearing_either_way() {
+        let obs = |bearing: f32| Observation {
+            bev: vec![],
+            vector: [6.0, 0.0, 0.5, 0.0, 0.2, 0.1, bearing, 30.0, 0.0, 0.0],
+        };
+        assert!(bend_ahead(&obs(0.4)) && bend_ahead(&obs(-0.4)));
+        assert!(!bend_ahead(&obs(0.06)) && !bend_ahead(&obs(-0.2)));
+        // No driving state: zeros.
+        assert!(!bend_ahead(&obs(0.0)));
     }
 
     #[test]
