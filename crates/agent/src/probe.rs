@@ -58,6 +58,15 @@ pub enum ProbeGroup {
     BendAhead,
 }
 
+impl ProbeGroup {
+    /// Every group, in the table's order.
+    const EACH: [ProbeGroup; 3] = [
+        ProbeGroup::All,
+        ProbeGroup::ClosingIn,
+        ProbeGroup::BendAhead,
+    ];
+}
+
 /// One acceleration value's means over the probed states of one speed band.
 #[derive(Debug, Clone, PartialEq, serde::Serialize)]
 pub struct ProbeRow {
@@ -226,11 +235,7 @@ pub fn probe_accelerations(
         let physics_gap: Vec<f64> = (0..n)
             .map(|i| physics_gap_min(&controls, accel, speeds[i], gaps[i], closings[i], periods))
             .collect();
-        for group in [
-            ProbeGroup::All,
-            ProbeGroup::ClosingIn,
-            ProbeGroup::BendAhead,
-        ] {
+        for group in ProbeGroup::EACH {
             for (lo, hi) in SPEED_BANDS {
                 let idx: Vec<usize> = (0..n)
                     .filter(|&i| groups[i] == group && (lo..hi).contains(&speeds[i]))
