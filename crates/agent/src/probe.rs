@@ -12,6 +12,9 @@
 //! whether it reads a crash from a gap it does see. The states before a bend are probed
 //! apart too: there the imagined chance of going on, held against what really happened,
 //! tells whether the model sees the car leaving its lane where the lane turns.
+//! Each steer value is probed the same way (held, the policy on the pedals): before a
+//! bend, the value with the best imagined outcome says whether the model knows which
+//! way the lane turns, and the policy's own steer whether the actor learnt it.
 
 use anyhow::Result;
 use indrive_world::control::Controls;
@@ -131,29 +134,40 @@ fn went_on(decisions: usize, end: Option<EndCause>, k: usize, horizon: usize) ->
     !(failed && decisions - k <= horizon)
 }
 
-/// Drives `episodes` greedy episodes of `env` (seeds `seed`, `seed` + 1, ...), takes the
+/// The posterior states a probe imagines from, with what the world said at each.
+struct Probed {
+    start: State,
+    groups: Vec<ProbeGroup>,
+    speeds: Vec<f64>,
+    gaps: Vec<f64>,
+    closings: Vec<f64>,
+    laterals: Vec<f64>,
+    bearings: Vec<f64>,
+    /// The steer of the greedy action the policy took from the state.
+    policy_steer: Vec<f64>,
+    /// Whether each state's episode went on `horizon` more decisions, known at its end.
+    real_alive: Vec<f64>,
+}
+
+/// Drives `episodes` greedy episodes of `env` (seeds `seed`, `seed` + 1, ...) and takes the
 /// posterior state every `every` decisions and at every decision closing in on the car
-/// ahead or before a bend, and probes each of `accels` from all of them.
-pub fn probe_accelerations(
+/// ahead or before a bend (a state once per group it is in). None when none was taken.
+fn probed_states(
     agent: &Agent,
     env: &mut dyn Env,
     seed: u64,
     episodes: u64,
     every: usize,
     horizon: usize,
-    accels: &[f64],
-) -> Result<Vec<ProbeRow>> {
-    let _g = tch::no_grad_guard();
-    tch::manual_seed(seed as i64);
-    let (mut hs, mut zs, mut speeds, mut groups) = (vec![], vec![], vec![], vec![]);
-    let (mut gaps, mut closings, mut laterals) = (vec![], vec![], vec![]);
-    // Whether each state's episode went on `horizon` more decisions, known at its end.
+) -> Result<Option<Probed>> {
+    let (mut hs, mut zs, mut groups) = (vec![], vec![], vec![]);
+    let (mut speeds, mut gaps, mut closings) = (vec![], vec![], vec![]);
+    let (mut laterals, mut bearings, mut policy_steer) = (vec![], vec![], vec![]);
     let mut real_alive: Vec<f64> = vec![];
     for ep in 0..episodes {
         let mut taken_at: Vec<usize> = vec![];
         let (decisions, end) =
             greedy_episode(agent, env, seed.wrapping_add(ep), usize::MAX, &mut |d| {
-                // A state can be in several groups.
                 for (group, taken) in [
                     (ProbeGroup::All, d.k % every == every - 1),
                     (ProbeGroup::ClosingIn, closing_in(d.obs)),
@@ -162,11 +176,14 @@ pub fn probe_accelerations(
                     if taken {
                         hs.push(d.state.h.shallow_clone());
                         zs.push(d.state.z.shallow_clone());
-                        speeds.push(d.obs.vector[slot::SPEED] as f64);
-                        gaps.push(d.obs.vector[slot::GAP] as f64);
-                        closings.push(d.obs.vector[slot::CLOSING] as f64);
-                        laterals.push((d.obs.vector[slot::LATERAL] as f64).abs());
                         groups.push(group);
+                        let v = |i: usize| d.obs.vector[i] as f64;
+                        speeds.push(v(slot::SPEED));
+                        gaps.push(v(slot::GAP));
+                        closings.push(v(slot::CLOSING));
+                        laterals.push(v(slot::LATERAL).abs());
+                        bearings.push(v(slot::BEARING));
+                        policy_steer.push(d.action.double_value(&[0, 0]));
                         taken_at.push(d.k);
                     }
                 }
@@ -179,100 +196,290 @@ pub fn probe_accelerations(
         );
     }
     if hs.is_empty() {
-        return Ok(Vec::new());
+        return Ok(None);
     }
-    let start = State {
-        h: Tensor::cat(&hs, 0),
-        z: Tensor::cat(&zs, 0),
-    };
-    let n = speeds.len();
-    let controls = agent.controls();
+    Ok(Some(Probed {
+        start: State {
+            h: Tensor::cat(&hs, 0),
+            z: Tensor::cat(&zs, 0),
+        },
+        groups,
+        speeds,
+        gaps,
+        closings,
+        laterals,
+        bearings,
+        policy_steer,
+        real_alive,
+    }))
+}
+
+/// What the model imagines over the horizon from each probed state, with one action
+/// dimension held at a value and the policy's greedy choice on the others.
+struct Imagined {
+    ret: Vec<f64>,
+    with_value: Vec<f64>,
+    alive: Vec<f64>,
+    gap_min: Vec<f64>,
+    lateral_max: Vec<f64>,
+    speed_end: Vec<f64>,
+}
+
+/// Imagines `horizon` decisions from every state of `p` with action dimension `dim`
+/// (0 steer, 1 acceleration) held at `value`.
+fn imagine_held(
+    agent: &Agent,
+    p: &Probed,
+    horizon: usize,
+    dim: i64,
+    value: f64,
+) -> Result<Imagined> {
+    let n = p.speeds.len() as i64;
     let gamma = agent.cfg.actor_critic.gamma;
     let end_penalty = agent.cfg.end_penalty();
     let to_vec = |t: &Tensor| Vec::<f64>::try_from(t.to_kind(Kind::Double).to_device(Device::Cpu));
-    let mut rows = Vec::new();
+    let mut s = p.start.copy();
+    let mut ret = Tensor::zeros([n], (Kind::Float, agent.device));
+    let mut alive = ret.ones_like();
+    let mut disc = ret.ones_like();
+    let mut gap_min = Tensor::from_slice(&p.gaps)
+        .to_kind(Kind::Float)
+        .to_device(agent.device);
+    let mut lateral_max = Tensor::zeros([n], (Kind::Float, agent.device));
+    // The latest state's features and decoded vector, carried over so that neither is
+    // computed twice (the speed after the horizon reads the last step's vector).
+    let mut feat = s.feat();
+    let mut last_vector = None;
+    for _ in 0..horizon {
+        let a = agent.ac.policy(&feat).mode();
+        let _ = a.narrow(1, dim, 1).fill_(value);
+        let (next, _) = agent.wm.img_step(&s, &a);
+        feat = next.feat();
+        let vector = agent.wm.decode_vector(&feat);
+        gap_min = gap_min.minimum(&vector.select(1, slot::GAP as i64));
+        lateral_max = lateral_max.maximum(&vector.select(1, slot::LATERAL as i64).abs());
+        last_vector = Some(vector);
+        ret += &disc * task_head_reward(&agent.wm, &agent.wm.features(&feat), end_penalty);
+        let cont = agent.wm.cont_of(&feat);
+        disc = disc * &cont * gamma;
+        alive *= cont;
+        s = next;
+    }
+    let with_value = &ret + &disc * agent.ac.value(&feat);
+    let last_vector = last_vector.unwrap_or_else(|| agent.wm.decode_vector(&feat));
+    Ok(Imagined {
+        ret: to_vec(&ret)?,
+        with_value: to_vec(&with_value)?,
+        alive: to_vec(&alive)?,
+        gap_min: to_vec(&gap_min.clamp_min(0.0))?,
+        lateral_max: to_vec(&lateral_max)?,
+        speed_end: to_vec(&last_vector.select(1, slot::SPEED as i64))?,
+    })
+}
+
+/// The indices of `p`'s states in `group` whose real speed lies in [lo, hi).
+fn in_band(p: &Probed, group: ProbeGroup, (lo, hi): (f64, f64)) -> Vec<usize> {
+    (0..p.speeds.len())
+        .filter(|&i| p.groups[i] == group && (lo..hi).contains(&p.speeds[i]))
+        .collect()
+}
+
+/// The mean of `v` over the states `idx`.
+fn mean_over(idx: &[usize], v: &[f64]) -> f64 {
+    idx.iter().map(|&i| v[i]).sum::<f64>() / idx.len() as f64
+}
+
+/// Drives `episodes` greedy episodes of `env` (seeds `seed`, `seed` + 1, ...), takes the
+/// posterior state every `every` decisions and at every decision closing in on the car
+/// ahead or before a bend, and probes each of `accels` from all of them, and each of
+/// `steers` from those taken every `every` decisions and those before a bend.
+#[allow(clippy::too_many_arguments)]
+pub fn probe_actions(
+    agent: &Agent,
+    env: &mut dyn Env,
+    seed: u64,
+    episodes: u64,
+    every: usize,
+    horizon: usize,
+    accels: &[f64],
+    steers: &[f64],
+) -> Result<Probe> {
+    let _g = tch::no_grad_guard();
+    tch::manual_seed(seed as i64);
+    let Some(p) = probed_states(agent, env, seed, episodes, every, horizon)? else {
+        return Ok(Probe::default());
+    };
+    let n = p.speeds.len();
+    let controls = agent.controls();
+    // The world runs `action_repeat` periods per decision.
+    let periods = horizon * agent.cfg.env.action_repeat as usize;
+    let mut accel_rows = Vec::new();
     for &accel in accels {
-        let mut s = start.copy();
-        let mut ret = Tensor::zeros([n as i64], (Kind::Float, agent.device));
-        let mut alive = ret.ones_like();
-        let mut disc = ret.ones_like();
-        let mut gap_min = Tensor::from_slice(&gaps)
-            .to_kind(Kind::Float)
-            .to_device(agent.device);
-        let mut lateral_max = Tensor::zeros([n as i64], (Kind::Float, agent.device));
-        // The latest state's features and decoded vector, carried over so that neither is
-        // computed twice (the speed after the horizon reads the last step's vector).
-        let mut feat = s.feat();
-        let mut last_vector = None;
-        for _ in 0..horizon {
-            let steer = agent.ac.policy(&feat).mode().narrow(1, 0, 1);
-            let held = Tensor::full_like(&steer, accel);
-            let a = Tensor::cat(&[&steer, &held], 1);
-            let (next, _) = agent.wm.img_step(&s, &a);
-            feat = next.feat();
-            let vector = agent.wm.decode_vector(&feat);
-            gap_min = gap_min.minimum(&vector.select(1, slot::GAP as i64));
-            lateral_max = lateral_max.maximum(&vector.select(1, slot::LATERAL as i64).abs());
-            last_vector = Some(vector);
-            ret += &disc * task_head_reward(&agent.wm, &agent.wm.features(&feat), end_penalty);
-            let cont = agent.wm.cont_of(&feat);
-            disc = disc * &cont * gamma;
-            alive *= cont;
-            s = next;
-        }
-        let with_value = &ret + &disc * agent.ac.value(&feat);
-        let last_vector = last_vector.unwrap_or_else(|| agent.wm.decode_vector(&feat));
-        let model_speed = to_vec(&last_vector.select(1, slot::SPEED as i64))?;
-        let (ret, with_value, alive) = (to_vec(&ret)?, to_vec(&with_value)?, to_vec(&alive)?);
-        let model_gap_min = to_vec(&gap_min.clamp_min(0.0))?;
-        let model_lateral_max = to_vec(&lateral_max)?;
-        // The world runs `action_repeat` periods per decision.
-        let periods = horizon * agent.cfg.env.action_repeat as usize;
-        let physics: Vec<f64> = speeds
+        let im = imagine_held(agent, &p, horizon, 1, accel)?;
+        let physics: Vec<f64> = p
+            .speeds
             .iter()
             .map(|&v| physics_speed(&controls, accel, v, periods))
             .collect();
         let physics_gap: Vec<f64> = (0..n)
-            .map(|i| physics_gap_min(&controls, accel, speeds[i], gaps[i], closings[i], periods))
+            .map(|i| {
+                physics_gap_min(
+                    &controls,
+                    accel,
+                    p.speeds[i],
+                    p.gaps[i],
+                    p.closings[i],
+                    periods,
+                )
+            })
             .collect();
         for group in ProbeGroup::EACH {
-            for (lo, hi) in SPEED_BANDS {
-                let idx: Vec<usize> = (0..n)
-                    .filter(|&i| groups[i] == group && (lo..hi).contains(&speeds[i]))
-                    .collect();
+            for band in SPEED_BANDS {
+                let idx = in_band(&p, group, band);
                 if idx.is_empty() {
                     continue;
                 }
-                let mean = |v: &[f64]| idx.iter().map(|&i| v[i]).sum::<f64>() / idx.len() as f64;
-                rows.push(ProbeRow {
-                    speed_band: (lo, hi),
+                let mean = |v: &[f64]| mean_over(&idx, v);
+                accel_rows.push(ProbeRow {
+                    speed_band: band,
                     group,
                     accel,
                     states: idx.len(),
-                    speed_now: mean(&speeds),
+                    speed_now: mean(&p.speeds),
                     physics_speed: mean(&physics),
-                    model_speed: mean(&model_speed),
-                    model_return: mean(&ret),
-                    model_return_value: mean(&with_value),
-                    model_alive: mean(&alive),
-                    gap_now: mean(&gaps),
+                    model_speed: mean(&im.speed_end),
+                    model_return: mean(&im.ret),
+                    model_return_value: mean(&im.with_value),
+                    model_alive: mean(&im.alive),
+                    gap_now: mean(&p.gaps),
                     physics_gap_min: mean(&physics_gap),
-                    model_gap_min: mean(&model_gap_min),
-                    lateral_now: mean(&laterals),
-                    model_lateral_max: mean(&model_lateral_max),
-                    real_alive: mean(&real_alive),
+                    model_gap_min: mean(&im.gap_min),
+                    lateral_now: mean(&p.laterals),
+                    model_lateral_max: mean(&im.lateral_max),
+                    real_alive: mean(&p.real_alive),
                 });
             }
         }
     }
     // All states band by band, then those closing in, then those before a bend; each
     // band's values in the order given.
-    rows.sort_by(|a, b| {
+    accel_rows.sort_by(|a, b| {
         a.group
             .cmp(&b.group)
             .then(a.speed_band.0.total_cmp(&b.speed_band.0))
     });
-    Ok(rows)
+    let imagined = steers
+        .iter()
+        .map(|&steer| imagine_held(agent, &p, horizon, 0, steer))
+        .collect::<Result<Vec<_>>>()?;
+    Ok(Probe {
+        accel: accel_rows,
+        steer: steer_rows(&p, steers, &imagined),
+    })
+}
+
+/// The steering rows from each held steer's imagination (`imagined[j]` for `steers[j]`).
+fn steer_rows(p: &Probed, steers: &[f64], imagined: &[Imagined]) -> Vec<SteerRow> {
+    let nearest = |s: f64| {
+        (0..steers.len())
+            .min_by(|&a, &b| (steers[a] - s).abs().total_cmp(&(steers[b] - s).abs()))
+            .unwrap_or(0)
+    };
+    let best = |i: usize| {
+        (0..steers.len())
+            .max_by(|&a, &b| imagined[a].with_value[i].total_cmp(&imagined[b].with_value[i]))
+            .unwrap_or(0)
+    };
+    let mut rows = Vec::new();
+    for side in SteerGroup::EACH {
+        let group = match side {
+            SteerGroup::All => ProbeGroup::All,
+            SteerGroup::BendLeft | SteerGroup::BendRight => ProbeGroup::BendAhead,
+        };
+        for band in SPEED_BANDS {
+            let idx: Vec<usize> = in_band(p, group, band)
+                .into_iter()
+                .filter(|&i| side.holds(p.bearings[i]))
+                .collect();
+            if idx.is_empty() {
+                continue;
+            }
+            let share = |f: &dyn Fn(usize) -> bool| {
+                idx.iter().filter(|&&i| f(i)).count() as f64 / idx.len() as f64
+            };
+            for (j, (&steer, im)) in steers.iter().zip(imagined).enumerate() {
+                let mean = |v: &[f64]| mean_over(&idx, v);
+                rows.push(SteerRow {
+                    speed_band: band,
+                    group: side,
+                    steer,
+                    states: idx.len(),
+                    policy_share: share(&|i| nearest(p.policy_steer[i]) == j),
+                    best_share: share(&|i| best(i) == j),
+                    model_return: mean(&im.ret),
+                    model_return_value: mean(&im.with_value),
+                    model_alive: mean(&im.alive),
+                    lateral_now: mean(&p.laterals),
+                    model_lateral_max: mean(&im.lateral_max),
+                    real_alive: mean(&p.real_alive),
+                });
+            }
+        }
+    }
+    rows
+}
+
+/// The states a steering row is over: one in `every` of all, or those before a bend to
+/// the left (the route's bearing positive, as a positive steer turns), or to the right.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum SteerGroup {
+    All,
+    BendLeft,
+    BendRight,
+}
+
+impl SteerGroup {
+    const EACH: [SteerGroup; 3] = [SteerGroup::All, SteerGroup::BendLeft, SteerGroup::BendRight];
+
+    /// Whether a state before a bend with the route at `bearing` is on this side (every
+    /// state is in `All`).
+    fn holds(self, bearing: f64) -> bool {
+        match self {
+            SteerGroup::All => true,
+            SteerGroup::BendLeft => bearing > 0.0,
+            SteerGroup::BendRight => bearing < 0.0,
+        }
+    }
+}
+
+/// One steer value's means over the probed states of one speed band, held over the
+/// imagination's horizon with the policy on the pedals.
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct SteerRow {
+    pub speed_band: (f64, f64),
+    pub group: SteerGroup,
+    pub steer: f64,
+    pub states: usize,
+    /// The share of the states where the greedy policy steered with this value (the
+    /// nearest of the values probed).
+    pub policy_share: f64,
+    /// The share of the states where this value had the highest imagined return with the
+    /// value after, of the values probed: the model's own choice of steer.
+    pub best_share: f64,
+    pub model_return: f64,
+    pub model_return_value: f64,
+    pub model_alive: f64,
+    pub lateral_now: f64,
+    pub model_lateral_max: f64,
+    pub real_alive: f64,
+}
+
+/// What `probe_actions` measures: the acceleration rows and the steering rows.
+#[derive(Debug, Clone, Default, PartialEq, serde::Serialize)]
+pub struct Probe {
+    pub accel: Vec<ProbeRow>,
+    pub steer: Vec<SteerRow>,
 }
 
 /// The rows as a Markdown table.
@@ -306,6 +513,40 @@ pub fn probe_table(rows: &[ProbeRow], horizon: usize) -> String {
             r.gap_now,
             r.physics_gap_min,
             r.model_gap_min,
+            r.lateral_now,
+            r.model_lateral_max
+        );
+    }
+    out
+}
+
+/// The steering rows as a Markdown table.
+pub fn steer_table(rows: &[SteerRow], horizon: usize) -> String {
+    let mut out = format!(
+        "| speed band (m/s) | steer held {horizon} decisions | states | the policy's steer | the model's best | imagined return | with the value after | imagined still running | really still running | off centre now (m) | most off centre, model (m) |\n|---|---|---|---|---|---|---|---|---|---|---|\n"
+    );
+    for r in rows {
+        let (lo, hi) = r.speed_band;
+        let mut band = if hi.is_finite() {
+            format!("{lo:.0}-{hi:.0}")
+        } else {
+            format!("{lo:.0}+")
+        };
+        match r.group {
+            SteerGroup::All => {}
+            SteerGroup::BendLeft => band += ", bend left",
+            SteerGroup::BendRight => band += ", bend right",
+        }
+        out += &format!(
+            "| {band} | {:+.2} | {} | {:.2} | {:.2} | {:.2} | {:.2} | {:.2} | {:.2} | {:.2} | {:.2} |\n",
+            r.steer,
+            r.states,
+            r.policy_share,
+            r.best_share,
+            r.model_return,
+            r.model_return_value,
+            r.model_alive,
+            r.real_alive,
             r.lateral_now,
             r.model_lateral_max
         );
@@ -422,7 +663,18 @@ mod tests {
         let cfg = Config::build("tiny", Algo::Dreamerv3, &[]).unwrap();
         let mut agent = Agent::new(&cfg, 1, SIZE, Device::Cpu);
         let mut env = CentreEnv::default();
-        let rows = probe_accelerations(&agent, &mut env, 3, 2, 10, 5, &[-0.5, 0.0, 0.5]).unwrap();
+        let probe = probe_actions(
+            &agent,
+            &mut env,
+            3,
+            2,
+            10,
+            5,
+            &[-0.5, 0.0, 0.5],
+            &[-0.4, 0.0, 0.4],
+        )
+        .unwrap();
+        let rows = probe.accel;
         // The toy car stands still: one band, one row per value.
         assert_eq!(rows.len(), 3);
         // Two 40-step episodes, a state every 10 decisions: 8 states.
@@ -439,6 +691,17 @@ mod tests {
         let table = probe_table(&rows, 5);
         assert_eq!(table.lines().count(), 2 + 3);
         assert!(table.contains("| 0-4 | +0.50 | 8 |"), "{table}");
+        // The toy's route never bends: one steering row per value over the same 8 states,
+        // whose shares of the policy's steer and of the model's best add up to 1.
+        let steer = &probe.steer;
+        assert_eq!(steer.len(), 3);
+        assert!(steer
+            .iter()
+            .all(|r| r.states == 8 && r.group == SteerGroup::All));
+        let total = |f: fn(&SteerRow) -> f64| steer.iter().map(f).sum::<f64>();
+        assert!((total(|r| r.policy_share) - 1.0).abs() < 1e-9);
+        assert!((total(|r| r.best_share) - 1.0).abs() < 1e-9);
+        assert_eq!(steer_table(steer, 5).lines().count(), 2 + 3);
         // The physics runs every period of the held decisions: held 2 periods each, the
         // 5 decisions are 10 periods of accelerating. The states' speeds may differ a
         // little between the two probes (the posterior samples draw from libtorch's
@@ -446,7 +709,10 @@ mod tests {
         // speed over this range, so the mean speed's physics stands in for the mean.
         let once = rows[2].clone();
         agent.cfg.env.action_repeat = 2;
-        let twice = probe_accelerations(&agent, &mut env, 3, 2, 10, 5, &[0.5]).unwrap()[0].clone();
+        let twice = probe_actions(&agent, &mut env, 3, 2, 10, 5, &[0.5], &[])
+            .unwrap()
+            .accel[0]
+            .clone();
         let c = agent.controls();
         for (row, periods) in [(&once, 5), (&twice, 10)] {
             let expected = physics_speed(&c, 0.5, row.speed_now, periods);
@@ -457,5 +723,74 @@ mod tests {
             );
         }
         assert!(twice.physics_speed > once.physics_speed + 0.3);
+    }
+
+    #[test]
+    fn steering_rows_split_the_bends_by_side_and_count_choices_by_hand() {
+        let _torch = crate::torch_serial();
+        let zeros = Tensor::zeros([3, 1], (Kind::Float, Device::Cpu));
+        // State 0 taken on a straight, 1 before a bend to the left, 2 before one to the
+        // right; all at 6 m/s.
+        let p = Probed {
+            start: State {
+                h: zeros.shallow_clone(),
+                z: zeros,
+            },
+            groups: vec![
+                ProbeGroup::All,
+                ProbeGroup::BendAhead,
+                ProbeGroup::BendAhead,
+            ],
+            speeds: vec![6.0; 3],
+            gaps: vec![30.0; 3],
+            closings: vec![0.0; 3],
+            laterals: vec![0.1, 0.8, 1.2],
+            bearings: vec![0.02, 0.4, -0.3],
+            policy_steer: vec![0.05, 0.0, -0.38],
+            real_alive: vec![1.0, 0.0, 1.0],
+        };
+        let steers = [-0.4, 0.0, 0.4];
+        // Imagined worth with the value after, per state: the straight best held straight,
+        // the left bend best steered left, the right bend best steered right.
+        let worth = [[1.0, 3.0, 2.0], [-5.0, -4.0, -1.0], [-0.5, -2.0, -3.0]];
+        let imagined: Vec<Imagined> = (0..3)
+            .map(|j| Imagined {
+                ret: vec![j as f64; 3],
+                with_value: (0..3).map(|i| worth[i][j]).collect(),
+                alive: vec![0.5; 3],
+                gap_min: vec![30.0; 3],
+                lateral_max: vec![0.2 * j as f64; 3],
+                speed_end: vec![6.0; 3],
+            })
+            .collect();
+        let rows = steer_rows(&p, &steers, &imagined);
+        assert_eq!(rows.len(), 9);
+        let row = |g: SteerGroup, steer: f64| {
+            rows.iter()
+                .find(|r| r.group == g && r.steer == steer)
+                .unwrap()
+        };
+        assert!(rows.iter().all(|r| r.states == 1));
+        // The model's best, and the policy's steer by the nearest value (0.05 is 0,
+        // -0.38 is -0.4).
+        assert_eq!(row(SteerGroup::All, 0.0).best_share, 1.0);
+        assert_eq!(row(SteerGroup::BendLeft, 0.4).best_share, 1.0);
+        assert_eq!(row(SteerGroup::BendLeft, 0.0).best_share, 0.0);
+        assert_eq!(row(SteerGroup::BendRight, -0.4).best_share, 1.0);
+        assert_eq!(row(SteerGroup::All, 0.0).policy_share, 1.0);
+        assert_eq!(row(SteerGroup::BendLeft, 0.0).policy_share, 1.0);
+        assert_eq!(row(SteerGroup::BendRight, -0.4).policy_share, 1.0);
+        // Each row's means are its own state's and its own value's.
+        assert_eq!(row(SteerGroup::BendLeft, 0.4).model_return_value, -1.0);
+        assert_eq!(row(SteerGroup::BendRight, 0.0).model_return, 1.0);
+        assert_eq!(row(SteerGroup::BendRight, 0.0).lateral_now, 1.2);
+        assert_eq!(row(SteerGroup::BendLeft, 0.4).real_alive, 0.0);
+        assert!((row(SteerGroup::All, 0.4).model_lateral_max - 0.4).abs() < 1e-12);
+        let table = steer_table(&rows, 15);
+        assert_eq!(table.lines().count(), 2 + 9);
+        assert!(
+            table.contains("| 4-8, bend left | +0.40 | 1 | 0.00 | 1.00 |"),
+            "{table}"
+        );
     }
 }

@@ -121,8 +121,9 @@ pub struct EvalArgs {
     dream: Option<PathBuf>,
     /// Write a Markdown table of what the model believes each acceleration does: from the
     /// states of 20 greedy episodes (one every 10 decisions, and apart every one closing in
-    /// on the car ahead), the imagination horizon with each value held, the model's speed,
-    /// return and chance of going on beside the car's physics and what really happened
+    /// on the car ahead or before a bend), the imagination horizon with each value held, the model's speed,
+    /// return and chance of going on beside the car's physics and what really happened;
+    /// then the same for each steer value, with the policy's steer and the model's best
     #[arg(long)]
     probe: Option<PathBuf>,
     /// Write one CSV row per episode: how it ended, after how many metres and seconds,
@@ -414,14 +415,17 @@ pub fn evaluate_dir(dir: &Path, spec: &EvalSpec, device: tch::Device) -> Result<
         }
     }
     if let Some(path) = spec.probe {
-        let accels = cfg
-            .actor_critic
-            .action_bins
+        let bins = &cfg.actor_critic.action_bins;
+        let accels = bins
             .get(1)
             .cloned()
             .unwrap_or_else(|| vec![-1.0, -0.5, 0.0, 0.5, 1.0]);
+        let steers = bins
+            .first()
+            .cloned()
+            .unwrap_or_else(|| vec![-0.6, -0.3, 0.0, 0.3, 0.6]);
         let horizon = cfg.actor_critic.horizon as usize;
-        let rows = indrive_agent::probe::probe_accelerations(
+        let probe = indrive_agent::probe::probe_actions(
             &agent,
             env,
             spec.seed.wrapping_add(77),
@@ -429,8 +433,13 @@ pub fn evaluate_dir(dir: &Path, spec: &EvalSpec, device: tch::Device) -> Result<
             10,
             horizon,
             &accels,
+            &steers,
         )?;
-        let table = indrive_agent::probe::probe_table(&rows, horizon);
+        let table = format!(
+            "{}\n{}",
+            indrive_agent::probe::probe_table(&probe.accel, horizon),
+            indrive_agent::probe::steer_table(&probe.steer, horizon)
+        );
         std::fs::write(path, &table).with_context(|| format!("writing {}", path.display()))?;
         eprintln!("wrote {}:\n{table}", path.display());
     }
