@@ -23,7 +23,7 @@ use indrive_world::task::EndCause;
 use tch::{Device, Kind, Tensor};
 
 use crate::agent::Agent;
-use crate::behavior::task_head_reward;
+use crate::behavior::{task_head_reward, Policy};
 use crate::episode::greedy_episode;
 use crate::world_model::State;
 
@@ -145,6 +145,9 @@ struct Probed {
     bearings: Vec<f64>,
     /// The steer of the greedy action the policy took from the state.
     policy_steer: Vec<f64>,
+    /// The probability the policy gives each of its steer values at the state ([N][K];
+    /// empty for a policy that is not binned).
+    steer_probs: Vec<Vec<f64>>,
     /// Whether each state's episode went on `horizon` more decisions, known at its end.
     real_alive: Vec<f64>,
 }
@@ -198,11 +201,18 @@ fn probed_states(
     if hs.is_empty() {
         return Ok(None);
     }
+    let start = State {
+        h: Tensor::cat(&hs, 0),
+        z: Tensor::cat(&zs, 0),
+    };
+    let steer_probs = match agent.ac.policy(&start.feat()) {
+        Policy::Binned(b) => {
+            Vec::<Vec<f64>>::try_from(b.probs_of(0).to_kind(Kind::Double).to_device(Device::Cpu))?
+        }
+        Policy::Normal(_) => Vec::new(),
+    };
     Ok(Some(Probed {
-        start: State {
-            h: Tensor::cat(&hs, 0),
-            z: Tensor::cat(&zs, 0),
-        },
+        start,
         groups,
         speeds,
         gaps,
@@ -210,6 +220,7 @@ fn probed_states(
         laterals,
         bearings,
         policy_steer,
+        steer_probs,
         real_alive,
     }))
 }
@@ -378,7 +389,8 @@ pub fn probe_actions(
     })
 }
 
-/// The steering rows from each held steer's imagination (`imagined[j]` for `steers[j]`).
+/// The steering rows from each held steer's imagination (`imagined[j]` for `steers[j]`;
+/// the policy's probabilities are read where `steers` are its own values).
 fn steer_rows(p: &Probed, steers: &[f64], imagined: &[Imagined]) -> Vec<SteerRow> {
     let nearest = |s: f64| {
         (0..steers.len())
@@ -407,14 +419,22 @@ fn steer_rows(p: &Probed, steers: &[f64], imagined: &[Imagined]) -> Vec<SteerRow
             let share = |f: &dyn Fn(usize) -> bool| {
                 idx.iter().filter(|&&i| f(i)).count() as f64 / idx.len() as f64
             };
+            let own_values = p
+                .steer_probs
+                .first()
+                .is_some_and(|q| q.len() == steers.len());
             for (j, (&steer, im)) in steers.iter().zip(imagined).enumerate() {
                 let mean = |v: &[f64]| mean_over(&idx, v);
+                let policy_prob = own_values.then(|| {
+                    idx.iter().map(|&i| p.steer_probs[i][j]).sum::<f64>() / idx.len() as f64
+                });
                 rows.push(SteerRow {
                     speed_band: band,
                     group: side,
                     steer,
                     states: idx.len(),
                     policy_share: share(&|i| nearest(p.policy_steer[i]) == j),
+                    policy_prob,
                     best_share: share(&|i| best(i) == j),
                     model_return: mean(&im.ret),
                     model_return_value: mean(&im.with_value),
@@ -464,6 +484,9 @@ pub struct SteerRow {
     /// The share of the states where the greedy policy steered with this value (the
     /// nearest of the values probed).
     pub policy_share: f64,
+    /// The mean probability the policy gives the value (a binned policy whose values are
+    /// those probed; None otherwise).
+    pub policy_prob: Option<f64>,
     /// The share of the states where this value had the highest imagined return with the
     /// value after, of the values probed: the model's own choice of steer.
     pub best_share: f64,
@@ -523,7 +546,7 @@ pub fn probe_table(rows: &[ProbeRow], horizon: usize) -> String {
 /// The steering rows as a Markdown table.
 pub fn steer_table(rows: &[SteerRow], horizon: usize) -> String {
     let mut out = format!(
-        "| speed band (m/s) | steer held {horizon} decisions | states | the policy's steer | the model's best | imagined return | with the value after | imagined still running | really still running | off centre now (m) | most off centre, model (m) |\n|---|---|---|---|---|---|---|---|---|---|---|\n"
+        "| speed band (m/s) | steer held {horizon} decisions | states | the policy's steer | its probability | the model's best | imagined return | with the value after | imagined still running | really still running | off centre now (m) | most off centre, model (m) |\n|---|---|---|---|---|---|---|---|---|---|---|---|\n"
     );
     for r in rows {
         let (lo, hi) = r.speed_band;
@@ -538,10 +561,11 @@ pub fn steer_table(rows: &[SteerRow], horizon: usize) -> String {
             SteerGroup::BendRight => band += ", bend right",
         }
         out += &format!(
-            "| {band} | {:+.2} | {} | {:.2} | {:.2} | {:.2} | {:.2} | {:.2} | {:.2} | {:.2} | {:.2} |\n",
+            "| {band} | {:+.2} | {} | {:.2} | {} | {:.2} | {:.2} | {:.2} | {:.2} | {:.2} | {:.2} | {:.2} |\n",
             r.steer,
             r.states,
             r.policy_share,
+            r.policy_prob.map_or("-".to_string(), |q| format!("{q:.2}")),
             r.best_share,
             r.model_return,
             r.model_return_value,
@@ -701,6 +725,8 @@ mod tests {
         let total = |f: fn(&SteerRow) -> f64| steer.iter().map(f).sum::<f64>();
         assert!((total(|r| r.policy_share) - 1.0).abs() < 1e-9);
         assert!((total(|r| r.best_share) - 1.0).abs() < 1e-9);
+        // The tiny preset's policy is not binned: no probabilities.
+        assert!(steer.iter().all(|r| r.policy_prob.is_none()));
         assert_eq!(steer_table(steer, 5).lines().count(), 2 + 3);
         // The physics runs every period of the held decisions: held 2 periods each, the
         // 5 decisions are 10 periods of accelerating. The states' speeds may differ a
@@ -747,6 +773,11 @@ mod tests {
             laterals: vec![0.1, 0.8, 1.2],
             bearings: vec![0.02, 0.4, -0.3],
             policy_steer: vec![0.05, 0.0, -0.38],
+            steer_probs: vec![
+                vec![0.2, 0.5, 0.3],
+                vec![0.1, 0.6, 0.3],
+                vec![0.7, 0.2, 0.1],
+            ],
             real_alive: vec![1.0, 0.0, 1.0],
         };
         let steers = [-0.4, 0.0, 0.4];
@@ -780,6 +811,8 @@ mod tests {
         assert_eq!(row(SteerGroup::All, 0.0).policy_share, 1.0);
         assert_eq!(row(SteerGroup::BendLeft, 0.0).policy_share, 1.0);
         assert_eq!(row(SteerGroup::BendRight, -0.4).policy_share, 1.0);
+        assert_eq!(row(SteerGroup::BendLeft, 0.4).policy_prob, Some(0.3));
+        assert_eq!(row(SteerGroup::BendRight, -0.4).policy_prob, Some(0.7));
         // Each row's means are its own state's and its own value's.
         assert_eq!(row(SteerGroup::BendLeft, 0.4).model_return_value, -1.0);
         assert_eq!(row(SteerGroup::BendRight, 0.0).model_return, 1.0);
@@ -789,7 +822,7 @@ mod tests {
         let table = steer_table(&rows, 15);
         assert_eq!(table.lines().count(), 2 + 9);
         assert!(
-            table.contains("| 4-8, bend left | +0.40 | 1 | 0.00 | 1.00 |"),
+            table.contains("| 4-8, bend left | +0.40 | 1 | 0.00 | 0.30 | 1.00 |"),
             "{table}"
         );
     }
