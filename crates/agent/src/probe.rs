@@ -12,9 +12,10 @@
 //! whether it reads a crash from a gap it does see. The states before a bend are probed
 //! apart too: there the imagined chance of going on, held against what really happened,
 //! tells whether the model sees the car leaving its lane where the lane turns.
-//! Each steer value is probed the same way (held, the policy on the pedals): before a
-//! bend, the value with the best imagined outcome says whether the model knows which
-//! way the lane turns, and the policy's own steer whether the actor learnt it.
+//! Each steer value is probed alike (held for the first second, the policy on the pedals
+//! and then on the wheel too): before a bend, the value with the best imagined outcome
+//! says whether the model knows which way the lane turns, and the policy's own steer
+//! whether the actor learnt it.
 
 use anyhow::Result;
 use indrive_world::control::Controls;
@@ -237,13 +238,12 @@ struct Imagined {
 }
 
 /// Imagines `horizon` decisions from every state of `p` with action dimension `dim`
-/// (0 steer, 1 acceleration) held at `value`.
+/// (0 steer, 1 acceleration) held at `value` for the first `held` of them.
 fn imagine_held(
     agent: &Agent,
     p: &Probed,
     horizon: usize,
-    dim: i64,
-    value: f64,
+    (dim, value, held): (i64, f64, usize),
 ) -> Result<Imagined> {
     let n = p.speeds.len() as i64;
     let gamma = agent.cfg.actor_critic.gamma;
@@ -261,9 +261,11 @@ fn imagine_held(
     // computed twice (the speed after the horizon reads the last step's vector).
     let mut feat = s.feat();
     let mut last_vector = None;
-    for _ in 0..horizon {
+    for k in 0..horizon {
         let a = agent.ac.policy(&feat).mode();
-        let _ = a.narrow(1, dim, 1).fill_(value);
+        if k < held {
+            let _ = a.narrow(1, dim, 1).fill_(value);
+        }
         let (next, _) = agent.wm.img_step(&s, &a);
         feat = next.feat();
         let vector = agent.wm.decode_vector(&feat);
@@ -326,7 +328,7 @@ pub fn probe_actions(
     let periods = horizon * agent.cfg.env.action_repeat as usize;
     let mut accel_rows = Vec::new();
     for &accel in accels {
-        let im = imagine_held(agent, &p, horizon, 1, accel)?;
+        let im = imagine_held(agent, &p, horizon, (1, accel, horizon))?;
         let physics: Vec<f64> = p
             .speeds
             .iter()
@@ -381,7 +383,7 @@ pub fn probe_actions(
     });
     let imagined = steers
         .iter()
-        .map(|&steer| imagine_held(agent, &p, horizon, 0, steer))
+        .map(|&steer| imagine_held(agent, &p, horizon, (0, steer, STEER_HELD.min(horizon))))
         .collect::<Result<Vec<_>>>()?;
     Ok(Probe {
         accel: accel_rows,
@@ -449,6 +451,11 @@ fn steer_rows(p: &Probed, steers: &[f64], imagined: &[Imagined]) -> Vec<SteerRow
     rows
 }
 
+/// Decisions a probed steer is held for before the policy steers again: 1 s at the `cpu`
+/// preset's 0.2 s a decision, 6 m at 6 m/s, less than a bend's arc, where a steer held
+/// over the whole horizon would turn on past the bend's end.
+const STEER_HELD: usize = 5;
+
 /// The states a steering row is over: one in `every` of all, or those before a bend to
 /// the left (the route's bearing positive, as a positive steer turns), or to the right.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
@@ -473,8 +480,9 @@ impl SteerGroup {
     }
 }
 
-/// One steer value's means over the probed states of one speed band, held over the
-/// imagination's horizon with the policy on the pedals.
+/// One steer value's means over the probed states of one speed band, held for
+/// `STEER_HELD` decisions with the policy on the pedals, then the policy's own steer for
+/// the rest of the imagination's horizon.
 #[derive(Debug, Clone, PartialEq, serde::Serialize)]
 pub struct SteerRow {
     pub speed_band: (f64, f64),
@@ -546,7 +554,8 @@ pub fn probe_table(rows: &[ProbeRow], horizon: usize) -> String {
 /// The steering rows as a Markdown table.
 pub fn steer_table(rows: &[SteerRow], horizon: usize) -> String {
     let mut out = format!(
-        "| speed band (m/s) | steer held {horizon} decisions | states | the policy's steer | its probability | the model's best | imagined return | with the value after | imagined still running | really still running | off centre now (m) | most off centre, model (m) |\n|---|---|---|---|---|---|---|---|---|---|---|---|\n"
+        "| speed band (m/s) | steer held {} decisions, then the policy's ({horizon} in all) | states | the policy's steer | its probability | the model's best | imagined return | with the value after | imagined still running | really still running | off centre now (m) | most off centre, model (m) |\n|---|---|---|---|---|---|---|---|---|---|---|---|\n",
+        STEER_HELD.min(horizon)
     );
     for r in rows {
         let (lo, hi) = r.speed_band;
@@ -825,5 +834,27 @@ mod tests {
             table.contains("| 4-8, bend left | +0.40 | 1 | 0.00 | 0.30 | 1.00 |"),
             "{table}"
         );
+    }
+
+    #[test]
+    fn a_value_held_for_no_decision_leaves_the_policy_steering() {
+        let _torch = crate::torch_serial();
+        tch::manual_seed(0);
+        let cfg = Config::build("tiny", Algo::Dreamerv3, &[]).unwrap();
+        let agent = Agent::new(&cfg, 1, SIZE, Device::Cpu);
+        let mut env = CentreEnv::default();
+        let _g = tch::no_grad_guard();
+        let p = probed_states(&agent, &mut env, 3, 1, 10, 5)
+            .unwrap()
+            .unwrap();
+        // The same draws of the imagined states for every run.
+        let run = |value: f64, held: usize| {
+            tch::manual_seed(7);
+            imagine_held(&agent, &p, 5, (0, value, held)).unwrap()
+        };
+        // Held for none of the decisions, the value is never used; held for some, it is.
+        assert_eq!(run(-0.4, 0).lateral_max, run(0.4, 0).lateral_max);
+        assert_ne!(run(-0.4, 2).lateral_max, run(0.4, 2).lateral_max);
+        assert_ne!(run(0.4, 2).lateral_max, run(0.4, 5).lateral_max);
     }
 }
