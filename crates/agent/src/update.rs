@@ -14,9 +14,7 @@ use rand_chacha::ChaCha8Rng;
 use tch::{Kind, Tensor};
 
 use crate::agent::{seed_of, Agent};
-use crate::behavior::{
-    steer_change_penalty, steering_penalty, task_head_reward, EarlierSteps, ReplayTargets,
-};
+use crate::behavior::{steering_penalty, task_head_reward, EarlierSteps, ReplayTargets};
 use crate::curiosity::in_mean_units;
 use crate::nn::features::Features;
 use crate::profile::part;
@@ -179,25 +177,11 @@ pub fn update(
     };
     // The replay value loss's rewards are shaped as imagination's: the penalty of the
     // steer that led to each step.
-    let mut replay_reward = if penalty > 0.0 {
+    let replay_reward = if penalty > 0.0 {
         &real_reward + steering_penalty(&batch.action, delta, penalty)
     } else {
         real_reward.shallow_clone()
     };
-    // A shaping of each step from the one before [B, T - 1] as a reward [B, T]: none at
-    // a sequence's first step, nor at an episode's (its action is zeros, its reward is
-    // weighed away).
-    let from_before = |pen: Tensor| {
-        Tensor::cat(&[pen.narrow(1, 0, 1).zeros_like(), pen], 1) * (1.0 - &batch.first)
-    };
-    let change = agent.cfg.actor_critic.steer_change_penalty;
-    if change > 0.0 {
-        // The change from the action before.
-        let acts = batch.action.transpose(0, 1); // [T, B, A]
-        let pen =
-            steer_change_penalty(&acts.narrow(0, 1, ti - 1), &acts.get(0), change).transpose(0, 1); // [B, T - 1]
-        replay_reward += from_before(pen);
-    }
     let mut targets = ReplayTargets {
         reward: replay_reward,
         terminal: 1.0 - &batch.cont,

@@ -27,7 +27,7 @@ mod reward;
 
 pub use policy::Policy;
 pub use replay_value::{EarlierSteps, ReplayTargets};
-pub use reward::{head_reward, steer_change_penalty, steering_penalty, task_head_reward, RewardFn};
+pub use reward::{head_reward, steering_penalty, task_head_reward, RewardFn};
 
 pub struct ActorCritic {
     pub vs: nn::VarStore,
@@ -366,13 +366,6 @@ impl ActorCritic {
         let (rew, cont, values) = {
             let _g = no_graph();
             let mut rew = reward(wm, &feat.narrow0(0, h), &act, &next); // [H, N]
-            if self.cfg.steer_change_penalty > 0.0 {
-                if let Some(rp) = replay {
-                    let prev = rp.action.reshape([-1, self.act_dim]);
-                    rew +=
-                        steer_change_penalty(&act.detach(), &prev, self.cfg.steer_change_penalty);
-                }
-            }
             let cont = wm.cont_of_features(&next);
             // Values for the returns: the slow critic when it is a target network
             // (DreamerV2), the critic itself otherwise.
@@ -844,20 +837,6 @@ mod tests {
                 assert!(close(&ent.get(t), &one.entropy_dims()));
             }
         }
-    }
-
-    #[test]
-    fn steer_change_penalty_by_hand() {
-        let _torch = crate::torch_serial();
-        // H = 3, N = 1: steers 0.35, -0.35, -0.35 after 0.1; changes 0.25, 0.7, 0.
-        let a = Tensor::from_slice(&[0.35f32, 0.5, -0.35, 0.5, -0.35, 0.0]).reshape([3, 1, 2]);
-        let prev = Tensor::from_slice(&[0.1f32, 0.5]).reshape([1, 2]);
-        let p = Vec::<f32>::try_from(steer_change_penalty(&a, &prev, 2.0).flatten(0, -1)).unwrap();
-        let want = [-0.5f32, -1.4, 0.0];
-        assert!(
-            p.iter().zip(want).all(|(x, w)| (x - w).abs() < 1e-6),
-            "{p:?}"
-        );
     }
 
     #[test]

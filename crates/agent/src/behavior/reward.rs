@@ -39,11 +39,3 @@ pub fn task_head_reward(wm: &WorldModel, after: &Features, end_penalty: f64) -> 
 pub fn steering_penalty(action: &Tensor, delta: f64, penalty: f64) -> Tensor {
     action.select(-1, 0).abs().gt(delta).to_kind(Kind::Float) * (-penalty)
 }
-
-/// -`penalty` x |steer change| of each action [H, N, A] from the one before it, `prev`
-/// [N, A] before the first: [H, N].
-pub fn steer_change_penalty(actions: &Tensor, prev: &Tensor, penalty: f64) -> Tensor {
-    let h = actions.size()[0];
-    let before = Tensor::cat(&[prev.unsqueeze(0), actions.narrow(0, 0, h - 1)], 0);
-    (actions.select(-1, 0) - before.select(-1, 0)).abs() * (-penalty)
-}

@@ -39,13 +39,6 @@ pub struct ActorCriticConfig {
     /// it shapes REINFORCE and passes no gradient through the dynamics.
     pub steer_penalty: f64,
     pub steer_delta: f64,
-    /// -this x |steer change| per decision on the task actor-critic's imagined reward (and
-    /// the replay value loss's real one): a comfort term against steering that swings
-    /// from one side to the other each step. 0, the default: none. Like the steering
-    /// penalty, a function of the actions, exact in imagination, with no gradient through
-    /// the dynamics. It needs the replayed batch (the first imagined step's change is
-    /// from the action that led to its start), which the training loop always hands in.
-    pub steer_change_penalty: f64,
     /// A binned actor: one list of values per action dimension (steer, then acceleration),
     /// and a categorical over each list (CarDreamer's discrete driving actions are such a
     /// grid). Empty, the default: the bounded normal.
@@ -86,7 +79,6 @@ impl Default for ActorCriticConfig {
             target_every: 0,
             steer_penalty: 0.0,
             steer_delta: 0.5,
-            steer_change_penalty: 0.0,
             action_bins: Vec::new(),
             replay_value: 0.0,
             imag_last: 0,
@@ -129,12 +121,6 @@ impl ActorCriticConfig {
                 "actor_critic.actor_grad_mix must be from 0 to 1, got {mix}"
             ));
         }
-        super::within(
-            "actor_critic.steer_change_penalty",
-            self.steer_change_penalty,
-            0.0..=f64::INFINITY,
-            "0 or more",
-        )?;
         super::within(
             "actor_critic.replay_value",
             self.replay_value,

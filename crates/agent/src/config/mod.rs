@@ -373,10 +373,6 @@ mod tests {
                 "actor_critic.replay_value=-0.3",
                 "actor_critic.replay_value",
             ),
-            (
-                "actor_critic.steer_change_penalty=-1",
-                "actor_critic.steer_change_penalty",
-            ),
             ("actor_critic.imag_last=-1", "actor_critic.imag_last"),
             ("actor_critic.imag_last=1000", "actor_critic.imag_last"),
             ("env.train_stall_seconds=-1", "env.train_stall_seconds"),
@@ -528,6 +524,7 @@ mod tests {
             "actor_critic.lookahead_eta=0.1",
             "actor_critic.actor_grad_dims=[\"reinforce\", \"dynamics\"]",
             "actor_critic.standing_steer_penalty=0.1",
+            "actor_critic.steer_change_penalty=0.5",
             "train.burst_chance=0.1",
             "train.cont_importance=true",
             "train.prefill_hold=5",
