@@ -63,6 +63,15 @@ pub enum ProbeGroup {
 }
 
 impl ProbeGroup {
+    /// What a table row adds after its speed band.
+    fn words(self) -> &'static str {
+        match self {
+            ProbeGroup::All => "",
+            ProbeGroup::ClosingIn => ", closing in",
+            ProbeGroup::BendAhead => ", bend ahead",
+        }
+    }
+
     /// Every group, in the table's order.
     const EACH: [ProbeGroup; 3] = [
         ProbeGroup::All,
@@ -469,6 +478,15 @@ pub enum SteerGroup {
 impl SteerGroup {
     const EACH: [SteerGroup; 3] = [SteerGroup::All, SteerGroup::BendLeft, SteerGroup::BendRight];
 
+    /// What a table row adds after its speed band.
+    fn words(self) -> &'static str {
+        match self {
+            SteerGroup::All => "",
+            SteerGroup::BendLeft => ", bend left",
+            SteerGroup::BendRight => ", bend right",
+        }
+    }
+
     /// Whether a state before a bend with the route at `bearing` is on this side (every
     /// state is in `All`).
     fn holds(self, bearing: f64) -> bool {
@@ -513,23 +531,22 @@ pub struct Probe {
     pub steer: Vec<SteerRow>,
 }
 
+/// A speed band's label in a table ("4-8", "12+" for the open one) and its group's words.
+fn band_label((lo, hi): (f64, f64), words: &str) -> String {
+    if hi.is_finite() {
+        format!("{lo:.0}-{hi:.0}{words}")
+    } else {
+        format!("{lo:.0}+{words}")
+    }
+}
+
 /// The rows as a Markdown table.
 pub fn probe_table(rows: &[ProbeRow], horizon: usize) -> String {
     let mut out = format!(
         "| speed band (m/s) | acceleration held | states | speed now (m/s) | physics after {horizon} (m/s) | model after {horizon} (m/s) | imagined return | with the value after | imagined still running | really still running | gap now (m) | least gap, physics (m) | least gap, model (m) | off centre now (m) | most off centre, model (m) |\n|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|\n"
     );
     for r in rows {
-        let (lo, hi) = r.speed_band;
-        let mut band = if hi.is_finite() {
-            format!("{lo:.0}-{hi:.0}")
-        } else {
-            format!("{lo:.0}+")
-        };
-        match r.group {
-            ProbeGroup::All => {}
-            ProbeGroup::ClosingIn => band += ", closing in",
-            ProbeGroup::BendAhead => band += ", bend ahead",
-        }
+        let band = band_label(r.speed_band, r.group.words());
         out += &format!(
             "| {band} | {:+.2} | {} | {:.2} | {:.2} | {:.2} | {:.2} | {:.2} | {:.2} | {:.2} | {:.1} | {:.1} | {:.1} | {:.2} | {:.2} |\n",
             r.accel,
@@ -558,17 +575,7 @@ pub fn steer_table(rows: &[SteerRow], horizon: usize) -> String {
         STEER_HELD.min(horizon)
     );
     for r in rows {
-        let (lo, hi) = r.speed_band;
-        let mut band = if hi.is_finite() {
-            format!("{lo:.0}-{hi:.0}")
-        } else {
-            format!("{lo:.0}+")
-        };
-        match r.group {
-            SteerGroup::All => {}
-            SteerGroup::BendLeft => band += ", bend left",
-            SteerGroup::BendRight => band += ", bend right",
-        }
+        let band = band_label(r.speed_band, r.group.words());
         out += &format!(
             "| {band} | {:+.2} | {} | {:.2} | {} | {:.2} | {:.2} | {:.2} | {:.2} | {:.2} | {:.2} | {:.2} |\n",
             r.steer,
