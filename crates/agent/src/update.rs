@@ -186,7 +186,6 @@ pub fn update(
         reward: replay_reward,
         terminal: 1.0 - &batch.cont,
         last,
-        action: batch.action.shallow_clone(),
         earlier: None,
     };
     // Imagination from the last states of each sequence only (`imag_last`): the starts
@@ -212,7 +211,6 @@ pub fn update(
             reward: cut(&targets.reward),
             terminal: cut(&targets.terminal),
             last: cut(&targets.last),
-            action: cut(&targets.action),
             earlier,
         };
         starts.last_steps(bi, ti, n)

@@ -688,7 +688,6 @@ mod tests {
                 reward: Tensor::ones([b, t], o),
                 terminal: Tensor::zeros([b, t], o),
                 last: Tensor::zeros([b, t], o),
-                action: Tensor::zeros([b, t, 2], o),
                 earlier: None,
             };
             let nothing = |_: &WorldModel, _: &Features, a: &Tensor, _: &Features| {
@@ -739,7 +738,6 @@ mod tests {
                 reward: Tensor::zeros([b, n], o),
                 terminal: Tensor::zeros([b, n], o),
                 last: Tensor::zeros([b, n], o),
-                action: Tensor::zeros([b, n, 2], o),
                 earlier,
             };
             let nothing = |_: &WorldModel, _: &Features, a: &Tensor, _: &Features| {

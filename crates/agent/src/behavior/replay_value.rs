@@ -13,14 +13,11 @@ use crate::nn::returns::replay_lambda_returns;
 /// [B, T] each, in the order of the batch's posterior states (the starts of imagination),
 /// at t about the step that ends at t. `reward`: the real reward with whatever shaping
 /// imagination adds (the steering penalty of the action that led there); `terminal`,
-/// `last`: 1 where the episode ended there (`last` also where it was cut off);
-/// `action` [B, T, A]: the action that led to each step (zeros at an episode's first),
-/// the previous action of the first imagined step.
+/// `last`: 1 where the episode ended there (`last` also where it was cut off).
 pub struct ReplayTargets {
     pub reward: Tensor,
     pub terminal: Tensor,
     pub last: Tensor,
-    pub action: Tensor,
     /// The replayed steps before the starts, where imagination starts from the last
     /// states of each sequence only (`imag_last`) and the replay value loss is on.
     pub earlier: Option<EarlierSteps>,
