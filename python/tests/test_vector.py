@@ -114,11 +114,12 @@ def test_render_gives_each_worlds_latest_frame():
 
 def test_the_worlds_run_with_the_gil_released():
     """Another Python thread runs during one long call into the worlds (a reset that
-    renders 16 x 8 frames of 512 x 512): it could not while the call held the GIL."""
+    renders 8 frames of 512 x 512 in each world): it could not while the call held the
+    GIL. The number of worlds grows until one call lasts 50 ms, so a fast machine still
+    gives the other thread time to tick."""
     import threading
     import time
 
-    envs = indrive.DrivingVectorEnv(16, image=512, frames=8, density="empty")
     ticks = []
     stop = threading.Event()
 
@@ -129,11 +130,17 @@ def test_the_worlds_run_with_the_gil_released():
 
     t = threading.Thread(target=count)
     t.start()
-    time.sleep(0.01)
-    start = time.perf_counter()
-    envs.reset(seed=0)
-    end = time.perf_counter()
-    stop.set()
-    t.join()
-    assert end - start > 0.02, "the call is long enough to tell"
+    try:
+        for worlds in (16, 64, 128):
+            envs = indrive.DrivingVectorEnv(worlds, image=512, frames=8, density="empty")
+            time.sleep(0.01)
+            start = time.perf_counter()
+            envs.reset(seed=0)
+            end = time.perf_counter()
+            if end - start > 0.05:
+                break
+    finally:
+        stop.set()
+        t.join()
+    assert end - start > 0.05, "the call is long enough to tell"
     assert sum(start < x < end for x in ticks) >= 5
