@@ -30,7 +30,7 @@ use crate::config::{Config, WorldModelMode};
 use crate::evaluate::{evaluate_side_by_side, EvalResult, Tally, EVAL_WORLDS};
 use crate::replay::{Replay, Stored};
 use crate::tb::EventWriter;
-use crate::update::{update, Sources};
+use crate::update::update;
 
 /// What a run shows while it goes, and what it adds to its metrics rows: the command line
 /// draws a progress bar and records the process's memory; the library itself draws
@@ -228,29 +228,10 @@ pub fn train(
     };
     let resumed_from = env_steps;
     let ti = task_index(opts.task);
-    // Adapting, the exploration run's replay: for the offline updates, and where
-    // `adapt.explore_share` asks, for a share of every few-shot batch.
-    let explored = match &opts.init {
-        Some(init)
-            if (!from_checkpoint && cfg.adapt.offline_updates > 0)
-                || cfg.adapt.explore_share > 0.0 =>
-        {
-            Some(exploration_replay(init, image_len)?)
-        }
-        _ => None,
-    };
     if let (Some(init), false) = (&opts.init, from_checkpoint) {
-        adapt_offline(
-            &mut agent,
-            init,
-            explored.as_ref(),
-            opts.task,
-            opts.progress.as_ref(),
-            &stop,
-        )?;
+        adapt_offline(&mut agent, init, opts.task, opts.progress.as_ref(), &stop)?;
         save_checkpoint(&agent, [0, 0, 0, 0], &[], &replay, &opts.logdir)?;
     }
-    let share = cfg.adapt.explore_share;
     if opts.resume {
         // Rows a stop left past the point the run goes on from would be written again.
         keep_rows_up_to(&opts.logdir.join("metrics.jsonl"), env_steps)?;
@@ -376,14 +357,7 @@ pub fn train(
             // updates left over run after the first step of the resumed run.
             let clock = Instant::now();
             while updates < due && !stop.load(Ordering::SeqCst) {
-                let data = Sources {
-                    run: &replay,
-                    other: explored
-                        .as_ref()
-                        .filter(|_| share > 0.0)
-                        .map(|x| (x, share)),
-                };
-                last_metrics = update(&mut agent, &data, tc.seed, updates, ti)?;
+                last_metrics = update(&mut agent, &replay, tc.seed, updates, ti)?;
                 updates += 1;
             }
             log_update_s += clock.elapsed().as_secs_f64();
@@ -604,30 +578,14 @@ fn run_task(dir: &Path) -> Option<Task> {
     Task::parse(text.trim())
 }
 
-/// The replay of the exploration run in `init`, read only: its steps hold every task's
-/// logged reward.
-fn exploration_replay(init: &Path, image_len: usize) -> Result<Replay> {
-    let src = read_run_config(init)?;
-    let replay = Replay::load(
-        src.train.envs,
-        src.train.replay_capacity,
-        image_len,
-        init.join("replay"),
-    )
-    .with_context(|| format!("reading the replay of {}", init.display()))?;
-    Ok(replay.read_only())
-}
-
 /// The start of adaptation: the world model of the exploration run in `init`, and its task
 /// actor-critic where it trained one in imagination for this task (Plan2Explore's
 /// zero-shot policy; otherwise the task actor-critic starts afresh), then
-/// `cfg.adapt.offline_updates` updates on that run's replay `explored` with its logged
-/// rewards of the task: the reward head learns the task, the actor-critic learns it in
-/// imagination.
+/// `cfg.adapt.offline_updates` updates on that run's replay with its logged rewards of the
+/// task: the reward head learns the task, the actor-critic learns it in imagination.
 fn adapt_offline(
     agent: &mut Agent,
     init: &Path,
-    explored: Option<&Replay>,
     task: Task,
     progress: &dyn Progress,
     stop: &AtomicBool,
@@ -645,18 +603,26 @@ fn adapt_offline(
         ));
     }
     let n = agent.cfg.adapt.offline_updates;
-    let Some(replay) = explored.filter(|_| n > 0) else {
+    if n == 0 {
         return Ok(());
-    };
+    }
+    let image_len = (agent.frames * agent.size * agent.size) as usize;
+    let replay = Replay::load(
+        src.train.envs,
+        src.train.replay_capacity,
+        image_len,
+        init.join("replay"),
+    )
+    .with_context(|| format!("reading the replay of {}", init.display()))?
+    .read_only();
     progress.start("updates in imagination on the exploration data", n, 0);
     let seed = agent.cfg.train.seed;
-    let data = Sources::one(replay);
     for k in 0..n {
         if stop.load(Ordering::SeqCst) {
             bail!("stopped during the offline updates (they start again on the next run)");
         }
         // Counters apart from the online updates' so the two never draw the same batch.
-        update(agent, &data, seed, k | 1 << 62, task_index(task))?;
+        update(agent, &replay, seed, k | 1 << 62, task_index(task))?;
         progress.advance(k + 1);
     }
     progress.finish();

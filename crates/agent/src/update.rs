@@ -21,55 +21,6 @@ use crate::profile::part;
 use crate::replay::{Replay, Stored};
 use crate::world_model::{Batch, WorldModel};
 
-/// Where an update's sequences come from: the run's own replay and, adapting, the
-/// exploration run's replay with its logged task rewards, which gives a fixed share of
-/// each batch (`adapt.explore_share`).
-#[derive(Clone, Copy)]
-pub struct Sources<'a> {
-    pub run: &'a Replay,
-    pub other: Option<(&'a Replay, f64)>,
-}
-
-impl<'a> Sources<'a> {
-    /// The run's own replay alone.
-    pub fn one(run: &'a Replay) -> Self {
-        Sources { run, other: None }
-    }
-
-    /// How many of `batch` sequences come from the run's replay and how many from the
-    /// other: the other's share rounded to whole sequences, and at least one from the run.
-    fn split(&self, batch: usize) -> (usize, usize) {
-        let other = self.other.map_or(0, |(_, share)| {
-            ((batch as f64 * share).round() as usize).min(batch.saturating_sub(1))
-        });
-        (batch - other, other)
-    }
-
-    /// `batch` sequences of `seq` steps: the run's share first, then the other's, each
-    /// drawn as `Replay::sample` draws them.
-    fn sample(
-        &self,
-        batch: usize,
-        seq: usize,
-        tc: &crate::config::TrainConfig,
-        rng: &mut ChaCha8Rng,
-    ) -> Result<Vec<Vec<&'a Stored>>> {
-        let (from_run, from_other) = self.split(batch);
-        let (share, place) = (tc.terminal_share, tc.terminal_place);
-        let mut seqs = self
-            .run
-            .sample(from_run, seq, share, place, rng)
-            .context("the replay holds no full sequence yet")?;
-        if let Some((other, _)) = self.other.filter(|_| from_other > 0) {
-            let more = other
-                .sample(from_other, seq, share, place, rng)
-                .context("the exploration run's replay holds no full sequence")?;
-            seqs.extend(more);
-        }
-        Ok(seqs)
-    }
-}
-
 /// The world model's batch of sequences `seqs` [B][T] for task `task`, with the real
 /// rewards [B, T] (the batch's own differ under `model.penalty_by_continue`) and where
 /// each step is an episode's last, [B, T].
@@ -148,7 +99,7 @@ pub fn learner_figures(m: &BTreeMap<String, f64>) -> BTreeMap<String, f64> {
 /// batch's posterior states.
 pub fn update(
     agent: &mut Agent,
-    data: &Sources,
+    replay: &Replay,
     seed: u64,
     k: u64,
     task: usize,
@@ -160,7 +111,9 @@ pub fn update(
     // Wall-clock of each part, so a run's metrics say where its updates spend their time.
     let mut m = BTreeMap::new();
     let (batch, real_reward, last) = part("batch", &mut m, || -> Result<_> {
-        let seqs = data.sample(b, t, tc, &mut rng)?;
+        let seqs = replay
+            .sample(b, t, tc.terminal_share, tc.terminal_place, &mut rng)
+            .context("the replay holds no full sequence yet")?;
         Ok(batch_of(agent, &seqs, task))
     })?;
     let end_penalty = agent.cfg.end_penalty();
@@ -328,72 +281,7 @@ mod tests {
                 )
                 .unwrap();
         }
-        update(&mut agent, &Sources::one(&replay), 3, 1, 0).unwrap()
-    }
-
-    /// A replay of one world whose every step's speed slot holds `speed`.
-    fn replay_marked(speed: f32, steps: usize) -> Replay {
-        let mut replay = Replay::new(1, 1000, 4, None).unwrap();
-        for k in 0..steps {
-            let step = Stored {
-                image: vec![0; 4],
-                vector: padded_vector(&[speed]),
-                action: [0.0, 0.5],
-                rewards: [0.0; 3],
-                first: k == 0,
-                last: false,
-                terminal: false,
-                infraction: false,
-            };
-            replay.add(0, step).unwrap();
-        }
-        replay
-    }
-
-    #[test]
-    fn a_share_of_the_batch_comes_from_the_other_replay_and_the_run_keeps_one_sequence() {
-        let (run, other) = (replay_marked(1.0, 50), replay_marked(2.0, 50));
-        let tc = crate::config::TrainConfig::default();
-        let from = |share: Option<f64>, batch: usize| -> Vec<f32> {
-            let data = Sources {
-                run: &run,
-                other: share.map(|s| (&other, s)),
-            };
-            let mut rng = ChaCha8Rng::seed_from_u64(7);
-            let seqs = data.sample(batch, 8, &tc, &mut rng).unwrap();
-            assert!(seqs.iter().all(|q| q.len() == 8));
-            // Every sequence lies in one replay: its steps share the mark.
-            seqs.iter()
-                .map(|q| {
-                    assert!(q.iter().all(|st| st.vector[0] == q[0].vector[0]));
-                    q[0].vector[0]
-                })
-                .collect()
-        };
-        assert_eq!(from(None, 4), [1.0; 4]);
-        // 16 x 0.25 = 4 of the other's, after the run's 12.
-        assert_eq!(
-            from(Some(0.25), 16),
-            [[1.0; 12].as_slice(), &[2.0; 4]].concat()
-        );
-        // 3 x 0.5 = 1.5 rounds to 2.
-        assert_eq!(from(Some(0.5), 3), [1.0, 2.0, 2.0]);
-        // 4 x 0.9 = 3.6 would leave the run none past rounding: it keeps one.
-        assert_eq!(from(Some(0.9), 4), [1.0, 2.0, 2.0, 2.0]);
-        assert_eq!(from(Some(0.99), 1), [1.0]);
-        // Without the other replay the run's draws are the same as alone.
-        let mut rng = ChaCha8Rng::seed_from_u64(7);
-        let alone = run.sample(4, 8, 0.0, tc.terminal_place, &mut rng).unwrap();
-        let mut rng = ChaCha8Rng::seed_from_u64(7);
-        let zero = Sources {
-            run: &run,
-            other: Some((&other, 0.0)),
-        }
-        .sample(4, 8, &tc, &mut rng)
-        .unwrap();
-        let at =
-            |q: &Vec<Vec<&Stored>>| q.iter().map(|s| s[0] as *const Stored).collect::<Vec<_>>();
-        assert_eq!(at(&alone), at(&zero));
+        update(&mut agent, &replay, 3, 1, 0).unwrap()
     }
 
     #[test]

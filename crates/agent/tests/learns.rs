@@ -357,14 +357,9 @@ fn adaptation_learns_the_reward_head_with_the_world_model_frozen() {
         }
     }
     assert!(head_moved && others > 10);
-    // Trained instead of frozen, with half of each batch from the exploration's replay:
-    // the rest of the model moves too.
+    // Trained instead of frozen: the rest of the model moves too.
     let tdir = logdir("adapt-trained");
-    let c2 = cfg(&[
-        &sets[..],
-        &["adapt.world_model=trained", "adapt.explore_share=0.5"],
-    ]
-    .concat());
+    let c2 = cfg(&[&sets[..], &["adapt.world_model=trained"]].concat());
     let topts = TrainOptions {
         steps: 300,
         logdir: tdir.clone(),

@@ -19,7 +19,7 @@ use std::path::PathBuf;
 use indrive_agent::agent::Agent;
 use indrive_agent::config::{Algo, Config};
 use indrive_agent::replay::{Replay, Stored};
-use indrive_agent::update::{update, Sources};
+use indrive_agent::update::update;
 use indrive_world::env::VECTOR;
 use tch::Device;
 
@@ -83,7 +83,7 @@ fn numbers(
         agent.freeze_world_model();
     }
     let replay = replay(bev.frames * bev.size * bev.size);
-    let m: BTreeMap<String, f64> = update(&mut agent, &Sources::one(&replay), 11, 0, 0).unwrap();
+    let m: BTreeMap<String, f64> = update(&mut agent, &replay, 11, 0, 0).unwrap();
     let keep = |k: &str| {
         if k.starts_with("time/") {
             false

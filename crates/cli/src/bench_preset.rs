@@ -13,7 +13,7 @@ use indrive_agent::config::{Algo, Config};
 use indrive_agent::nn::layers::Compute;
 use indrive_agent::profile::{self, OpCount};
 use indrive_agent::replay::{Replay, Stored};
-use indrive_agent::update::{learner_figures, update, Sources};
+use indrive_agent::update::{learner_figures, update};
 use indrive_world::env::VECTOR;
 use indrive_world::sensor::classes::NUM_CLASSES;
 use rand::{Rng, SeedableRng};
@@ -99,7 +99,7 @@ pub(crate) fn time_updates(agent: &mut Agent, replay: &Replay, n: usize) -> Resu
     let mut times = Vec::new();
     for k in 0..=n {
         let t = Instant::now();
-        update(agent, &Sources::one(replay), 0, k as u64, 0)?;
+        update(agent, replay, 0, k as u64, 0)?;
         if k > 0 {
             times.push(t.elapsed().as_secs_f64() * 1e3);
         }
@@ -139,7 +139,7 @@ pub fn run(b: PresetBench) -> Result<()> {
     let mut figures = Vec::new();
     for k in 0..b.updates + 2 {
         let t = Instant::now();
-        let m = update(&mut agent, &Sources::one(&replay), 0, k as u64, 0)?;
+        let m = update(&mut agent, &replay, 0, k as u64, 0)?;
         if b.device.is_cuda() {
             tch::Cuda::synchronize(0);
         }
@@ -158,7 +158,7 @@ pub fn run(b: PresetBench) -> Result<()> {
     // One more update with every operation counted, on one thread so that none is
     // counted twice; its time is not reported.
     tch::set_num_threads(1);
-    let counted = profile::count(|| update(&mut agent, &Sources::one(&replay), 0, 1_000, 0));
+    let counted = profile::count(|| update(&mut agent, &replay, 0, 1_000, 0));
     tch::set_num_threads(threads);
     let (result, counted) = counted?;
     result?;

@@ -100,22 +100,6 @@ pub struct AdaptConfig {
     /// Updates of the reward head and the task actor-critic on the exploration run's own
     /// replay (its logged task rewards) before any task step: zero-shot in imagination.
     pub offline_updates: u64,
-    /// The share of each few-shot batch's sequences drawn from the exploration run's
-    /// replay, with its logged task rewards, beside the task steps' own (0: the task
-    /// steps alone). Below 1: every batch keeps one sequence of the task's own.
-    pub explore_share: f64,
-}
-
-impl AdaptConfig {
-    pub(super) fn check(&self) -> Result<(), String> {
-        if !(0.0..1.0).contains(&self.explore_share) {
-            return Err(format!(
-                "adapt.explore_share must be at least 0 and below 1, got {}",
-                self.explore_share
-            ));
-        }
-        Ok(())
-    }
 }
 
 impl Default for AdaptConfig {
@@ -123,7 +107,6 @@ impl Default for AdaptConfig {
         AdaptConfig {
             world_model: WorldModelMode::Frozen,
             offline_updates: 500,
-            explore_share: 0.0,
         }
     }
 }

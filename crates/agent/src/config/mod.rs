@@ -206,7 +206,6 @@ impl Config {
         self.actor_critic.check().map_err(bad)?;
         self.train.check().map_err(bad)?;
         self.env.check().map_err(bad)?;
-        self.adapt.check().map_err(bad)?;
         let last = self.actor_critic.imag_last;
         if last < 0 || last > self.train.seq {
             return Err(bad(format!(
@@ -364,11 +363,6 @@ mod tests {
             let set = format!("train.terminal_share={share}");
             let e = error_of(&[&set]);
             assert!(e.contains("train.terminal_share"), "{share}: {e}");
-        }
-        for share in ["-0.1", "1", "nan"] {
-            let set = format!("adapt.explore_share={share}");
-            let e = error_of(&[&set]);
-            assert!(e.contains("adapt.explore_share"), "{share}: {e}");
         }
         let e = error_of(&["env.world.bev.route_width=-1"]);
         assert!(e.contains("env.world.bev.route_width"), "{e}");
