@@ -270,7 +270,11 @@ fn plan_for(a: &ExperimentArgs) -> Result<Plan> {
     if let Some(u) = &a.unseen {
         plan.unseen = u.clone();
     }
+    // The command line's keys win over the preset's, for the task runs too.
     plan.sets.extend(a.run.sets.iter().cloned());
+    if !plan.task_sets.is_empty() {
+        plan.task_sets.extend(a.run.sets.iter().cloned());
+    }
     if let Some(seed) = a.seed {
         if let Some(set) = plan.sets.iter().find(|s| s.starts_with("train.seed=")) {
             bail!("--seed {seed} and --set {set} both set the seed: give one");
@@ -428,7 +432,7 @@ pub fn run(a: ExperimentArgs) -> Result<()> {
         // Zero-shot (b), then few-shot: one adaptation run, evaluated at 0 task steps and
         // at the end.
         let run = format!("indrive-{t}");
-        let mut fsets = p.sets.clone();
+        let mut fsets = p.task_run_sets();
         fsets.push(format!("adapt.offline_updates={}", p.offline_updates));
         let fcfg = finetune_config(&xdir, &fsets)?;
         let opts = TrainOptions {
@@ -478,7 +482,7 @@ pub fn run(a: ExperimentArgs) -> Result<()> {
             }
             for (model, steps) in arms {
                 let run = format!("{model}-{t}");
-                let cfg = Config::build(&p.agent_preset, algo, &p.sets)?;
+                let cfg = Config::build(&p.agent_preset, algo, &p.task_run_sets())?;
                 let opts = TrainOptions {
                     task,
                     steps,
@@ -577,5 +581,29 @@ mod tests {
         assert_ne!(seeded, base, "a folder of one seed refuses another");
         let e = plan(&["--seed", "3", "--set", "train.seed=4"]).unwrap_err();
         assert!(e.to_string().contains("both set the seed"), "{e}");
+    }
+
+    #[test]
+    fn the_task_runs_take_their_own_train_ratio_and_the_command_line_wins_for_all() {
+        let ratio = |sets: &[String]| {
+            Config::build("cpu", Algo::Dreamerv3, sets)
+                .unwrap()
+                .train
+                .train_ratio
+        };
+        let quick = plan(&["--preset", "quick"]).unwrap();
+        assert_eq!(ratio(&quick.sets), 32.0, "the exploration's");
+        assert_eq!(
+            ratio(&quick.task_run_sets()),
+            64.0,
+            "few-shot's and DreamerV3's"
+        );
+        let set = plan(&["--preset", "quick", "--set", "train.train_ratio=8.0"]).unwrap();
+        assert_eq!(ratio(&set.sets), 8.0);
+        assert_eq!(ratio(&set.task_run_sets()), 8.0);
+        // Without task_sets the task runs take the plan's sets.
+        let cpu = plan(&["--preset", "cpu"]).unwrap();
+        assert!(cpu.task_sets.is_empty());
+        assert_eq!(cpu.task_run_sets(), cpu.sets);
     }
 }

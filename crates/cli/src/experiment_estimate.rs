@@ -109,10 +109,11 @@ pub fn estimate(
     town: &std::sync::Arc<Town>,
     device: tch::Device,
 ) -> Result<Vec<Stage>> {
-    let v3 = Config::build(&plan.agent_preset, Algo::Dreamerv3, &plan.sets)?;
-    let v2 = Config::build(&plan.agent_preset, Algo::Dreamerv2, &plan.sets)?;
+    let xcfg = Config::build(&plan.agent_preset, Algo::Dreamerv3, &plan.sets)?;
+    let v3 = Config::build(&plan.agent_preset, Algo::Dreamerv3, &plan.task_run_sets())?;
+    let v2 = Config::build(&plan.agent_preset, Algo::Dreamerv2, &plan.task_run_sets())?;
     // Exploration's update: the world model, the curiosity signal, both actor-critics.
-    let explore_ms = update_ms(&v3, true, false, device)?;
+    let explore_ms = update_ms(&xcfg, true, false, device)?;
     let adapt_ms = update_ms(
         &v3,
         false,
@@ -140,7 +141,7 @@ pub fn estimate(
                 + evals * eval_s,
         });
     };
-    let x_updates = updates(&v3, plan.explore_steps, v3.train.prefill);
+    let x_updates = updates(&xcfg, plan.explore_steps, xcfg.train.prefill);
     stage(
         "explore".into(),
         plan.explore_steps,

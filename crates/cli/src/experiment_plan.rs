@@ -34,6 +34,10 @@ pub struct Plan {
     /// The agent preset of every run, and overrides applied to all of them.
     pub agent_preset: String,
     pub sets: Vec<String>,
+    /// Overrides over `sets` for the runs that learn a task (InDRiVE's adaptation and the
+    /// baselines from scratch), not for the exploration.
+    #[serde(default)]
+    pub task_sets: Vec<String>,
     pub explore_steps: u64,
     /// Task steps of few-shot adaptation; the baselines from scratch get
     /// explore_steps + finetune_steps.
@@ -60,6 +64,11 @@ fn both_baselines() -> Vec<String> {
 impl Plan {
     pub fn scratch_steps(&self) -> u64 {
         self.explore_steps + self.finetune_steps
+    }
+
+    /// The overrides of a run that learns a task: `sets`, then `task_sets`.
+    pub fn task_run_sets(&self) -> Vec<String> {
+        [&self.sets[..], &self.task_sets[..]].concat()
     }
 }
 

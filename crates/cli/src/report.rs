@@ -193,6 +193,23 @@ fn success_speed_cell(r: &Row) -> String {
         .map_or("-".into(), |d| format!("{:.1}", d.speed_m_s))
 }
 
+/// Table I's train ratio: the exploration's, and where `task_sets` changes it, the task
+/// runs' beside it.
+fn train_ratios(plan: &Plan, explore: f64) -> Result<String> {
+    let task = indrive_agent::config::Config::build(
+        &plan.agent_preset,
+        indrive_agent::config::Algo::Dreamerv3,
+        &plan.task_run_sets(),
+    )?
+    .train
+    .train_ratio;
+    Ok(if task == explore {
+        explore.to_string()
+    } else {
+        format!("{explore} (exploration) / {task} (task runs)")
+    })
+}
+
 fn pct(x: f64) -> String {
     format!("{x:.1}")
 }
@@ -264,7 +281,7 @@ pub fn write(dir: &Path, plan: &Plan, tasks: &[Task]) -> Result<PathBuf> {
             "batch size x sequence length",
             format!("{} x {}", tc.batch, tc.seq),
         ),
-        ("train ratio", tc.train_ratio.to_string()),
+        ("train ratio", train_ratios(plan, tc.train_ratio)?),
         ("prefill (random steps)", tc.prefill.to_string()),
         ("imagination horizon", ac.horizon.to_string()),
         (
@@ -597,7 +614,7 @@ fn task_title(t: Task) -> &'static str {
 
 #[cfg(test)]
 mod tests {
-    use super::{by_collider, success_drive, SuccessDrive};
+    use super::{by_collider, success_drive, train_ratios, SuccessDrive};
     use std::collections::BTreeMap;
 
     #[test]
@@ -649,5 +666,16 @@ mod tests {
             "{e}"
         );
         std::fs::remove_dir_all(&dir).ok();
+    }
+
+    #[test]
+    fn table_one_gives_the_task_runs_train_ratio_where_it_differs() {
+        let mut plan = crate::experiment_plan::plan_of("quick").unwrap();
+        assert_eq!(
+            train_ratios(&plan, 32.0).unwrap(),
+            "32 (exploration) / 64 (task runs)"
+        );
+        plan.task_sets.clear();
+        assert_eq!(train_ratios(&plan, 32.0).unwrap(), "32");
     }
 }
